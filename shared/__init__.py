@@ -1,0 +1,1 @@
+"""What the edge and the companion must agree on: wire records, keys, site config."""

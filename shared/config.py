@@ -1,0 +1,267 @@
+"""The site configuration (anchors, zones, robot limits, tuning), decoded from TOML.
+
+Every table is a msgspec Struct with ``forbid_unknown_fields=True`` so a typo or
+a wrong type is an error that names the field and the file. Numbers that the
+paper gives as defaults live here as defaults, not in the algorithms.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Literal
+
+import msgspec
+
+from shared.errors import ConfigError
+
+
+class AnchorConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """A surveyed UWB anchor.
+
+    Attributes:
+        id: Anchor id as the tag reports it (e.g. ``"022E"``) or a site name (``"A"``).
+        x: Map-frame x (m).
+        y: Map-frame y (m).
+        z: Height above the floor (m).
+        min_range_m: Shortest range accepted as valid.
+        max_range_m: Longest range accepted as valid.
+        offset_m: Calibration: true = scale * raw + offset.
+        scale: Calibration scale.
+        device_id: The id the tag reports when it differs from ``id`` (e.g. the
+            DWM1001 short address for a site that names anchors B, A, C, D).
+    """
+
+    id: str
+    x: float
+    y: float
+    z: float = 0.0
+    min_range_m: float = 0.1
+    max_range_m: float = 100.0
+    offset_m: float = 0.0
+    scale: float = 1.0
+    device_id: str | None = None
+
+
+class ZoneConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """A zone along the corridor axis, owned by one anchor.
+
+    Attributes:
+        name: Zone name (by convention the anchor's id).
+        anchor: Id of the anchor used while in this zone.
+        start_m: Start along the corridor axis (inclusive); None = -inf.
+        end_m: End along the corridor axis (exclusive); None = +inf.
+    """
+
+    name: str
+    anchor: str
+    start_m: float | None = None
+    end_m: float | None = None
+
+
+class CorridorConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """Corridor geometry.
+
+    Attributes:
+        length_m: Corridor length.
+        width_m: Corridor width.
+        axis: Map axis that runs along the corridor.
+        origin_m: Axis coordinate of the corridor's start.
+        turnaround_m: Length of the turnaround area at each end.
+    """
+
+    length_m: float
+    width_m: float
+    axis: Literal["x", "y"] = "x"
+    origin_m: float = 0.0
+    turnaround_m: float = 4.0
+
+
+class RobotConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """Robot limits the filters rely on.
+
+    Attributes:
+        max_speed_mps: Top speed; bounds the plausible range rate.
+        tag_height_m: Height of the UWB tag above the floor.
+    """
+
+    max_speed_mps: float = 1.5
+    tag_height_m: float = 0.3
+
+
+class EdgeFilterConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """Tuning of the edge chain (validation, Kalman, smoothing, anomaly detector).
+
+    Attributes:
+        range_sigma_m: Measurement noise σ assumed by the Kalman filter.
+        accel_sigma_mps2: Process noise: σ of the range acceleration.
+        gate_sigma: Innovation gate in σ of the innovation.
+        max_gated_in_row: After this many gated samples in a row the filter
+            re-initialises (the innovation was a step, not a spike).
+        smoothing_alpha: Exponential smoothing factor (weight of the new value).
+        reset_gap_s: A gap longer than this resets the filter.
+        stuck_s: Identical raw readings for longer than this flag the anchor stuck.
+        dead_s: No data for longer than this marks the anchor dead.
+        stability_window: Samples in the short-term stability window.
+        min_confidence: Floor of the confidence for an accepted range.
+    """
+
+    range_sigma_m: float = 0.10
+    accel_sigma_mps2: float = 1.0
+    gate_sigma: float = 4.0
+    max_gated_in_row: int = 5
+    smoothing_alpha: float = 0.6
+    reset_gap_s: float = 2.0
+    stuck_s: float = 2.0
+    dead_s: float = 3.0
+    stability_window: int = 10
+    min_confidence: float = 0.7
+
+
+class FusionConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """Tuning of the companion's fusion cycle (paper defaults).
+
+    Attributes:
+        max_range_age_s: A range older than this is stale.
+        min_confidence: Below this the range is not used.
+        cooldown_cycles: Cycles between anchor switches (halved in turnarounds).
+        w_base: Base weight.
+        w_base_turnaround: Base weight inside turnaround zones.
+        drift_scale_m: Drift factor is 1 - drift / drift_scale_m (bounded).
+        distance_scale_m: Distance factor is 1 - distance / distance_scale_m (bounded).
+        min_factor: Lower bound of the drift and distance factors.
+        transition_cycles: Cycles of the weight ramp after an anchor switch.
+        drift_velocity_window: Samples in the drift-velocity window.
+        ai_boost_min: Lower clip of ai_boost.
+        ai_boost_max: Upper clip of ai_boost.
+        max_weight: Upper bound of the final weight.
+        tracking_frame: Frame id of the LandmarkList header.
+    """
+
+    max_range_age_s: float = 0.5
+    min_confidence: float = 0.7
+    cooldown_cycles: int = 20
+    w_base: float = 10.0
+    w_base_turnaround: float = 15.0
+    drift_scale_m: float = 5.0
+    distance_scale_m: float = 20.0
+    min_factor: float = 0.05
+    transition_cycles: int = 10
+    drift_velocity_window: int = 10
+    ai_boost_min: float = 0.3
+    ai_boost_max: float = 2.0
+    max_weight: float = 100.0
+    tracking_frame: str = "base_link"
+
+
+class SiteConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """A whole site: corridor, anchors, zones, robot limits and tuning.
+
+    Attributes:
+        name: Site name.
+        corridor: Corridor geometry.
+        anchors: Surveyed anchors.
+        zones: Zones in order along the corridor axis.
+        robot: Robot limits.
+        edge: Edge chain tuning.
+        fusion: Companion fusion tuning.
+    """
+
+    name: str
+    corridor: CorridorConfig
+    anchors: list[AnchorConfig]
+    zones: list[ZoneConfig]
+    robot: RobotConfig = msgspec.field(default_factory=RobotConfig)
+    edge: EdgeFilterConfig = msgspec.field(default_factory=EdgeFilterConfig)
+    fusion: FusionConfig = msgspec.field(default_factory=FusionConfig)
+
+    def anchor(self, anchor_id: str) -> AnchorConfig | None:
+        """The anchor with this id (or device id), or None."""
+        for a in self.anchors:
+            if anchor_id in (a.id, a.device_id):
+                return a
+        return None
+
+
+def _validate(site: SiteConfig) -> None:
+    ids = [a.id for a in site.anchors]
+    if not ids:
+        raise ConfigError("no anchors defined")
+    dup = {i for i in ids if ids.count(i) > 1}
+    if dup:
+        raise ConfigError(f"duplicate anchor id(s): {sorted(dup)}")
+    for i, a in enumerate(site.anchors):
+        for name in ("x", "y", "z", "min_range_m", "max_range_m", "offset_m", "scale"):
+            if not math.isfinite(getattr(a, name)):
+                raise ConfigError(f"anchors[{i}].{name} ({a.id}) is not finite")
+        if not 0.0 <= a.min_range_m < a.max_range_m:
+            raise ConfigError(
+                f"anchors[{i}] ({a.id}): need 0 <= min_range_m < max_range_m, "
+                f"got {a.min_range_m} and {a.max_range_m}"
+            )
+        if a.scale <= 0.0:
+            raise ConfigError(f"anchors[{i}].scale ({a.id}) must be > 0")
+    if not site.zones:
+        raise ConfigError("no zones defined")
+    prev_end: float | None = None
+    for i, z in enumerate(site.zones):
+        if z.anchor not in ids:
+            raise ConfigError(f"zones[{i}] ({z.name}) names unknown anchor {z.anchor!r}")
+        start = -math.inf if z.start_m is None else z.start_m
+        end = math.inf if z.end_m is None else z.end_m
+        if not start < end:
+            raise ConfigError(f"zones[{i}] ({z.name}): start_m must be < end_m")
+        if i > 0 and prev_end is not None and start != prev_end:
+            raise ConfigError(
+                f"zones[{i}] ({z.name}) starts at {start} but the previous zone ends at "
+                f"{prev_end}: zones must be contiguous and in order"
+            )
+        prev_end = end
+    if site.robot.max_speed_mps <= 0:
+        raise ConfigError("robot.max_speed_mps must be > 0")
+    if not 0.0 < site.edge.smoothing_alpha <= 1.0:
+        raise ConfigError("edge.smoothing_alpha must be in (0, 1]")
+    if site.fusion.ai_boost_min > site.fusion.ai_boost_max:
+        raise ConfigError("fusion.ai_boost_min must be <= fusion.ai_boost_max")
+
+
+def parse_site(text: str | bytes, source: str = "<site>") -> SiteConfig:
+    """Decode and validate a site config from TOML text.
+
+    Args:
+        text: TOML document.
+        source: Name used in error messages (usually the file path).
+
+    Raises:
+        ConfigError: naming the file and the offending field.
+    """
+    try:
+        site = msgspec.toml.decode(text, type=SiteConfig)
+    except msgspec.ValidationError as err:
+        raise ConfigError(f"{source}: {err}") from err
+    except msgspec.DecodeError as err:
+        raise ConfigError(f"{source}: not valid TOML: {err}") from err
+    try:
+        _validate(site)
+    except ConfigError as err:
+        raise ConfigError(f"{source}: {err}") from err
+    return site
+
+
+def load_site(path: str | Path) -> SiteConfig:
+    """Read, decode and validate a site config file.
+
+    Raises:
+        ConfigError: the file is missing or unreadable, or fails validation.
+    """
+    p = Path(path)
+    try:
+        data = p.read_bytes()
+    except OSError as err:
+        raise ConfigError(f"{p}: cannot read site config: {err.strerror}") from err
+    return parse_site(data, str(p))
+
+
+def default_site_path() -> Path:
+    """Path of the shipped example site (the paper's corridor)."""
+    return Path(__file__).resolve().parent.parent / "deploy" / "site.example.toml"

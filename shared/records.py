@@ -1,0 +1,314 @@
+"""Wire records exchanged over Zenoh, as compact msgspec/MessagePack structs.
+
+The format is pinned by a golden-bytes test. Rules for evolving it:
+
+* every record is ``array_like`` and tagged; its first field is the schema
+  major version, so a decoder rejects an incompatible peer loudly;
+* new fields are only ever appended, with defaults, so an older decoder
+  ignores them and a newer decoder fills them in;
+* ranges travel as integer millimetres and confidences as per-mille, which
+  keeps a 4-anchor update well under 96 bytes without losing anything the
+  devices report (they print centimetres or millimetres).
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from typing import Final, TypeVar
+
+import msgspec
+
+from shared.errors import RecordError
+
+SCHEMA_VERSION: Final = 1
+"""Major version of the wire schema; bumped only on incompatible changes."""
+
+
+class RangeFlag(enum.IntFlag):
+    """Why a range was rejected or down-weighted. Combined bitwise."""
+
+    NONE = 0
+    NOT_FINITE = 1 << 0
+    """The device reported NaN or infinity."""
+    NEGATIVE = 1 << 1
+    """The device reported a negative distance."""
+    BELOW_MIN = 1 << 2
+    """Below the anchor's configured minimum valid range."""
+    ABOVE_MAX = 1 << 3
+    """Above the anchor's configured maximum valid range."""
+    GATED = 1 << 4
+    """Rejected by the Kalman filter's innovation gate (a spike)."""
+    RATE = 1 << 5
+    """Implied range rate exceeds what the robot's top speed allows."""
+    STUCK = 1 << 6
+    """The same reading has repeated for too long."""
+    UNSTABLE = 1 << 7
+    """Short-term variance is high."""
+    INCONSISTENT = 1 << 8
+    """Statistically inconsistent with the recent history."""
+    FILTER_RESET = 1 << 9
+    """The filter was re-initialised (first sample or after a long gap)."""
+    TIME_BACKWARDS = 1 << 10
+    """The sample's stamp is not after the previous one."""
+    UNKNOWN_ANCHOR = 1 << 11
+    """The anchor id is not in the site configuration."""
+    DEAD = 1 << 12
+    """The anchor has not reported for longer than the dead-anchor limit."""
+
+    @classmethod
+    def rejecting(cls) -> RangeFlag:
+        """Flags that mean the range must not be used at all."""
+        return (
+            cls.NOT_FINITE
+            | cls.NEGATIVE
+            | cls.BELOW_MIN
+            | cls.ABOVE_MAX
+            | cls.GATED
+            | cls.STUCK
+            | cls.TIME_BACKWARDS
+            | cls.UNKNOWN_ANCHOR
+            | cls.DEAD
+        )
+
+
+def metres_to_mm(value: float) -> int | None:
+    """Convert metres to integer millimetres for the wire; None if not finite."""
+    if not math.isfinite(value):
+        return None
+    return round(value * 1000.0)
+
+
+class AnchorRange(msgspec.Struct, array_like=True, frozen=True, omit_defaults=True):
+    """One anchor's range in a tag update, raw and processed.
+
+    Attributes:
+        anchor: Anchor id as configured in the site file (e.g. ``"A"`` or ``"022E"``).
+        raw_mm: The device's reading in mm; None if it was NaN or infinite.
+        filtered_mm: The filtered, smoothed range in mm; None while no estimate exists.
+        confidence_pm: Smart Anomaly Detector confidence in per-mille (700..1000);
+            0 when the range is rejected.
+        flags: ``RangeFlag`` bits.
+        rx_power_cdbm: RX power in centi-dBm where the device reports it.
+        fp_power_cdbm: First-path power in centi-dBm where the device reports it.
+    """
+
+    anchor: str
+    raw_mm: int | None
+    filtered_mm: int | None
+    confidence_pm: int
+    flags: int = 0
+    rx_power_cdbm: int | None = None
+    fp_power_cdbm: int | None = None
+
+    @property
+    def raw_m(self) -> float:
+        """Raw range in metres (NaN when the device reported a non-finite value)."""
+        return math.nan if self.raw_mm is None else self.raw_mm / 1000.0
+
+    @property
+    def filtered_m(self) -> float:
+        """Filtered range in metres (NaN while no estimate exists)."""
+        return math.nan if self.filtered_mm is None else self.filtered_mm / 1000.0
+
+    @property
+    def confidence(self) -> float:
+        """Confidence as a fraction in [0, 1]."""
+        return self.confidence_pm / 1000.0
+
+    @property
+    def usable(self) -> bool:
+        """True when no rejecting flag is set and a filtered value exists."""
+        return self.filtered_mm is not None and not (self.flags & RangeFlag.rejecting())
+
+
+class RangeUpdate(msgspec.Struct, array_like=True, frozen=True, tag="r", tag_field="k"):
+    """One tag update (one device frame) with every anchor it carried.
+
+    Attributes:
+        v: Schema major version (``SCHEMA_VERSION``).
+        stamp_ns: Edge clock (UNIX epoch ns) when the frame arrived at the host.
+        seq: Per-edge sequence number, +1 per record; gaps mean loss.
+        ranges: The anchors of this frame.
+    """
+
+    v: int
+    stamp_ns: int
+    seq: int
+    ranges: tuple[AnchorRange, ...]
+
+
+class AnchorHealth(msgspec.Struct, array_like=True, frozen=True, omit_defaults=True):
+    """Per-anchor health as seen by the edge.
+
+    Attributes:
+        anchor: Anchor id.
+        rate_hz: Ranges received per second over the last health period.
+        last_age_ms: Age of the last range at the time of the health record; -1 if never.
+        confidence_pm: Last confidence in per-mille.
+        state: ``ok``, ``stuck``, ``dead``, ``never`` or ``rejecting``.
+        rejected: Ranges rejected since start.
+    """
+
+    anchor: str
+    rate_hz: float
+    last_age_ms: int
+    confidence_pm: int
+    state: str
+    rejected: int = 0
+
+
+class EdgeHealth(msgspec.Struct, array_like=True, frozen=True, tag="h", tag_field="k"):
+    """The edge daemon's 1 Hz health record.
+
+    Attributes:
+        v: Schema major version.
+        stamp_ns: Edge clock (UNIX epoch ns).
+        seq: Health record sequence number.
+        source_state: ``open``, ``closed``, ``reopening``, ``error`` (serial/replay state).
+        source: The source URL the daemon reads.
+        frames: Frames parsed since start.
+        parse_errors: Parse-error events since start.
+        queue_drops: Frames dropped by full queues since start.
+        publish_errors: Publications that failed since start.
+        reopen_count: Times the source was reopened since start.
+        anchors: Per-anchor health.
+        last_range_seq: Sequence number of the last range record published.
+    """
+
+    v: int
+    stamp_ns: int
+    seq: int
+    source_state: str
+    source: str
+    frames: int
+    parse_errors: int
+    queue_drops: int
+    publish_errors: int
+    reopen_count: int
+    anchors: tuple[AnchorHealth, ...]
+    last_range_seq: int = -1
+
+
+class WeightFactors(msgspec.Struct, array_like=True, frozen=True):
+    """Every factor of the landmark weight (eq. 4), for the status record."""
+
+    base: float
+    confidence: float
+    drift: float
+    distance: float
+    transition: float
+    ai_boost: float
+
+
+class CompanionStatus(msgspec.Struct, array_like=True, frozen=True, tag="s", tag_field="k"):
+    """One fusion cycle's outcome, published by the companion every cycle.
+
+    Attributes:
+        v: Schema major version.
+        stamp_ns: Pose stamp of the cycle (ns).
+        seq: Status sequence number.
+        mode: ``baseline``, ``uwb`` or ``ai``.
+        zone: Active zone name ("" before the first pose).
+        anchor: Anchor used this cycle, or None.
+        reason: Why no landmark was produced (``stale``, ``invalid``,
+            ``low_confidence``, ``unknown_anchor``, ``no_range``, ``baseline``,
+            ``no_pose``, ``edge_lost``...), or None when a landmark was sent.
+        x: Pose x in the map frame (m).
+        y: Pose y in the map frame (m).
+        drift_m: Drift (eq. 2) in m, NaN when not computable.
+        drift_velocity_mps: Drift velocity (eq. 3) in m/s.
+        weight: Final translation weight (0 when no landmark).
+        factors: The factors of the weight, or None when no landmark.
+        ai_source: ``model``, ``fallback:<why>`` or ``off``.
+        landmarks: Number of landmark entries published this cycle.
+        range_age_ms: Age of the range used (or considered), -1 if none.
+        edge_alive: Whether the edge's liveliness token is present.
+        seq_gaps: Range records lost (sequence gaps) since start.
+        decode_errors: Records that failed to decode since start.
+    """
+
+    v: int
+    stamp_ns: int
+    seq: int
+    mode: str
+    zone: str
+    anchor: str | None
+    reason: str | None
+    x: float
+    y: float
+    drift_m: float
+    drift_velocity_mps: float
+    weight: float
+    factors: WeightFactors | None
+    ai_source: str
+    landmarks: int
+    range_age_ms: int = -1
+    edge_alive: bool = True
+    seq_gaps: int = 0
+    decode_errors: int = 0
+
+
+Record = RangeUpdate | EdgeHealth | CompanionStatus
+"""Any record that travels on the wire."""
+
+_T = TypeVar("_T", RangeUpdate, EdgeHealth, CompanionStatus)
+
+_ENCODER: Final = msgspec.msgpack.Encoder()
+_DECODER: Final = msgspec.msgpack.Decoder(Record)
+_RANGE_DECODER: Final = msgspec.msgpack.Decoder(RangeUpdate)
+_HEALTH_DECODER: Final = msgspec.msgpack.Decoder(EdgeHealth)
+_STATUS_DECODER: Final = msgspec.msgpack.Decoder(CompanionStatus)
+
+
+def encode(record: Record) -> bytes:
+    """Encode a record to its wire bytes."""
+    return _ENCODER.encode(record)
+
+
+def _check_version(record: Record) -> Record:
+    if record.v != SCHEMA_VERSION:
+        raise RecordError(
+            f"{type(record).__name__} has schema version {record.v}, "
+            f"this build speaks version {SCHEMA_VERSION}"
+        )
+    return record
+
+
+def decode(data: bytes | memoryview) -> Record:
+    """Decode any wire record, checking its schema version.
+
+    Raises:
+        RecordError: malformed, truncated, unknown tag, or another schema version.
+    """
+    try:
+        record = _DECODER.decode(data)
+    except (msgspec.DecodeError, msgspec.ValidationError) as err:
+        raise RecordError(f"undecodable record ({len(data)} bytes): {err}") from err
+    return _check_version(record)
+
+
+def _decode_as(
+    decoder: msgspec.msgpack.Decoder[_T], data: bytes | memoryview
+) -> _T:
+    try:
+        record = decoder.decode(data)
+    except (msgspec.DecodeError, msgspec.ValidationError) as err:
+        raise RecordError(f"undecodable record ({len(data)} bytes): {err}") from err
+    _check_version(record)
+    return record
+
+
+def decode_range_update(data: bytes | memoryview) -> RangeUpdate:
+    """Decode a ``RangeUpdate``; any other record is an error (``RecordError``)."""
+    return _decode_as(_RANGE_DECODER, data)
+
+
+def decode_health(data: bytes | memoryview) -> EdgeHealth:
+    """Decode an ``EdgeHealth``; any other record is an error (``RecordError``)."""
+    return _decode_as(_HEALTH_DECODER, data)
+
+
+def decode_status(data: bytes | memoryview) -> CompanionStatus:
+    """Decode a ``CompanionStatus``; any other record is an error (``RecordError``)."""
+    return _decode_as(_STATUS_DECODER, data)

@@ -1,0 +1,104 @@
+"""Wire records: golden bytes, round trips, version and garbage rejection."""
+
+from __future__ import annotations
+
+import contextlib
+
+import msgspec
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from shared import records as r
+from shared.errors import RecordError
+
+UPDATE = r.RangeUpdate(
+    v=r.SCHEMA_VERSION,
+    stamp_ns=1_700_000_000_123_456_789,
+    seq=42,
+    ranges=(
+        r.AnchorRange("B", 9123, 9100, 987, 0),
+        r.AnchorRange("A", 18012, 18000, 1000, int(r.RangeFlag.FILTER_RESET)),
+        r.AnchorRange("C", None, None, 0, int(r.RangeFlag.NOT_FINITE)),
+        r.AnchorRange("D", 54321, 54300, 700, int(r.RangeFlag.UNSTABLE), -7845, -8120),
+    ),
+)
+
+# Pinned: a change here means Pi and laptop of different builds disagree.
+GOLDEN_HEX = (
+    "95a17201cf17979cfe3d85cd152a94"
+    "97a142cd23a3cd238ccd03db00c0c0"
+    "97a141cd465ccd4650cd03e8cd0200c0c0"
+    "97a143c0c00001c0c0"
+    "97a144cdd431cdd41ccd02bccc80d1e15bd1e048"
+)
+
+
+def test_golden_bytes() -> None:
+    assert r.encode(UPDATE).hex() == GOLDEN_HEX
+
+
+def test_golden_decodes() -> None:
+    assert r.decode(bytes.fromhex(GOLDEN_HEX)) == UPDATE
+    assert r.decode_range_update(bytes.fromhex(GOLDEN_HEX)) == UPDATE
+
+
+def test_four_anchor_record_is_compact() -> None:
+    assert len(r.encode(UPDATE)) <= 96
+
+
+def test_metres_properties() -> None:
+    a = UPDATE.ranges[0]
+    assert a.raw_m == pytest.approx(9.123)
+    assert a.filtered_m == pytest.approx(9.1)
+    assert a.confidence == pytest.approx(0.987)
+    assert a.usable
+    assert not UPDATE.ranges[2].usable
+
+
+def test_wrong_version_rejected() -> None:
+    bad = msgspec.structs.replace(UPDATE, v=r.SCHEMA_VERSION + 1)
+    with pytest.raises(RecordError, match="schema version"):
+        r.decode(r.encode(bad))
+
+
+def test_wrong_kind_rejected() -> None:
+    health = r.EdgeHealth(r.SCHEMA_VERSION, 1, 0, "open", "replay://x", 0, 0, 0, 0, 0, ())
+    with pytest.raises(RecordError):
+        r.decode_range_update(r.encode(health))
+    assert isinstance(r.decode(r.encode(health)), r.EdgeHealth)
+
+
+def test_truncated_rejected() -> None:
+    data = r.encode(UPDATE)
+    for n in range(len(data)):
+        with pytest.raises(RecordError):
+            r.decode(data[:n])
+
+
+def test_appended_field_is_ignored_by_older_decoder() -> None:
+    # A newer peer appends a field; this build must still decode the record.
+    raw = msgspec.msgpack.decode(r.encode(UPDATE))
+    raw.append("future")
+    assert r.decode(msgspec.msgpack.encode(raw)) == UPDATE
+
+
+def test_status_round_trip() -> None:
+    s = r.CompanionStatus(
+        r.SCHEMA_VERSION, 5, 1, "ai", "A", "A", None, 20.0, 1.2, 0.3, 0.01, 4.2,
+        r.WeightFactors(10.0, 0.9, 0.94, 0.6, 1.0, 1.2), "model", 1,
+    )
+    assert r.decode_status(r.encode(s)) == s
+
+
+def test_flags_rejecting() -> None:
+    assert r.RangeFlag.GATED & r.RangeFlag.rejecting()
+    assert not r.RangeFlag.UNSTABLE & r.RangeFlag.rejecting()
+    assert r.metres_to_mm(float("nan")) is None
+    assert r.metres_to_mm(1.2344) == 1234
+
+
+@given(st.binary(max_size=200))
+def test_garbage_never_escapes_as_other_errors(data: bytes) -> None:
+    with contextlib.suppress(RecordError):
+        r.decode(data)

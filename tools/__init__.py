@@ -1,0 +1,1 @@
+"""The repository's own tools: simulator, training, evaluation, benchmarks, demo."""

@@ -1,0 +1,1 @@
+"""Evaluation: Table I, plots, real-data replays."""

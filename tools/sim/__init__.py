@@ -1,0 +1,1 @@
+"""Simulator: virtual corridor, robot, odometry, UWB radio, virtual Cartographer."""

@@ -1,0 +1,1 @@
+"""Training of the drift predictor: expert demonstrations, LSTM, ONNX export."""
