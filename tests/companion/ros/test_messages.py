@@ -1,0 +1,187 @@
+"""CDR messages: golden tests against real ROS 2 bytes, pinned LandmarkList bytes."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from companion.errors import RosMessageError
+from companion.ros.messages import (
+    LANDMARK_LIST,
+    POSE_STAMPED,
+    TF_MESSAGE,
+    LandmarkEntry,
+    LandmarkList,
+    PoseStamped,
+    RosCodec,
+    Transform,
+    decode_landmark_list,
+    encode_landmark_list,
+    get_codec,
+)
+
+try:
+    from companion.fusion import LandmarkObservation as Obs
+except ImportError:  # fusion core not landed yet: same attributes
+    import msgspec
+
+    class Obs(msgspec.Struct, frozen=True):  # type: ignore[no-redef]
+        id: str
+        x: float
+        y: float
+        z: float
+        translation_weight: float
+        rotation_weight: float = 0.0
+
+
+def _bag(datasets: Path) -> Path:
+    return datasets / "tiers_rosbag2" / "over_parallel"
+
+
+@pytest.mark.parametrize("distro", ["humble", "jazzy"])
+def test_every_real_tf_message_decodes_and_reencodes_byte_identically(
+    datasets: Path, distro: str
+) -> None:
+    from rosbags.rosbag2 import Reader
+
+    codec = get_codec(distro)  # type: ignore[arg-type]
+    n = 0
+    frames: set[tuple[str, str]] = set()
+    with Reader(_bag(datasets)) as reader:
+        conns = [c for c in reader.connections if c.topic == "/tf"]
+        assert conns and all(c.msgtype == TF_MESSAGE for c in conns)
+        for _conn, _t, raw in reader.messages(connections=conns):
+            transforms = codec.decode_tf(raw)
+            assert transforms
+            for tr in transforms:
+                frames.add((tr.parent, tr.child))
+                assert tr.stamp_ns > 1_600_000_000 * 10**9
+            assert codec.encode_tf(transforms) == bytes(raw)
+            n += 1
+    assert n == 1008
+    assert ("world", "uwb_02") in frames
+
+
+def test_real_pose_stamped_messages_reencode_byte_identically(datasets: Path) -> None:
+    from rosbags.rosbag2 import Reader
+
+    codec = get_codec("jazzy")
+    n = 0
+    with Reader(_bag(datasets)) as reader:
+        conns = [c for c in reader.connections if c.msgtype == POSE_STAMPED]
+        assert conns
+        for _conn, _t, raw in reader.messages(connections=conns):
+            pose = codec.decode_pose_stamped(raw)
+            assert codec.encode_pose_stamped(pose) == bytes(raw)
+            n += 1
+    assert n > 2000
+
+
+# One entry, stamp 1700000000.123456789, frame base_link: 116 bytes (the notes' figure).
+PINNED_ONE = (
+    "0001000000f1536515cd5b070a000000626173655f6c696e6b000000010000000200000041000000"
+    "00000000000000000000f83f00000000000002c0333333333333fb3f0000000000000000000000000000"
+    "00000000000000000000000000000000f03f00000000000024400000000000000000"
+)
+PINNED_EMPTY = "0001000001000000020000000a000000626173655f6c696e6b00000000000000"
+
+
+@pytest.mark.parametrize("distro", ["humble", "jazzy"])
+def test_landmark_list_bytes_are_pinned(distro: str) -> None:
+    obs = [Obs(id="A", x=1.5, y=-2.25, z=1.7, translation_weight=10.0, rotation_weight=0.0)]
+    data = encode_landmark_list(1_700_000_000_123_456_789, "base_link", obs, distro=distro)  # type: ignore[arg-type]
+    assert data.hex() == PINNED_ONE
+    assert len(data) == 116
+    assert data[:4] == b"\x00\x01\x00\x00"  # CDR little-endian encapsulation header
+    empty = encode_landmark_list(1_000_000_002, "base_link", [], distro=distro)  # type: ignore[arg-type]
+    assert empty.hex() == PINNED_EMPTY
+
+
+def test_landmark_list_round_trips() -> None:
+    obs = [
+        Obs(id="B", x=9.0, y=2.1, z=1.7, translation_weight=12.5, rotation_weight=0.0),
+        Obs(id="022E", x=-3.0, y=0.25, z=0.0, translation_weight=1.0, rotation_weight=0.5),
+    ]
+    lst = decode_landmark_list(encode_landmark_list(42, "base_link", obs))
+    assert lst == LandmarkList(
+        stamp_ns=42,
+        frame_id="base_link",
+        landmarks=(
+            LandmarkEntry("B", 9.0, 2.1, 1.7, 0.0, 0.0, 0.0, 1.0, 12.5, 0.0),
+            LandmarkEntry("022E", -3.0, 0.25, 0.0, 0.0, 0.0, 0.0, 1.0, 1.0, 0.5),
+        ),
+    )
+
+
+def test_landmark_list_field_is_landmarks_and_hash_is_the_known_one() -> None:
+    codec = RosCodec("jazzy")
+    cls = codec.typestore.types[LANDMARK_LIST]
+    assert "landmarks" in cls.__dataclass_fields__
+    assert "landmark" not in cls.__dataclass_fields__
+    expected = "RIHS01_91cf75ebb6b5419b66923085970174af6122b71136d9aac7d98bffe3c2eed2bb"
+    assert codec.type_hash(LANDMARK_LIST) == expected
+    assert RosCodec("humble").type_hash(LANDMARK_LIST) == expected
+    assert codec.type_hash(TF_MESSAGE) == (
+        "RIHS01_e369d0f05a23ae52508854b66f6aa0437f3449d652e8cbf22d5abe85d020f087"
+    )
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    st.lists(
+        st.tuples(
+            st.text(min_size=0, max_size=8),
+            st.floats(allow_nan=False, allow_infinity=False, width=64),
+            st.floats(allow_nan=False, allow_infinity=False, width=64),
+            st.floats(min_value=0, max_value=1e6),
+        ),
+        max_size=5,
+    ),
+    st.integers(min_value=0, max_value=(2**31 - 1) * 10**9),
+)
+def test_landmark_list_round_trip_property(
+    entries: list[tuple[str, float, float, float]], stamp: int
+) -> None:
+    obs = [Obs(id=i, x=x, y=y, z=0.3, translation_weight=w) for i, x, y, w in entries]
+    lst = decode_landmark_list(encode_landmark_list(stamp, "base_link", obs))
+    assert lst.stamp_ns == stamp
+    assert [(e.id, e.x, e.y, e.translation_weight) for e in lst.landmarks] == entries
+
+
+def test_tf_and_pose_round_trip() -> None:
+    codec = get_codec("humble")
+    tfs = (
+        Transform(5, "map", "odom", 1.0, 2.0, 0.0, 0.0, 0.0, 0.0, 1.0),
+        Transform(5, "odom", "base_link", 0.5, 0.0, 0.0, 0.0, 0.0, 0.7071, 0.7071),
+    )
+    assert codec.decode_tf(codec.encode_tf(tfs)) == tfs
+    pose = PoseStamped(7, "map", 1.0, -1.0, 0.0, 0.0, 0.0, 0.0, 1.0)
+    assert codec.decode_pose_stamped(codec.encode_pose_stamped(pose)) == pose
+    assert codec.decode_string(codec.encode_string('{"a": 1}')) == '{"a": 1}'
+
+
+@pytest.mark.parametrize(
+    "data",
+    [b"", b"\x00\x01", b"\x00\x01\x00\x00\xff\xff\xff\xff", bytes.fromhex(PINNED_EMPTY) + b"\0" * 8,
+     b"\x07\x07\x00\x00" + bytes(28)],
+)
+def test_bad_bytes_raise_ros_message_error(data: bytes) -> None:
+    with pytest.raises(RosMessageError, match="LandmarkList"):
+        decode_landmark_list(data)
+
+
+def test_bad_values_raise_ros_message_error() -> None:
+    obs = [Obs(id="A", x=float("nan"), y=0.0, z=0.0, translation_weight=1.0)]
+    with pytest.raises(RosMessageError, match="non-finite"):
+        encode_landmark_list(1, "base_link", obs)
+    with pytest.raises(RosMessageError, match="must not start"):
+        encode_landmark_list(1, "/base_link", [])
+    with pytest.raises(RosMessageError, match="negative"):
+        encode_landmark_list(-1, "base_link", [])
+    with pytest.raises(RosMessageError, match="does not fit"):
+        encode_landmark_list(2**31 * 10**9, "base_link", [])
+    with pytest.raises(RosMessageError, match="distro"):
+        RosCodec("rolling")  # type: ignore[arg-type]
