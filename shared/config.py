@@ -136,6 +136,18 @@ class FusionConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         ai_boost_max: Upper clip of ai_boost.
         max_weight: Upper bound of the final weight.
         tracking_frame: Frame id of the LandmarkList header.
+        zone_hysteresis_m: To leave the current zone for an adjacent one the pose must
+            be this far past the shared boundary (spatial hysteresis on top of the
+            cooldown, so pose jitter at a boundary causes no switch at all).
+        zone_jump_accept_cycles: A non-adjacent zone (a pose glitch) that persists for
+            this many consecutive cycles is accepted as a re-localisation.
+        drift_velocity_max_span_s: Drift samples older than this (relative to the
+            newest) leave the drift-velocity window even if it is not full.
+        ai_window: Feature vectors in the drift predictor's input window; a model
+            whose metadata says otherwise is rejected.
+        feature_cycles_cap: ``cycles_since_switch`` is capped at this in the features.
+        min_bearing_distance_m: Below this horizontal pose-to-anchor distance the
+            bearing is undefined and no landmark is produced.
     """
 
     max_range_age_s: float = 0.5
@@ -152,6 +164,12 @@ class FusionConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     ai_boost_max: float = 2.0
     max_weight: float = 100.0
     tracking_frame: str = "base_link"
+    zone_hysteresis_m: float = 0.25
+    zone_jump_accept_cycles: int = 40
+    drift_velocity_max_span_s: float = 2.0
+    ai_window: int = 10
+    feature_cycles_cap: int = 100
+    min_bearing_distance_m: float = 0.05
 
 
 class SiteConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):

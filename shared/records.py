@@ -226,6 +226,12 @@ class CompanionStatus(msgspec.Struct, array_like=True, frozen=True, tag="s", tag
         edge_alive: Whether the edge's liveliness token is present.
         seq_gaps: Range records lost (sequence gaps) since start.
         decode_errors: Records that failed to decode since start.
+        turnaround: Whether the pose is inside a turnaround area.
+        zone_glitches: Non-adjacent zone jumps (pose glitches) rejected since start.
+        cycles_since_switch: Cycles since the last anchor switch (-1 before the first pose).
+        horizontal_range_m: Measured horizontal range to the anchor used or
+            considered (m), NaN if none.
+        anchor_switches: Anchor switches since start.
     """
 
     v: int
@@ -247,6 +253,11 @@ class CompanionStatus(msgspec.Struct, array_like=True, frozen=True, tag="s", tag
     edge_alive: bool = True
     seq_gaps: int = 0
     decode_errors: int = 0
+    turnaround: bool = False
+    zone_glitches: int = 0
+    cycles_since_switch: int = -1
+    horizontal_range_m: float = math.nan
+    anchor_switches: int = 0
 
 
 Record = RangeUpdate | EdgeHealth | CompanionStatus

@@ -1,0 +1,473 @@
+"""The companion's 20 Hz fusion cycle: pose + latest ranges in, landmark entries + status out.
+
+Pure and stamp-driven: no clocks, no I/O, no randomness. Two ``FusionCycle`` objects fed
+the same ``on_ranges``/``step`` calls produce identical outputs, so the live app, the
+simulator's lockstep runner, replays and training all run this code unchanged.
+
+One cycle (``step``):
+
+1. zone from the pose's along-corridor coordinate (``companion.zones``);
+2. the zone's anchor, if its latest range is fresh (``|pose stamp − range stamp|`` within
+   ``max_range_age_s``; a range far *ahead* of the pose is as unusable as an old one),
+   not flagged unknown by the edge, usable (no rejecting flag) and confident
+   (``min_confidence``); otherwise no landmark and the reason in the status: ``stale``,
+   ``unknown_anchor``, ``invalid``, ``low_confidence``, ``no_range`` (``unknown_anchor``
+   also when the zone's anchor never reported but ids the site does not know did: an
+   edge/companion site mismatch). Other reasons: ``baseline`` (mode), ``pose_glitch``
+   (a non-adjacent zone jump is being rejected), ``degenerate_geometry`` (the pose is
+   within ``min_bearing_distance_m`` of the anchor horizontally, bearing undefined),
+   ``bad_pose`` (non-finite pose) and ``pose_out_of_order`` (stamp not after the previous
+   pose; the cycle's state is left untouched and ``features`` is None);
+3. drift (eq. 2) and drift velocity (eq. 3) with the horizontal range (``companion.drift``),
+   computed whenever the range is fresh and usable, even if not confident enough;
+4. the feature vector (``companion.features``) and, in ``ai`` mode, the drift predictor
+   (run every cycle so its trace is continuous);
+5. the weight (``companion.weights``) and the landmark entry.
+
+The landmark entry. The anchor's surveyed position ``a`` seen from the tracking frame,
+``p̂ = R(yaw)ᵀ (a_xy − t_xy)`` with ``z = a_z − tag_height``, rescaled so its horizontal part
+has the measured horizontal range ``r_h`` (z kept, so the 3D length is the measured slant
+range unless it was shorter than the height difference), identity rotation,
+``translation_weight = w``, ``rotation_weight = 0``. The tag is assumed at the tracking
+frame's origin horizontally.
+
+What the weight means in Cartographer. ``LandmarkCostFunction2D`` multiplies the
+tracking-frame translation residual ``e`` (m) by ``translation_weight``, and the residual
+block goes through ``HuberLoss(10)``. While ``‖w·e‖ <= 10`` the cost is ``½ (w·e)²``, i.e.
+a Gaussian with ``σ = 1/w``: the default ``w_base = 10`` means ``σ ≈ 0.1 m`` (the weight is
+1/σ, not 1/σ²). Beyond ``‖e‖ ≈ 10/w`` (1 m at ``w = 10``, 0.1 m at ``w = 100``) the loss
+grows linearly, so a larger weight is not only stiffer but also caps the pull of a large
+disagreement sooner: raising ``w`` past ~10/(expected drift) turns real corrections into
+"outliers". For scale [inference from the stock ``pose_graph.lua``]: the fixed-frame (GPS)
+translation weight defaults to 1e1 while the local-SLAM and odometry ones are 1e5, so a
+landmark at 10 is a soft absolute-ish hint next to the scan matcher, as the design wants
+("UWB is a bounded soft constraint").
+
+Why the bearing is self-confirming. Only the length of the vector is measured; its
+direction is predicted from the current pose and the surveyed anchor. At the current
+estimate the cross-range residual is therefore zero by construction, and the observation
+asserts "the bearing is what you already believe" with the same weight as the range. It
+brings no lateral or heading information, it only stiffens the graph against correcting
+them (the tracking-frame residual couples to the heading), and with a free landmark
+(Cartographer's default) the landmark position absorbs the first observations. Keep the
+weight modest (σ of the range, not lower), and let the drift and distance factors shrink
+it when pose and range disagree.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Final, Literal, get_args
+
+import msgspec
+
+from companion.drift import DriftVelocity, compute_drift, horizontal_range
+from companion.features import FeatureBuilder
+from companion.weights import compute_weight
+from companion.zones import ZoneTracker
+from shared.config import AnchorConfig, FusionConfig, SiteConfig
+from shared.errors import ConfigError
+from shared.records import SCHEMA_VERSION, AnchorRange, CompanionStatus, RangeFlag, RangeUpdate
+
+if TYPE_CHECKING:
+    from companion.predictor import DriftPredictor
+
+Mode = Literal["baseline", "uwb", "ai"]
+MODES: Final[tuple[str, ...]] = get_args(Mode)
+
+
+class Pose2D(msgspec.Struct, frozen=True):
+    """Cartographer's pose of the tracking frame in the map frame.
+
+    Attributes:
+        stamp_ns: Pose stamp (ns), the clock the range stamps are compared against.
+        x: Map x (m).
+        y: Map y (m).
+        yaw: Heading (rad).
+    """
+
+    stamp_ns: int
+    x: float
+    y: float
+    yaw: float
+
+
+class LandmarkObservation(msgspec.Struct, frozen=True):
+    """One ``cartographer_ros_msgs/LandmarkEntry``: the anchor in the tracking frame.
+
+    Attributes:
+        id: Landmark id (the anchor's site id).
+        x: Anchor x in the tracking frame (m).
+        y: Anchor y in the tracking frame (m).
+        z: Anchor z in the tracking frame (m): anchor height minus tag height.
+        translation_weight: The weight w (a 1/σ, see the module docstring).
+        rotation_weight: Always 0: the orientation is not observed (identity rotation).
+    """
+
+    id: str
+    x: float
+    y: float
+    z: float
+    translation_weight: float
+    rotation_weight: float = 0.0
+
+
+class FusionOutput(msgspec.Struct, frozen=True):
+    """The outcome of one cycle.
+
+    Attributes:
+        landmarks: Entries to publish (empty: Cartographer still expects the list).
+        status: The status record of the cycle.
+        features: The feature vector (``companion.features.FEATURE_NAMES`` order), None
+            when the pose was rejected (``bad_pose``, ``pose_out_of_order``).
+    """
+
+    landmarks: tuple[LandmarkObservation, ...]
+    status: CompanionStatus
+    features: tuple[float, ...] | None
+
+
+@dataclass(frozen=True)
+class RangeSelection:
+    """The zone anchor's latest range and whether it can be used.
+
+    Attributes:
+        anchor: Site id of the zone's anchor.
+        range: Its latest range, None if it never reported.
+        age_ms: Pose stamp minus range stamp (ms), -1 if none.
+        reason: Why it cannot be used, None if it can.
+    """
+
+    anchor: str
+    range: AnchorRange | None
+    age_ms: int
+    reason: str | None
+
+
+def validate_fusion_config(cfg: FusionConfig) -> None:
+    """Check the fusion tuning for values the cycle cannot work with.
+
+    Raises:
+        ConfigError: naming the field.
+    """
+    checks: list[tuple[bool, str]] = [
+        (cfg.max_range_age_s > 0, "fusion.max_range_age_s must be > 0"),
+        (0.0 <= cfg.min_confidence <= 1.0, "fusion.min_confidence must be in [0, 1]"),
+        (cfg.cooldown_cycles >= 0, "fusion.cooldown_cycles must be >= 0"),
+        (cfg.w_base >= 0 and math.isfinite(cfg.w_base), "fusion.w_base must be finite >= 0"),
+        (
+            cfg.w_base_turnaround >= 0 and math.isfinite(cfg.w_base_turnaround),
+            "fusion.w_base_turnaround must be finite >= 0",
+        ),
+        (cfg.drift_scale_m > 0, "fusion.drift_scale_m must be > 0"),
+        (cfg.distance_scale_m > 0, "fusion.distance_scale_m must be > 0"),
+        (0.0 <= cfg.min_factor <= 1.0, "fusion.min_factor must be in [0, 1]"),
+        (cfg.transition_cycles >= 0, "fusion.transition_cycles must be >= 0"),
+        (cfg.drift_velocity_window >= 2, "fusion.drift_velocity_window must be >= 2"),
+        (cfg.ai_boost_min > 0, "fusion.ai_boost_min must be > 0"),
+        (cfg.ai_boost_min <= cfg.ai_boost_max, "fusion.ai_boost_min must be <= ai_boost_max"),
+        (
+            cfg.max_weight > 0 and math.isfinite(cfg.max_weight),
+            "fusion.max_weight must be finite > 0",
+        ),
+        (cfg.zone_hysteresis_m >= 0, "fusion.zone_hysteresis_m must be >= 0"),
+        (cfg.zone_jump_accept_cycles >= 1, "fusion.zone_jump_accept_cycles must be >= 1"),
+        (cfg.drift_velocity_max_span_s > 0, "fusion.drift_velocity_max_span_s must be > 0"),
+        (cfg.ai_window >= 1, "fusion.ai_window must be >= 1"),
+        (cfg.feature_cycles_cap >= 0, "fusion.feature_cycles_cap must be >= 0"),
+        (cfg.min_bearing_distance_m >= 0, "fusion.min_bearing_distance_m must be >= 0"),
+    ]
+    for ok, msg in checks:
+        if not ok:
+            raise ConfigError(msg)
+
+
+def landmark_observation(
+    anchor: AnchorConfig,
+    pose: Pose2D,
+    tag_height_m: float,
+    horizontal_range_m: float,
+    weight: float,
+    min_bearing_distance_m: float,
+) -> LandmarkObservation | None:
+    """The landmark entry for one anchor range (see the module docstring).
+
+    Returns:
+        The entry, or None when the pose is horizontally on the anchor (bearing undefined).
+    """
+    dx = anchor.x - pose.x
+    dy = anchor.y - pose.y
+    c = math.cos(pose.yaw)
+    s = math.sin(pose.yaw)
+    px = c * dx + s * dy
+    py = -s * dx + c * dy
+    h = math.hypot(px, py)
+    if h < min_bearing_distance_m or h == 0.0:
+        return None
+    k = horizontal_range_m / h
+    return LandmarkObservation(
+        id=anchor.id,
+        x=px * k,
+        y=py * k,
+        z=anchor.z - tag_height_m,
+        translation_weight=weight,
+        rotation_weight=0.0,
+    )
+
+
+class FusionCycle:
+    """The fusion cycle of one robot (see the module docstring)."""
+
+    def __init__(
+        self,
+        site: SiteConfig,
+        mode: Mode,
+        predictor: DriftPredictor | None = None,
+    ) -> None:
+        """Create the cycle.
+
+        Args:
+            site: Site configuration (anchors, zones, robot, ``fusion`` tuning).
+            mode: ``baseline`` (no landmarks), ``uwb`` (ai_boost = 1) or ``ai``.
+            predictor: The drift predictor for ``ai`` mode; None makes ``ai`` fall back
+                to ai_boost = 1 with ``ai_source = "fallback:no_model"`` unless
+                ``step`` gets a ``boost_override``. Ignored in the other modes.
+
+        Raises:
+            ValueError: unknown mode.
+            ConfigError: unusable fusion tuning.
+        """
+        if mode not in MODES:
+            raise ValueError(f"unknown fusion mode {mode!r}; expected one of {MODES}")
+        validate_fusion_config(site.fusion)
+        self.site = site
+        self.mode: Mode = mode
+        self._cfg = site.fusion
+        self._predictor = predictor if mode == "ai" else None
+        self._anchors = {a.id: a for a in site.anchors}
+        self._tag_h = site.robot.tag_height_m
+        self._max_age_ns = self._cfg.max_range_age_s * 1e9
+        self._zones = ZoneTracker(site)
+        self._features = FeatureBuilder(site)
+        self._drift_vel = DriftVelocity(
+            self._cfg.drift_velocity_window, self._cfg.drift_velocity_max_span_s
+        )
+        self._drift_anchor: str | None = None
+        self._latest: dict[str, tuple[int, AnchorRange]] = {}
+        self._unknown: dict[str, int] = {}
+        self._prev_pose: Pose2D | None = None
+        self._seq = 0
+        self._last_range_seq: int | None = None
+        self._seq_gaps = 0
+        self._glitches = 0
+        self._switches = 0
+        self._since = -1
+        self._turnaround = False
+
+    # ----------------------------------------------------------------- ranges
+    def on_ranges(self, update: RangeUpdate) -> None:
+        """Keep the latest range per anchor, stamped with the record's edge stamp.
+
+        Device ids are mapped to site ids (``SiteConfig.anchor``); ids the site does not
+        know are remembered only to explain a missing range. An update older than the
+        one held for an anchor does not replace it. Sequence gaps are counted; a
+        sequence that restarts (edge restart) is not a gap.
+        """
+        if self._last_range_seq is not None and update.seq > self._last_range_seq + 1:
+            self._seq_gaps += update.seq - self._last_range_seq - 1
+        self._last_range_seq = update.seq
+        for r in update.ranges:
+            cfg = self.site.anchor(r.anchor)
+            if cfg is None:
+                self._unknown[r.anchor] = update.stamp_ns
+                continue
+            held = self._latest.get(cfg.id)
+            if held is None or update.stamp_ns >= held[0]:
+                self._latest[cfg.id] = (update.stamp_ns, r)
+
+    def select(self, anchor_id: str, stamp_ns: int) -> RangeSelection:
+        """The latest range of ``anchor_id`` judged at pose stamp ``stamp_ns``."""
+        held = self._latest.get(anchor_id)
+        if held is None:
+            unknown_recent = any(
+                abs(stamp_ns - t) <= self._max_age_ns for t in self._unknown.values()
+            )
+            return RangeSelection(
+                anchor_id, None, -1, "unknown_anchor" if unknown_recent else "no_range"
+            )
+        t, r = held
+        age_ns = stamp_ns - t
+        age_ms = round(age_ns / 1e6)
+        reason: str | None = None
+        if abs(age_ns) > self._max_age_ns:
+            reason = "stale"
+        elif r.flags & RangeFlag.UNKNOWN_ANCHOR:
+            reason = "unknown_anchor"
+        elif not r.usable:
+            reason = "invalid"
+        elif not r.confidence >= self._cfg.min_confidence:
+            reason = "low_confidence"
+        return RangeSelection(anchor_id, r, age_ms, reason)
+
+    # ------------------------------------------------------------------ cycle
+    def _status(
+        self,
+        pose: Pose2D,
+        zone: str,
+        anchor: str | None,
+        reason: str | None,
+        ai_source: str,
+        **kw: object,
+    ) -> CompanionStatus:
+        self._seq += 1
+        fields: dict[str, object] = {
+            "drift_m": math.nan,
+            "drift_velocity_mps": math.nan,
+            "weight": 0.0,
+            "factors": None,
+            "landmarks": 0,
+            "range_age_ms": -1,
+            "horizontal_range_m": math.nan,
+        }
+        fields.update(kw)
+        return CompanionStatus(
+            v=SCHEMA_VERSION,
+            stamp_ns=pose.stamp_ns,
+            seq=self._seq,
+            mode=self.mode,
+            zone=zone,
+            anchor=anchor,
+            reason=reason,
+            x=pose.x,
+            y=pose.y,
+            ai_source=ai_source,
+            seq_gaps=self._seq_gaps,
+            turnaround=self._turnaround,
+            zone_glitches=self._glitches,
+            cycles_since_switch=self._since,
+            anchor_switches=self._switches,
+            **fields,  # type: ignore[arg-type]
+        )
+
+    def _reject(self, pose: Pose2D, reason: str) -> FusionOutput:
+        z = self._zones.current
+        src = "off" if self.mode != "ai" else "fallback:" + reason
+        return FusionOutput((), self._status(pose, z.name if z else "", None, reason, src), None)
+
+    def step(self, pose: Pose2D, boost_override: float | None = None) -> FusionOutput:
+        """Run one cycle for a Cartographer pose.
+
+        Args:
+            pose: The pose (its stamp drives everything; it must increase).
+            boost_override: In ``ai`` mode, use this ai_boost instead of the predictor
+                (clipped like the predictor's; ``ai_source = "override"``). Training
+                injects its expert gain through it.
+
+        Returns:
+            Landmark entries (possibly empty), the status record and the features.
+
+        Raises:
+            ValueError: ``boost_override`` outside ``ai`` mode.
+        """
+        if boost_override is not None and self.mode != "ai":
+            raise ValueError(f"boost_override needs mode 'ai' (this cycle runs {self.mode!r})")
+        if not (math.isfinite(pose.x) and math.isfinite(pose.y) and math.isfinite(pose.yaw)):
+            return self._reject(pose, "bad_pose")
+        prev = self._prev_pose
+        if prev is not None and pose.stamp_ns <= prev.stamp_ns:
+            return self._reject(pose, "pose_out_of_order")
+        self._prev_pose = pose
+        cfg = self._cfg
+
+        zs = self._zones.update(self._zones.map.along(pose.x, pose.y))
+        self._glitches = zs.glitches
+        self._switches = zs.switches
+        self._since = zs.cycles_since_switch
+        self._turnaround = zs.turnaround
+        anchor = self._anchors[zs.zone.anchor]
+
+        speed = 0.0
+        if prev is not None:
+            speed = math.hypot(pose.x - prev.x, pose.y - prev.y) / (
+                (pose.stamp_ns - prev.stamp_ns) * 1e-9
+            )
+
+        sel = self.select(anchor.id, pose.stamp_ns)
+        if anchor.id != self._drift_anchor:
+            self._drift_vel.reset()
+            self._drift_anchor = anchor.id
+        confidence: float | None = None
+        drift_m: float | None = None
+        drift_v: float | None = None
+        r_h = math.nan
+        if sel.range is not None and sel.reason in (None, "low_confidence"):
+            r_h, _clamped = horizontal_range(sel.range.filtered_m, anchor.z - self._tag_h)
+            d = compute_drift(anchor.x, anchor.y, pose.x, pose.y, r_h)
+            self._drift_vel.add(pose.stamp_ns, d.drift_m)
+            confidence = sel.range.confidence
+            drift_m = d.drift_m
+            drift_v = self._drift_vel.value
+
+        features = self._features.build(
+            zone_index=zs.zone.index,
+            x=pose.x,
+            y=pose.y,
+            confidence=confidence,
+            drift_m=drift_m,
+            drift_velocity_mps=drift_v,
+            speed_mps=speed,
+            turnaround=zs.turnaround,
+            cycles_since_switch=zs.cycles_since_switch,
+        )
+
+        if self.mode == "ai":
+            if self._predictor is not None:
+                self._predictor.push(features)
+            if boost_override is not None:
+                boost, ai_source = boost_override, "override"
+            elif self._predictor is not None:
+                b = self._predictor.predict()
+                boost, ai_source = b.value, b.source
+            else:
+                boost, ai_source = 1.0, "fallback:no_model"
+        else:
+            boost, ai_source = 1.0, "off"
+
+        reason: str | None
+        if self.mode == "baseline":
+            reason = "baseline"
+        elif zs.glitch:
+            reason = "pose_glitch"
+        else:
+            reason = sel.reason
+
+        common: dict[str, object] = {
+            "drift_m": math.nan if drift_m is None else drift_m,
+            "drift_velocity_mps": math.nan if drift_v is None else drift_v,
+            "range_age_ms": sel.age_ms,
+            "horizontal_range_m": r_h,
+        }
+        if reason is None:
+            assert confidence is not None and drift_m is not None
+            w, factors = compute_weight(
+                cfg,
+                turnaround=zs.turnaround,
+                confidence=confidence,
+                drift_m=drift_m,
+                distance_m=r_h,
+                cycles_since_switch=zs.cycles_since_switch,
+                ai_boost=boost,
+            )
+            lm = landmark_observation(
+                anchor, pose, self._tag_h, r_h, w, cfg.min_bearing_distance_m
+            )
+            if lm is not None:
+                status = self._status(
+                    pose, zs.zone.name, anchor.id, None, ai_source,
+                    weight=w, factors=factors, landmarks=1, **common,
+                )
+                return FusionOutput((lm,), status, features)
+            reason = "degenerate_geometry"
+        status = self._status(pose, zs.zone.name, None, reason, ai_source, **common)
+        return FusionOutput((), status, features)

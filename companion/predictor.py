@@ -1,0 +1,320 @@
+"""The drift predictor runtime: an ONNX LSTM giving ai_boost from the last feature vectors.
+
+Model I/O contract (what the training export must produce):
+
+* **one input** named ``features``, element type float32, shape
+  ``[batch, window, n_features]`` (``batch`` may be symbolic; the runtime always feeds
+  1), where ``n_features == len(companion.features.FEATURE_NAMES)`` and ``window`` is the
+  metadata window (``fusion.ai_window``, 10). Static dims must match these values.
+  Row ``window − 1`` is the newest cycle. Values are **normalised by the runtime** with
+  the metadata mean/std: ``(x − mean) / std`` per feature;
+* **the first output**: float32 (or float64), one value, shape ``[1, 1]`` or ``[1]``:
+  the raw ai_boost. The runtime clips it to ``[fusion.ai_boost_min, fusion.ai_boost_max]``
+  (0.3..2.0); bake any range mapping (e.g. ``0.3 + 1.7 · sigmoid``) into the graph;
+* **metadata** (``ModelProto.metadata_props``, string values):
+
+  ======================== ==============================================================
+  ``uwbcarto.feature_schema``  ``companion.features.FEATURE_SCHEMA``
+  ``uwbcarto.feature_names``   JSON list of the feature names in input order; must equal
+                               ``FEATURE_NAMES`` exactly
+  ``uwbcarto.window``          window length as a decimal integer
+  ``uwbcarto.norm_mean``       JSON list of ``n_features`` finite numbers
+  ``uwbcarto.norm_std``        JSON list of ``n_features`` finite numbers > 0
+  ======================== ==============================================================
+
+Everything is checked at load, and one dry run on zeros checks the output size; any
+mismatch raises ``ModelError`` saying what differs. A *missing* model file is not an
+error: the predictor then returns 1.0 with ``source = "fallback:no_model"``, so the
+``ai`` mode degrades to the ``uwb`` mode and says so. At run time a short history
+(fewer than ``window`` vectors), a non-finite input or output, or a runtime failure also
+give 1.0 with ``fallback:short_history``, ``fallback:nan_input``, ``fallback:nan_output``
+or ``fallback:runtime_error``.
+
+One ``InferenceSession`` is created per predictor, with one intra-op and one inter-op
+thread: the model is tiny, and thread hand-offs would cost more than the maths (and the
+companion shares its CPU with Cartographer).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Final
+
+import numpy as np
+import numpy.typing as npt
+
+from companion.errors import ModelError
+from companion.features import FEATURE_NAMES, FEATURE_SCHEMA
+from shared.config import FusionConfig
+
+_log = logging.getLogger(__name__)
+
+MODEL_PATH: Final = Path(__file__).resolve().parent / "models" / "drift_predictor.onnx"
+"""Where the shipped model lives."""
+
+INPUT_NAME: Final = "features"
+META_SCHEMA: Final = "uwbcarto.feature_schema"
+META_NAMES: Final = "uwbcarto.feature_names"
+META_WINDOW: Final = "uwbcarto.window"
+META_MEAN: Final = "uwbcarto.norm_mean"
+META_STD: Final = "uwbcarto.norm_std"
+META_KEYS: Final = (META_SCHEMA, META_NAMES, META_WINDOW, META_MEAN, META_STD)
+
+
+@dataclass(frozen=True)
+class Boost:
+    """One prediction.
+
+    Attributes:
+        value: ai_boost, clipped (1.0 on fallback).
+        source: ``model`` or ``fallback:<why>``.
+    """
+
+    value: float
+    source: str
+
+
+@dataclass(frozen=True)
+class ModelInfo:
+    """What the model's metadata declares (checked against this runtime).
+
+    Attributes:
+        path: Where it was loaded from (``<bytes>`` for in-memory models).
+        schema: Feature schema version.
+        names: Feature names in input order.
+        window: Window length.
+        mean: Normalisation mean per feature.
+        std: Normalisation std per feature.
+    """
+
+    path: str
+    schema: str
+    names: tuple[str, ...]
+    window: int
+    mean: tuple[float, ...]
+    std: tuple[float, ...]
+
+
+def _json_floats(meta: dict[str, str], key: str, n: int, where: str) -> tuple[float, ...]:
+    try:
+        values = json.loads(meta[key])
+    except json.JSONDecodeError as err:
+        raise ModelError(f"{where}: metadata {key} is not JSON: {err}") from err
+    if (
+        not isinstance(values, list)
+        or len(values) != n
+        or not all(isinstance(v, int | float) and not isinstance(v, bool) for v in values)
+    ):
+        raise ModelError(f"{where}: metadata {key} must be a list of {n} numbers, got {values!r}")
+    out = tuple(float(v) for v in values)
+    if not all(math.isfinite(v) for v in out):
+        raise ModelError(f"{where}: metadata {key} has non-finite values")
+    return out
+
+
+def check_metadata(meta: dict[str, str], window: int, where: str = "<model>") -> ModelInfo:
+    """Validate a model's metadata against ``FEATURE_NAMES`` and the configured window.
+
+    Args:
+        meta: ``metadata_props`` as a dict.
+        window: The window length the runtime is configured for (``fusion.ai_window``).
+        where: Model name for messages.
+
+    Raises:
+        ModelError: a key is missing or any value disagrees, naming it.
+    """
+    missing = [k for k in META_KEYS if k not in meta]
+    if missing:
+        raise ModelError(
+            f"{where}: metadata lacks {missing}; a drift predictor model must carry "
+            f"{list(META_KEYS)} (see companion.predictor)"
+        )
+    schema = meta[META_SCHEMA]
+    if schema != FEATURE_SCHEMA:
+        raise ModelError(
+            f"{where}: feature schema {schema!r}, this runtime computes {FEATURE_SCHEMA!r}"
+        )
+    try:
+        names_raw = json.loads(meta[META_NAMES])
+    except json.JSONDecodeError as err:
+        raise ModelError(f"{where}: metadata {META_NAMES} is not JSON: {err}") from err
+    if not isinstance(names_raw, list) or not all(isinstance(n, str) for n in names_raw):
+        raise ModelError(f"{where}: metadata {META_NAMES} must be a JSON list of strings")
+    names = tuple(names_raw)
+    if names != FEATURE_NAMES:
+        diff = [
+            f"#{i}: model {m!r} vs runtime {r!r}"
+            for i, (m, r) in enumerate(zip(names, FEATURE_NAMES, strict=False))
+            if m != r
+        ]
+        raise ModelError(
+            f"{where}: feature names/order differ from the runtime's "
+            f"({len(names)} vs {len(FEATURE_NAMES)} features; {'; '.join(diff) or 'length'})"
+        )
+    try:
+        win = int(meta[META_WINDOW])
+    except ValueError as err:
+        raise ModelError(f"{where}: metadata {META_WINDOW} is not an integer") from err
+    if win != window:
+        raise ModelError(f"{where}: model window {win}, fusion.ai_window is {window}")
+    n = len(FEATURE_NAMES)
+    mean = _json_floats(meta, META_MEAN, n, where)
+    std = _json_floats(meta, META_STD, n, where)
+    if not all(s > 0 for s in std):
+        raise ModelError(f"{where}: metadata {META_STD} must be > 0 for every feature")
+    return ModelInfo(where, schema, names, win, mean, std)
+
+
+class DriftPredictor:
+    """ai_boost from an ONNX model over the last ``window`` feature vectors."""
+
+    def __init__(
+        self,
+        model: Path | str | bytes | None = MODEL_PATH,
+        cfg: FusionConfig | None = None,
+    ) -> None:
+        """Load and check the model (or enter fallback when it does not exist).
+
+        Args:
+            model: Path of the ``.onnx`` file, its bytes, or None for no model.
+            cfg: Fusion tuning (window, ai_boost clip); defaults to ``FusionConfig()``.
+
+        Raises:
+            ModelError: the model exists but cannot be loaded or breaks the contract.
+        """
+        self._cfg = cfg or FusionConfig()
+        self._window = self._cfg.ai_window
+        self._n = len(FEATURE_NAMES)
+        self._hist: npt.NDArray[np.float32] = np.zeros((self._window, self._n), np.float32)
+        self._buf: npt.NDArray[np.float32] = np.zeros((1, self._window, self._n), np.float32)
+        self._count = 0
+        self._session: Any = None
+        self._output: str | None = None
+        self.info: ModelInfo | None = None
+        self.fallback_reason: str | None = None
+        self._mean: npt.NDArray[np.float32] = np.zeros(self._n, np.float32)
+        self._inv_std: npt.NDArray[np.float32] = np.ones(self._n, np.float32)
+
+        if model is None:
+            self.fallback_reason = "no_model"
+            return
+        if isinstance(model, bytes):
+            where = "<bytes>"
+            data: bytes | str = model
+        else:
+            p = Path(model)
+            where = str(p)
+            if not p.is_file():
+                _log.warning("drift predictor model %s not found: ai_boost falls back to 1.0", p)
+                self.fallback_reason = "no_model"
+                return
+            data = str(p)
+        self._load(data, where)
+
+    def _load(self, data: bytes | str, where: str) -> None:
+        import onnxruntime as ort  # only here: pure modules never import it
+
+        so = ort.SessionOptions()
+        so.intra_op_num_threads = 1
+        so.inter_op_num_threads = 1
+        so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+        so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+        try:
+            sess = ort.InferenceSession(data, sess_options=so, providers=["CPUExecutionProvider"])
+        except Exception as err:  # onnxruntime raises its own untyped errors
+            raise ModelError(f"{where}: onnxruntime cannot load the model: {err}") from err
+        meta = dict(sess.get_modelmeta().custom_metadata_map)
+        info = check_metadata(meta, self._window, where)
+
+        inputs = sess.get_inputs()
+        if len(inputs) != 1 or inputs[0].name != INPUT_NAME:
+            got = [i.name for i in inputs]
+            raise ModelError(f"{where}: expected exactly one input {INPUT_NAME!r}, got {got}")
+        inp = inputs[0]
+        if inp.type != "tensor(float)":
+            raise ModelError(f"{where}: input {INPUT_NAME!r} is {inp.type}, expected float32")
+        shape = list(inp.shape)
+        want = [1, self._window, self._n]
+        # Symbolic dims (strings/None) are allowed; static ones must match the contract.
+        if len(shape) != 3 or any(
+            isinstance(d, int) and d != w for d, w in zip(shape, want, strict=True)
+        ):
+            raise ModelError(
+                f"{where}: input shape {shape}, expected [1, {self._window}, {self._n}]"
+            )
+        outputs = sess.get_outputs()
+        if not outputs or outputs[0].type not in ("tensor(float)", "tensor(double)"):
+            raise ModelError(f"{where}: the first output must be a float tensor")
+        self._session = sess
+        self._output = outputs[0].name
+        try:
+            (dry,) = sess.run([self._output], {INPUT_NAME: self._buf})
+        except Exception as err:
+            raise ModelError(f"{where}: dry run on zeros failed: {err}") from err
+        if np.asarray(dry).size != 1:
+            raise ModelError(
+                f"{where}: output {self._output!r} has shape {np.asarray(dry).shape}, "
+                "expected one value ([1, 1] or [1])"
+            )
+        self.info = info
+        self._mean = np.asarray(info.mean, np.float32)
+        self._inv_std = (1.0 / np.asarray(info.std, np.float64)).astype(np.float32)
+        _log.info("drift predictor loaded from %s (window %d)", where, self._window)
+
+    @property
+    def available(self) -> bool:
+        """Whether a model is loaded."""
+        return self._session is not None
+
+    @property
+    def window(self) -> int:
+        """Feature vectors per prediction."""
+        return self._window
+
+    def reset(self) -> None:
+        """Forget the history (a new run)."""
+        self._count = 0
+        self._hist[:] = 0.0
+
+    def push(self, features: Sequence[float]) -> None:
+        """Append one cycle's feature vector (``FEATURE_NAMES`` order).
+
+        Raises:
+            ValueError: wrong length.
+        """
+        if len(features) != self._n:
+            raise ValueError(f"expected {self._n} features, got {len(features)}")
+        h = self._hist
+        h[:-1] = h[1:]
+        h[-1] = (np.asarray(features, np.float32) - self._mean) * self._inv_std
+        self._count += 1
+
+    def predict(self) -> Boost:
+        """ai_boost from the current history (1.0 with the reason when it cannot)."""
+        if self._session is None:
+            return Boost(1.0, "fallback:" + (self.fallback_reason or "no_model"))
+        if self._count < self._window:
+            return Boost(1.0, "fallback:short_history")
+        if not np.isfinite(self._hist).all():
+            return Boost(1.0, "fallback:nan_input")
+        self._buf[0] = self._hist
+        try:
+            (out,) = self._session.run([self._output], {INPUT_NAME: self._buf})
+        except Exception as err:  # never let a runtime hiccup kill the 20 Hz loop
+            _log.warning("drift predictor run failed: %s", err)
+            return Boost(1.0, "fallback:runtime_error")
+        value = float(np.asarray(out).reshape(-1)[0])
+        if not math.isfinite(value):
+            return Boost(1.0, "fallback:nan_output")
+        lo, hi = self._cfg.ai_boost_min, self._cfg.ai_boost_max
+        return Boost(min(max(value, lo), hi), "model")
+
+    def step(self, features: Sequence[float]) -> Boost:
+        """``push`` then ``predict``."""
+        self.push(features)
+        return self.predict()
