@@ -1,0 +1,411 @@
+"""Generate a site's small CA and per-machine TLS certificates, and render Zenoh configs for them.
+
+Mutual TLS on the robot's Zenoh network needs one private certificate authority per
+site and one certificate per machine. The certificate's Common Name (CN) is the
+machine's identity in the router's access-control list: ``<role>.<robot>``, e.g.
+``edge.robot1``. Roles: ``router`` (the Zenoh router on the robot), ``edge`` (the Pi),
+``companion`` (the laptop), plus optional extras (``ros`` for the ROS 2 side when it
+is a client of the router; any other name gets a certificate but no rights until
+the router's ACL names it).
+
+Layout written under ``--out`` (each machine directory is self-contained: copy it to
+``/etc/uwb-carto/tls/`` on that machine; ``ca/ca.key`` never leaves the admin machine)::
+
+    ca/ca.pem  ca/ca.key
+    <role>/ca.pem  <role>/cert.pem  <role>/key.pem
+
+Usage::
+
+    python -m tools.certs --site plant-a --robot robot1 --out ./site-certs \
+        --router-san robot1.local --router-san 192.168.1.20
+
+It uses the ``openssl`` command-line tool (OpenSSL 1.1.1 or 3.x): the ``cryptography``
+package is not a project dependency, and every machine that deploys already has
+``openssl``. Keys are EC P-256 (PKCS#8 PEM), written with mode 0600.
+
+``render_configs(site_dir, robot)`` turns the shipped ``deploy/zenoh-*.json5`` files
+(the single source of truth) into ready-to-use copies whose certificate paths point
+into ``site_dir`` and whose robot id is ``robot``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ipaddress
+import re
+import secrets
+import shutil
+import subprocess
+import sys
+import tempfile
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from shared.errors import UwbCartoError
+from shared.keys import check_robot
+
+DEFAULT_ROLES = ("router", "edge", "companion")
+"""Certificates made for every site."""
+
+DEFAULT_ROBOT = "robot1"
+"""Robot id used by the shipped deploy configs; ``render_configs`` replaces it."""
+
+INSTALL_DIR = "/etc/uwb-carto/tls/"
+"""Where the shipped deploy configs expect a machine's ``ca.pem``/``cert.pem``/``key.pem``."""
+
+DEPLOY_DIR = Path(__file__).resolve().parent.parent / "deploy"
+"""The repository's ``deploy/`` folder holding the shipped Zenoh configs."""
+
+CONFIG_FOR_ROLE = {
+    "router": "zenoh-router.json5",
+    "edge": "zenoh-edge.json5",
+    "companion": "zenoh-companion.json5",
+}
+"""Which shipped Zenoh config each role's machine uses."""
+
+_NAME_RE = re.compile(r"^[a-z0-9](?:[a-z0-9-]{0,30}[a-z0-9])?$")
+_DNS_RE = re.compile(r"^(?=.{1,253}$)[A-Za-z0-9](?:[A-Za-z0-9-]{0,61}[A-Za-z0-9])?"
+                     r"(?:\.[A-Za-z0-9](?:[A-Za-z0-9-]{0,61}[A-Za-z0-9])?)*$")
+
+
+class CertError(UwbCartoError):
+    """Certificate generation or config rendering failed (bad argument, openssl error)."""
+
+
+@dataclass(frozen=True)
+class MachineCert:
+    """Paths of one machine's credentials.
+
+    Attributes:
+        role: ``router``, ``edge``, ``companion`` or an extra name.
+        common_name: The certificate's CN (``<role>.<robot>``), matched by the ACL.
+        directory: The machine's folder (copy it to ``/etc/uwb-carto/tls/``).
+        ca: The site CA certificate (to verify peers).
+        cert: This machine's certificate.
+        key: This machine's private key (mode 0600).
+    """
+
+    role: str
+    common_name: str
+    directory: Path
+    ca: Path
+    cert: Path
+    key: Path
+
+
+@dataclass(frozen=True)
+class SiteCerts:
+    """Everything ``generate_site`` wrote.
+
+    Attributes:
+        site: Site name (in the CA's subject).
+        robot: Robot id (in every CN).
+        out: Output folder.
+        ca_cert: The CA certificate.
+        ca_key: The CA private key (keep it off the robot).
+        machines: One entry per role, by role.
+    """
+
+    site: str
+    robot: str
+    out: Path
+    ca_cert: Path
+    ca_key: Path
+    machines: dict[str, MachineCert] = field(default_factory=dict)
+
+
+def common_name(role: str, robot: str) -> str:
+    """The CN of ``role``'s certificate on ``robot`` (what the router's ACL matches)."""
+    return f"{role}.{robot}"
+
+
+def _openssl(args: Sequence[str], cwd: Path | None = None) -> str:
+    exe = shutil.which("openssl")
+    if exe is None:
+        raise CertError("the 'openssl' command is not installed (apt-get install openssl)")
+    try:
+        proc = subprocess.run(
+            [exe, *args],
+            cwd=cwd,
+            capture_output=True,
+            text=True,
+            check=False,
+            timeout=60,
+            umask=0o077,  # keys are created private; no window where they are world-readable
+        )
+    except (OSError, subprocess.TimeoutExpired) as err:
+        raise CertError(f"openssl {args[0]} failed to run: {err}") from err
+    if proc.returncode != 0:
+        raise CertError(f"openssl {' '.join(args[:2])} failed: {proc.stderr.strip()}")
+    return proc.stdout
+
+
+def _san_entry(name: str) -> str:
+    try:
+        return f"IP:{ipaddress.ip_address(name)}"
+    except ValueError:
+        pass
+    if not _DNS_RE.fullmatch(name):
+        raise CertError(f"{name!r} is neither an IP address nor a valid DNS name")
+    return f"DNS:{name}"
+
+
+def _sans(role: str, robot: str, extra: Iterable[str]) -> list[str]:
+    # localhost/127.0.0.1/::1 make every certificate usable on loopback (tests, a router
+    # and a client on the same host); the CN is also a DNS SAN so name checks can use it.
+    names = ["localhost", "127.0.0.1", "::1", common_name(role, robot)]
+    if role == "router":
+        names.append(f"{robot}.local")
+    names.extend(extra)
+    out: list[str] = []
+    for name in names:
+        entry = _san_entry(name)
+        if entry not in out:
+            out.append(entry)
+    return out
+
+
+def _serial() -> str:
+    # A positive random 127-bit serial, as RFC 5280 recommends (no serial file to keep).
+    return f"0x{secrets.randbits(127) | 1:x}"
+
+
+def _make_key(path: Path) -> None:
+    _openssl(["genpkey", "-algorithm", "EC", "-pkeyopt", "ec_paramgen_curve:P-256",
+              "-out", str(path)])
+    path.chmod(0o600)
+
+
+def _subject_part(value: str) -> str:
+    # openssl -subj uses '/' and '=' as separators; our names never contain them.
+    if any(c in value for c in "/=\\+,\n"):
+        raise CertError(f"{value!r} contains a character not allowed in a certificate subject")
+    return value
+
+
+def _make_ca(site: str, out: Path, days: int) -> tuple[Path, Path]:
+    ca_dir = out / "ca"
+    ca_dir.mkdir(parents=True, exist_ok=True)
+    ca_dir.chmod(0o700)
+    key, cert = ca_dir / "ca.key", ca_dir / "ca.pem"
+    _make_key(key)
+    _openssl([
+        "req", "-new", "-x509", "-key", str(key), "-out", str(cert), "-days", str(days),
+        "-sha256", "-set_serial", _serial(),
+        "-subj", f"/O=uwb-carto/OU={_subject_part(site)}/CN=uwb-carto {site} CA",
+        "-addext", "basicConstraints=critical,CA:TRUE,pathlen:0",
+        "-addext", "keyUsage=critical,keyCertSign,cRLSign",
+        "-addext", "subjectKeyIdentifier=hash",
+    ])
+    cert.chmod(0o644)
+    return cert, key
+
+
+def _make_leaf(
+    role: str, robot: str, site: str, out: Path, ca_cert: Path, ca_key: Path,
+    days: int, extra_sans: Iterable[str],
+) -> MachineCert:
+    mdir = out / role
+    mdir.mkdir(parents=True, exist_ok=True)
+    key, cert, ca_copy = mdir / "key.pem", mdir / "cert.pem", mdir / "ca.pem"
+    cn = common_name(role, robot)
+    _make_key(key)
+    ext = "\n".join([
+        "[leaf]",
+        "basicConstraints = critical,CA:FALSE",
+        "keyUsage = critical,digitalSignature",
+        # Both: a router also opens links to other routers, and clients only need clientAuth
+        # but carrying serverAuth costs nothing and keeps one certificate profile.
+        "extendedKeyUsage = serverAuth,clientAuth",
+        "subjectKeyIdentifier = hash",
+        "authorityKeyIdentifier = keyid:always",
+        "subjectAltName = " + ",".join(_sans(role, robot, extra_sans)),
+        "",
+    ])
+    with tempfile.TemporaryDirectory(prefix="uwbcarto-certs-") as tmp:
+        csr, extfile = Path(tmp) / "leaf.csr", Path(tmp) / "leaf.ext"
+        extfile.write_text(ext)
+        _openssl(["req", "-new", "-key", str(key), "-out", str(csr), "-sha256",
+                  "-subj", f"/O=uwb-carto/OU={_subject_part(site)}/CN={cn}"])
+        _openssl(["x509", "-req", "-in", str(csr), "-CA", str(ca_cert), "-CAkey", str(ca_key),
+                  "-set_serial", _serial(), "-days", str(days), "-sha256",
+                  "-extfile", str(extfile), "-extensions", "leaf", "-out", str(cert)])
+    cert.chmod(0o644)
+    shutil.copyfile(ca_cert, ca_copy)
+    ca_copy.chmod(0o644)
+    return MachineCert(role=role, common_name=cn, directory=mdir, ca=ca_copy, cert=cert, key=key)
+
+
+def generate_site(
+    site: str,
+    out: Path,
+    robot: str = DEFAULT_ROBOT,
+    days: int = 825,
+    extra_roles: Sequence[str] = (),
+    router_sans: Sequence[str] = (),
+    ca: tuple[Path, Path] | None = None,
+) -> SiteCerts:
+    """Create a site CA (unless ``ca`` is given) and certificates for every role.
+
+    Args:
+        site: Site name, written into the certificates' subject (``OU``).
+        out: Output folder; created if missing. Existing files are overwritten.
+        robot: Robot id; part of every CN (``<role>.<robot>``) and of the Zenoh keys.
+        days: Validity of the CA and of the certificates, in days.
+        extra_roles: More machine names to certify (e.g. ``ros``).
+        router_sans: Extra DNS names / IP addresses the router is reached at
+            (clients check the router's name against these).
+        ca: An existing ``(ca_cert, ca_key)`` to sign with instead of a new CA,
+            e.g. to add a machine to a running site.
+
+    Returns:
+        The paths written.
+
+    Raises:
+        CertError: a bad name or an openssl failure.
+    """
+    if not site or any(c in site for c in "/=\\+,\n"):
+        raise CertError(f"site name {site!r} is empty or contains '/', '=', '\\', '+' or ','")
+    try:
+        check_robot(robot)
+    except UwbCartoError as err:
+        raise CertError(str(err)) from err
+    if days < 1:
+        raise CertError(f"--days must be >= 1, got {days}")
+    roles = list(DEFAULT_ROLES)
+    for extra in extra_roles:
+        if not _NAME_RE.fullmatch(extra):
+            raise CertError(f"machine name {extra!r}: use 1-32 lowercase letters, digits, '-'")
+        if extra == "ca":
+            raise CertError("'ca' is reserved for the certificate authority folder")
+        if extra not in roles:
+            roles.append(extra)
+    for name in router_sans:
+        _san_entry(name)  # fail before writing anything
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    if ca is None:
+        ca_cert, ca_key = _make_ca(site, out, days)
+    else:
+        ca_cert, ca_key = Path(ca[0]), Path(ca[1])
+        if not ca_cert.is_file() or not ca_key.is_file():
+            raise CertError(f"CA files not found: {ca_cert}, {ca_key}")
+    machines = {
+        role: _make_leaf(role, robot, site, out, ca_cert, ca_key, days,
+                         router_sans if role == "router" else ())
+        for role in roles
+    }
+    return SiteCerts(site=site, robot=robot, out=out, ca_cert=ca_cert, ca_key=ca_key,
+                     machines=machines)
+
+
+def render_config(
+    template: Path, machine_dir: Path, robot: str = DEFAULT_ROBOT,
+) -> str:
+    """Return the text of a shipped Zenoh config with its paths and robot id filled in.
+
+    The shipped configs point at ``/etc/uwb-carto/tls/{ca,cert,key}.pem`` and use the
+    robot id ``robot1``; both are replaced textually (comments are kept), so the
+    deploy files stay the single source of truth.
+
+    Args:
+        template: One of ``deploy/zenoh-*.json5``.
+        machine_dir: Folder holding this machine's ``ca.pem``, ``cert.pem``, ``key.pem``.
+        robot: Robot id to put in key expressions, CNs and hostnames.
+
+    Raises:
+        CertError: the template or a credential file is missing, or the robot id is invalid.
+    """
+    try:
+        check_robot(robot)
+    except UwbCartoError as err:
+        raise CertError(str(err)) from err
+    if not template.is_file():
+        raise CertError(f"{template}: Zenoh config template not found")
+    machine_dir = Path(machine_dir).resolve()
+    for name in ("ca.pem", "cert.pem", "key.pem"):
+        if not (machine_dir / name).is_file():
+            raise CertError(f"{machine_dir / name}: missing (run python -m tools.certs first)")
+    text = template.read_text()
+    # JSON strings: escape what JSON5 would interpret in a path (Windows backslashes).
+    prefix = machine_dir.as_posix().replace("\\", "\\\\") + "/"
+    text = text.replace(INSTALL_DIR, prefix)
+    return re.sub(rf"\b{re.escape(DEFAULT_ROBOT)}\b", robot, text)
+
+
+def render_configs(
+    site_dir: Path, robot: str = DEFAULT_ROBOT, deploy_dir: Path = DEPLOY_DIR,
+) -> dict[str, Path]:
+    """Write ``<site_dir>/<role>/zenoh.json5`` for router, edge and companion.
+
+    Args:
+        site_dir: The ``--out`` folder of ``generate_site``.
+        robot: Robot id the certificates were made for.
+        deploy_dir: Folder of the shipped templates (the repository's ``deploy/``).
+
+    Returns:
+        The rendered config path per role.
+
+    Raises:
+        CertError: a template or credential is missing.
+    """
+    written: dict[str, Path] = {}
+    for role, name in CONFIG_FOR_ROLE.items():
+        mdir = Path(site_dir) / role
+        text = render_config(deploy_dir / name, mdir, robot)
+        path = mdir / "zenoh.json5"
+        path.write_text(f"// Rendered by tools/certs.py from deploy/{name}; edit that file.\n"
+                        + text)
+        written[role] = path
+    return written
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="python -m tools.certs",
+        description="Generate a site CA and mutual-TLS certificates for the robot's Zenoh "
+                    "network (router, edge, companion, plus extras).",
+    )
+    p.add_argument("--site", required=True, help="site name (in the certificates' subject)")
+    p.add_argument("--out", required=True, type=Path, help="output folder")
+    p.add_argument("--robot", default=DEFAULT_ROBOT,
+                   help=f"robot id used in the CNs and Zenoh keys (default {DEFAULT_ROBOT})")
+    p.add_argument("--days", type=int, default=825, help="validity in days (default 825)")
+    p.add_argument("--extra", action="append", default=[], metavar="NAME",
+                   help="another machine to certify, e.g. 'ros' (repeatable)")
+    p.add_argument("--router-san", action="append", default=[], metavar="NAME_OR_IP",
+                   help="a DNS name or IP the router is reached at (repeatable)")
+    p.add_argument("--ca-cert", type=Path, help="sign with this existing CA certificate")
+    p.add_argument("--ca-key", type=Path, help="... and this CA key")
+    p.add_argument("--render", action="store_true",
+                   help="also write <out>/<role>/zenoh.json5 from the deploy/ templates")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Command-line entry point; returns the process exit code."""
+    args = _parser().parse_args(argv)
+    if (args.ca_cert is None) != (args.ca_key is None):
+        print("error: --ca-cert and --ca-key go together", file=sys.stderr)
+        return 2
+    try:
+        result = generate_site(
+            args.site, args.out, robot=args.robot, days=args.days, extra_roles=args.extra,
+            router_sans=args.router_san,
+            ca=(args.ca_cert, args.ca_key) if args.ca_cert else None,
+        )
+        rendered = render_configs(args.out, args.robot) if args.render else {}
+    except CertError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 1
+    print(f"CA: {result.ca_cert} (key {result.ca_key}: keep it off the robot)")
+    for role, m in result.machines.items():
+        cfg = f", config {rendered[role]}" if role in rendered else ""
+        print(f"{role:10s} CN={m.common_name:24s} {m.directory}/{{ca,cert,key}}.pem{cfg}")
+    print(f"Copy each machine's folder to {INSTALL_DIR} on that machine (key.pem mode 0600).")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
