@@ -104,6 +104,15 @@ class EdgeFilterConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         dead_s: No data for longer than this marks the anchor dead.
         stability_window: Samples in the short-term stability window.
         min_confidence: Floor of the confidence for an accepted range.
+        consistency_sigma: Normalised innovation up to which the consistency score is full.
+        inconsistent_sigma: Normalised innovation above which a range is INCONSISTENT.
+        rate_tolerance: RATE when the range rate exceeds (1 + this) x the robot's top speed.
+        stable_std_x: Innovation std (in units of range_sigma_m) up to which the
+            stability score is full.
+        unstable_std_x: Innovation std (in units of range_sigma_m) above which a range
+            is UNSTABLE.
+        kalman_impl: ``inline`` (float algebra, fast) or ``filterpy`` (filterpy's own
+            predict/update; the reference, several times slower).
     """
 
     range_sigma_m: float = 0.10
@@ -116,6 +125,12 @@ class EdgeFilterConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     dead_s: float = 3.0
     stability_window: int = 10
     min_confidence: float = 0.7
+    consistency_sigma: float = 2.0
+    inconsistent_sigma: float = 3.0
+    rate_tolerance: float = 0.25
+    stable_std_x: float = 1.5
+    unstable_std_x: float = 3.0
+    kalman_impl: Literal["inline", "filterpy"] = "inline"
 
 
 class FusionConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
