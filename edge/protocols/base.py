@@ -10,6 +10,8 @@ each frame on arrival.
 from __future__ import annotations
 
 import abc
+import math
+import re
 from typing import ClassVar, TypeVar
 
 import msgspec
@@ -111,6 +113,213 @@ class Parser(abc.ABC):
         return []
 
 
+SAMPLE_BYTES = 64
+"""How many discarded bytes a ``ParseErrorEvent`` keeps as a sample."""
+
+_NUMBER = r"[-+]?(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][-+]?\d+)?|[-+]?(?:nan|inf)"
+NUMBER_RE = f"(?:{_NUMBER})"
+"""Regex (no groups) for a decimal number as devices print it, incl. ``nan``/``inf``.
+
+Stricter than ``float()``, which would also take ``1_0`` or ``infinity``.
+"""
+_NUMBER_FULL = re.compile(f"(?i:{NUMBER_RE})")
+_HEX_ID = re.compile(r"(?:0[xX])?([0-9A-Fa-f]+)")
+
+
+def parse_number(text: str) -> float | None:
+    """The value of a device-printed number, or None if ``text`` is not one.
+
+    Arduino prints ``ovf`` for magnitudes it cannot format; that becomes NaN (the
+    sign is lost, and the pipeline rejects NaN with a flag).
+    """
+    text = text.strip()
+    if text.lower() == "ovf":
+        return math.nan
+    if _NUMBER_FULL.fullmatch(text) is None:
+        return None
+    return float(text)
+
+
+def normalise_anchor_id(raw: str) -> str:
+    """An anchor id as the registry and site config expect it.
+
+    Hex ids (optionally ``0x``-prefixed) become upper-case without the prefix, so
+    ``0x2f2f`` and ``2F2F`` match; anything else is kept as printed (stripped).
+    """
+    raw = raw.strip()
+    m = _HEX_ID.fullmatch(raw)
+    return m.group(1).upper() if m else raw
+
+
+def sample(data: bytes | bytearray) -> bytes:
+    """The first ``SAMPLE_BYTES`` of discarded data, for a ``ParseErrorEvent``."""
+    return bytes(data[:SAMPLE_BYTES])
+
+
+class LineParser(Parser):
+    """Base of the text protocols: splits on LF, strips CR, bounds the line length.
+
+    A line longer than ``max_buffer`` bytes (without its newline) is discarded
+    whole with one ``overflow`` event, whatever the split of the input, and the
+    bytes up to its newline are dropped without being buffered. Subclasses
+    implement ``parse_line`` on the decoded line (undecodable bytes become
+    U+FFFD, so they fail the subclass's patterns instead of raising).
+    """
+
+    def __init__(self, max_buffer: int = DEFAULT_MAX_BUFFER) -> None:
+        super().__init__(max_buffer)
+        self._buf = bytearray()
+        self._discarding = False
+
+    def buffered(self) -> int:
+        """Bytes of the current incomplete line."""
+        return len(self._buf)
+
+    def feed(self, data: bytes) -> list[Event]:
+        """Consume bytes; return the events of every line they complete."""
+        events: list[Event] = []
+        try:
+            self._feed(bytes(data), events)
+        except Exception as err:  # pragma: no cover - last line of defence, never expected
+            # A daemon must never die on bad bytes: a bug in a line handler is
+            # reported as an event and the parser starts over on a clean line.
+            self._buf.clear()
+            self._discarding = True
+            events.append(ParseErrorEvent("internal", b"", f"{type(err).__name__}: {err}"))
+        return events
+
+    def _feed(self, data: bytes, events: list[Event]) -> None:
+        start, n = 0, len(data)
+        while start < n:
+            nl = data.find(b"\n", start)
+            if nl < 0:
+                if not self._discarding:
+                    if len(self._buf) + n - start > self.max_buffer:
+                        self._overflow(self._buf + data[start : start + SAMPLE_BYTES], events)
+                    else:
+                        self._buf += data[start:]
+                return
+            if self._discarding:
+                self._discarding = False
+            elif len(self._buf) + nl - start > self.max_buffer:
+                self._overflow(self._buf + data[start : start + SAMPLE_BYTES], events)
+                self._discarding = False
+            else:
+                line = bytes(self._buf) + data[start:nl]
+                self._buf.clear()
+                events.extend(self._handle(line))
+            start = nl + 1
+
+    def _overflow(self, head: bytes | bytearray, events: list[Event]) -> None:
+        events.append(
+            ParseErrorEvent(
+                "overflow", sample(head), f"line longer than {self.max_buffer} bytes discarded"
+            )
+        )
+        self._buf.clear()
+        self._discarding = True
+
+    def flush(self) -> list[Event]:
+        """Parse the unterminated last line (a tag that stopped mid-line)."""
+        line = bytes(self._buf)
+        self._buf.clear()
+        was_discarding, self._discarding = self._discarding, False
+        if was_discarding or not line.strip():
+            return []
+        try:
+            return self._handle(line)
+        except Exception as err:  # pragma: no cover - see feed
+            return [ParseErrorEvent("internal", sample(line), f"{type(err).__name__}: {err}")]
+
+    def _handle(self, line: bytes) -> list[Event]:
+        text = line.decode("utf-8", errors="replace").strip("\r\n\t \x00")
+        if not text:
+            return []
+        return self.parse_line(text, line)
+
+    @abc.abstractmethod
+    def parse_line(self, text: str, raw: bytes) -> list[Event]:
+        """Events for one complete, non-empty line.
+
+        Args:
+            text: The decoded line, stripped of CR/LF and surrounding blanks.
+            raw: The line's bytes as received, for error samples.
+        """
+
+
+class BinaryParser(Parser):
+    """Base of the binary protocols: a byte buffer, garbage runs, feed/flush.
+
+    Subclasses implement ``_drain``, which consumes complete frames from
+    ``self._buf`` and calls ``_skip`` for bytes that cannot start a frame. Skipped
+    bytes are reported as one ``garbage`` event when the run ends (a frame or an
+    error follows) and, during a long run, every ``max_buffer`` bytes: both
+    points depend only on the byte stream, never on how it was chunked.
+    """
+
+    garbage_detail: ClassVar[str] = "bytes skipped looking for a frame start"
+
+    def __init__(self, max_buffer: int = DEFAULT_MAX_BUFFER) -> None:
+        super().__init__(max_buffer)
+        self._buf = bytearray()
+        self._garbage = bytearray()
+        self._garbage_count = 0
+
+    def buffered(self) -> int:
+        """Bytes held waiting for the rest of a frame."""
+        return len(self._buf)
+
+    def feed(self, data: bytes) -> list[Event]:
+        """Consume bytes; return the frames and errors they complete."""
+        events: list[Event] = []
+        try:
+            self._buf += data
+            self._drain(events, final=False)
+        except Exception as err:  # pragma: no cover - last line of defence, never expected
+            self._buf.clear()
+            events.append(ParseErrorEvent("internal", b"", f"{type(err).__name__}: {err}"))
+        return events
+
+    def flush(self) -> list[Event]:
+        """End of stream: decide on every buffered byte and report what is left."""
+        events: list[Event] = []
+        try:
+            self._drain(events, final=True)
+        except Exception as err:  # pragma: no cover - see feed
+            events.append(ParseErrorEvent("internal", b"", f"{type(err).__name__}: {err}"))
+        if self._buf:
+            self._skip(len(self._buf), events)
+        self._end_garbage(events)
+        return events
+
+    @abc.abstractmethod
+    def _drain(self, events: list[Event], final: bool) -> None:
+        """Consume what the buffer holds; with ``final`` there are no more bytes to wait for."""
+
+    def _skip(self, n: int, events: list[Event]) -> None:
+        while n > 0:
+            take = min(n, self.max_buffer - self._garbage_count)
+            if len(self._garbage) < SAMPLE_BYTES:
+                self._garbage += self._buf[: min(take, SAMPLE_BYTES - len(self._garbage))]
+            self._garbage_count += take
+            del self._buf[:take]
+            n -= take
+            if self._garbage_count >= self.max_buffer:
+                self._end_garbage(events)
+
+    def _end_garbage(self, events: list[Event]) -> None:
+        if self._garbage_count:
+            events.append(
+                ParseErrorEvent(
+                    "garbage",
+                    bytes(self._garbage),
+                    f"{self._garbage_count} {self.garbage_detail}",
+                )
+            )
+            self._garbage.clear()
+            self._garbage_count = 0
+
+
 _REGISTRY: dict[str, type[Parser]] = {}
 _P = TypeVar("_P", bound=type[Parser])
 
@@ -143,7 +352,6 @@ def get_parser(name: str, **kwargs: int) -> Parser:
             f"unknown protocol {name!r}; known: {', '.join(sorted(_REGISTRY))}"
         ) from None
     return cls(**kwargs)
-
 
 
 def _load_builtin() -> None:

@@ -1,0 +1,1 @@
+"""Fuzzing tools for the edge parsers."""
