@@ -4,9 +4,14 @@ from __future__ import annotations
 
 import argparse
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from typing import TYPE_CHECKING
 
+from edge.errors import EdgeError
 from shared.errors import UwbCartoError
+
+if TYPE_CHECKING:
+    from edge.protocols import Event
 
 Handler = Callable[[argparse.Namespace], int]
 
@@ -30,6 +35,146 @@ def _check_config(args: argparse.Namespace) -> int:
     return 0
 
 
+def _capture_events(args: argparse.Namespace) -> Iterator[tuple[int, Event]]:
+    from pathlib import Path
+
+    from edge.capture import iter_capture, stamp_events
+    from edge.protocols import get_parser
+
+    if not args.rate_hz > 0:
+        raise EdgeError(f"--rate-hz must be > 0, got {args.rate_hz}")
+    parser = get_parser(args.protocol)
+    return stamp_events(iter_capture(Path(args.file), mode=args.capture), parser, args.rate_hz)
+
+
+def _write_line(text: str) -> bool:
+    """Print one output line; False when stdout was closed (e.g. piped into head)."""
+    try:
+        sys.stdout.write(text + "\n")
+    except BrokenPipeError:
+        return False
+    return True
+
+
+def _parse_capture(args: argparse.Namespace) -> int:
+    import msgspec
+
+    from edge.protocols import Frame
+
+    enc = msgspec.json.Encoder()
+    frames = errors = 0
+    for stamp, ev in _capture_events(args):
+        if isinstance(ev, Frame):
+            frames += 1
+            obj: dict[str, object] = {"t": stamp / 1e9, **msgspec.to_builtins(ev)}
+        else:
+            errors += 1
+            obj = {
+                "t": stamp / 1e9,
+                "error": ev.reason,
+                "detail": ev.detail,
+                "data": ev.data.decode("utf-8", "backslashreplace"),
+            }
+        if not _write_line(enc.encode(obj).decode()):
+            return 0
+    print(f"uwb-edge parse: {frames} frames, {errors} parse errors", file=sys.stderr)
+    return 0
+
+
+def _replay_capture(args: argparse.Namespace) -> int:
+    from collections import Counter
+
+    import msgspec
+
+    from edge.pipeline import RangePipeline, flag_names
+    from edge.protocols import Frame
+    from shared.config import load_site
+
+    pipeline = RangePipeline(load_site(args.site))
+    enc = msgspec.json.Encoder()
+    frames = errors = ranges = accepted = 0
+    flag_counts: Counter[str] = Counter()
+    last = 0
+    if not args.json and not _write_line(
+        f"{'t_s':>14} {'seq':>6} {'anchor':>8} {'raw_m':>9} {'filt_m':>9} {'conf':>5}  flags"
+    ):
+        return 0
+    for stamp, ev in _capture_events(args):
+        if not isinstance(ev, Frame):
+            errors += 1
+            continue
+        frames += 1
+        last = stamp
+        update = pipeline.process(stamp, ev)
+        for r in update.ranges:
+            ranges += 1
+            names = flag_names(r.flags)
+            flag_counts.update(names)
+            accepted += r.usable
+            raw = None if r.raw_mm is None else r.raw_mm / 1000.0
+            filt = None if r.filtered_mm is None else r.filtered_mm / 1000.0
+            if args.json:
+                line = enc.encode(
+                    {
+                        "t": stamp / 1e9,
+                        "seq": update.seq,
+                        "anchor": r.anchor,
+                        "raw": raw,
+                        "filtered": filt,
+                        "confidence": r.confidence,
+                        "flags": names,
+                    }
+                ).decode()
+            else:
+                line = (
+                    f"{stamp / 1e9:14.3f} {update.seq:6d} {r.anchor:>8} "
+                    f"{'-' if raw is None else f'{raw:.3f}':>9} "
+                    f"{'-' if filt is None else f'{filt:.3f}':>9} "
+                    f"{r.confidence:5.3f}  {','.join(names)}"
+                )
+            if not _write_line(line):
+                return 0
+    summary = ", ".join(f"{k} {v}" for k, v in sorted(flag_counts.items())) or "none"
+    print(
+        f"uwb-edge replay: {frames} frames, {ranges} ranges, {accepted} accepted, "
+        f"{errors} parse errors; flags: {summary}",
+        file=sys.stderr,
+    )
+    for h in pipeline.anchor_health(last):
+        print(
+            f"  anchor {h.anchor}: {h.state}, {h.rejected} rejected, "
+            f"last confidence {h.confidence_pm / 1000:.3f}",
+            file=sys.stderr,
+        )
+    return 0
+
+
+def _add_capture_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    stamps = (
+        "Lines may carry a host-stamp prefix ([HH:MM:SS.fff], 'HH:MM:SS.fff -> ', UNIX "
+        "seconds or ISO-8601; see edge/capture.py); unstamped frames are stamped at "
+        "--rate-hz."
+    )
+    for name, handler, text in (
+        ("parse", _parse_capture, "print the frames a capture file parses to, as JSON lines"),
+        ("replay", _replay_capture, "run a capture through parser and pipeline, offline"),
+    ):
+        p = sub.add_parser(name, help=text, description=f"{text}. {stamps}")
+        if name == "replay":
+            p.add_argument("--site", required=True, help="site TOML file")
+            p.add_argument("--json", action="store_true", help="one JSON object per range")
+        p.add_argument("--protocol", required=True, help="parser name, e.g. dwm1001-lec")
+        p.add_argument(
+            "--rate-hz", type=float, default=10.0, help="nominal rate of unstamped frames"
+        )
+        p.add_argument(
+            "--capture", choices=("auto", "text", "binary"), default="auto",
+            help="capture kind (default: detect)",
+        )
+        p.add_argument("file", help="capture file")
+        p.set_defaults(handler=handler)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every subcommand registered."""
     parser = argparse.ArgumentParser(
@@ -39,6 +184,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("check-config", help="validate a site config and print a summary")
     p.add_argument("site", help="site TOML file")
     p.set_defaults(handler=_check_config)
+    _add_capture_commands(sub)
     for register in _EXTRA_COMMANDS:
         register(sub)
     return parser

@@ -41,7 +41,7 @@ from shared.config import EdgeFilterConfig, SiteConfig
 from shared.errors import ConfigError
 from shared.records import SCHEMA_VERSION, AnchorHealth, AnchorRange, RangeFlag, RangeUpdate
 
-__all__ = ["AnchorChain", "RangePipeline", "check_edge_config"]
+__all__ = ["AnchorChain", "RangePipeline", "check_edge_config", "flag_names"]
 
 _UNKNOWN = int(RangeFlag.UNKNOWN_ANCHOR)
 _UNKNOWN_NOT_FINITE = int(RangeFlag.UNKNOWN_ANCHOR | RangeFlag.NOT_FINITE)
@@ -174,3 +174,8 @@ class RangePipeline:
         arrives but nothing accepted for ``dead_s``), else ``ok``.
         """
         return tuple(c.health(now_ns, period_s) for c in self._chains)
+
+
+def flag_names(flags: int) -> list[str]:
+    """The names of the ``RangeFlag`` bits set in ``flags``, lowest bit first."""
+    return [f.name for f in RangeFlag if f.value and flags & f.value and f.name]
