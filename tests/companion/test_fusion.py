@@ -1,0 +1,280 @@
+"""The fusion cycle: anchor selection, reasons, landmark geometry, modes, determinism."""
+
+from __future__ import annotations
+
+import math
+
+import msgspec
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from companion.features import FEATURE_NAMES
+from companion.fusion import FusionCycle, FusionOutput, Pose2D
+from shared.config import AnchorConfig
+from shared.errors import ConfigError
+from shared.records import RangeFlag, RangeUpdate
+
+from .helpers import pose, site, stamp, true_range, update
+
+
+def run_one(
+    mode: str = "uwb", x: float = 10.0, r: float | str | None = "true", age_ms: int = 10,
+    **kw: object,
+) -> object:
+    s = site()
+    fc = FusionCycle(s, mode)  # type: ignore[arg-type]
+    rng = true_range(s, "B", x, 1.27) if r == "true" else r
+    fc.on_ranges(update(stamp(0) - age_ms * 1_000_000, {"B": rng}, **kw))  # type: ignore[arg-type]
+    return fc.step(pose(0, x))
+
+
+def test_fresh_range_gives_one_landmark() -> None:
+    out = run_one()
+    assert len(out.landmarks) == 1  # type: ignore[attr-defined]
+    lm = out.landmarks[0]  # type: ignore[attr-defined]
+    st_ = out.status  # type: ignore[attr-defined]
+    assert lm.id == "B" and lm.rotation_weight == 0.0 and lm.translation_weight == st_.weight
+    assert st_.reason is None and st_.anchor == "B" and st_.zone == "B" and st_.landmarks == 1
+    assert st_.drift_m == pytest.approx(0.0, abs=1e-3)
+    assert st_.range_age_ms == 10 and st_.factors is not None and st_.ai_source == "off"
+
+
+@pytest.mark.parametrize(
+    ("kw", "reason"),
+    [
+        ({"age_ms": 600}, "stale"),
+        ({"age_ms": -600}, "stale"),  # far ahead of the pose: not time-aligned either
+        ({"flags": int(RangeFlag.GATED)}, "invalid"),
+        ({"r": None}, "invalid"),
+        ({"confidence_pm": 500}, "low_confidence"),
+        ({"flags": int(RangeFlag.UNKNOWN_ANCHOR)}, "unknown_anchor"),
+    ],
+)
+def test_unusable_range_gives_empty_list_with_reason(kw: dict[str, object], reason: str) -> None:
+    out = run_one(**kw)  # type: ignore[arg-type]
+    assert out.landmarks == ()  # type: ignore[attr-defined]
+    st_ = out.status  # type: ignore[attr-defined]
+    assert st_.reason == reason and st_.anchor is None and st_.weight == 0.0
+    assert st_.factors is None and st_.landmarks == 0
+    assert out.features is not None  # type: ignore[attr-defined]
+
+
+def test_low_confidence_still_measures_drift() -> None:
+    out = run_one(confidence_pm=500, r=7.0)
+    assert not math.isnan(out.status.drift_m)  # type: ignore[attr-defined]
+
+
+def test_no_range_and_unknown_device() -> None:
+    s = site()
+    fc = FusionCycle(s, "uwb")
+    assert fc.step(pose(0, 10.0)).status.reason == "no_range"
+    fc.on_ranges(update(stamp(1), {"9F2A": 4.0}))
+    assert fc.step(pose(1, 10.0)).status.reason == "unknown_anchor"
+    # other anchors' ranges do not stand in for the zone's anchor
+    fc.on_ranges(update(stamp(2), {"A": 17.0}))
+    assert fc.step(pose(30, 10.0)).status.reason == "no_range"
+
+
+def test_device_id_maps_to_site_id() -> None:
+    s = site()
+    anchors = [
+        msgspec.structs.replace(a, device_id="022E") if a.id == "B" else a for a in s.anchors
+    ]
+    s = msgspec.structs.replace(s, anchors=anchors)
+    fc = FusionCycle(s, "uwb")
+    fc.on_ranges(update(stamp(0), {"022E": true_range(s, "B", 10.0, 1.27)}))
+    out = fc.step(pose(0, 10.0))
+    assert out.landmarks[0].id == "B"
+
+
+def test_older_update_does_not_replace_newer() -> None:
+    s = site()
+    fc = FusionCycle(s, "uwb")
+    fc.on_ranges(update(stamp(0), {"B": 5.0}))
+    fc.on_ranges(update(stamp(0) - 300_000_000, {"B": 9.0}))
+    assert fc.step(pose(0, 10.0)).status.horizontal_range_m == pytest.approx(
+        math.sqrt(5.0**2 - 1.7**2), abs=1e-3
+    )
+
+
+def test_seq_gaps_counted_restart_not() -> None:
+    fc = FusionCycle(site(), "uwb")
+    for seq in (1, 2, 5, 6, 0, 1):
+        fc.on_ranges(update(stamp(0), {"B": 5.0}, seq=seq))
+    assert fc.step(pose(0, 10.0)).status.seq_gaps == 2
+
+
+def test_horizontal_range_correction() -> None:
+    s = site()
+    a = s.anchor("B")
+    assert a is not None
+    slant = 3.0
+    out = run_one(r=slant)
+    dz = a.z - s.robot.tag_height_m
+    assert out.status.horizontal_range_m == pytest.approx(math.sqrt(slant**2 - dz**2))  # type: ignore[attr-defined]
+    lm = out.landmarks[0]  # type: ignore[attr-defined]
+    assert lm.z == pytest.approx(dz)
+    assert math.sqrt(lm.x**2 + lm.y**2 + lm.z**2) == pytest.approx(slant, abs=1e-9)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    st.floats(0.0, 17.5), st.floats(0.2, 2.3), st.floats(-math.pi, math.pi), st.floats(1.75, 30.0)
+)
+def test_landmark_horizontal_length_is_measured_horizontal_range(
+    x: float, y: float, yaw: float, slant: float
+) -> None:
+    s = site()
+    a = s.anchor("B")
+    assert a is not None
+    fc = FusionCycle(s, "uwb")
+    fc.on_ranges(update(stamp(0), {"B": slant}))
+    out = fc.step(Pose2D(stamp(0), x, y, yaw))
+    r_h = math.sqrt((round(slant * 1000) / 1000) ** 2 - (a.z - s.robot.tag_height_m) ** 2)
+    (lm,) = out.landmarks
+    assert math.hypot(lm.x, lm.y) == pytest.approx(r_h, rel=1e-9, abs=1e-9)
+    # direction: the predicted bearing, i.e. R(yaw) * p points from the pose to the anchor
+    mx = math.cos(yaw) * lm.x - math.sin(yaw) * lm.y
+    my = math.sin(yaw) * lm.x + math.cos(yaw) * lm.y
+    dx, dy = a.x - x, a.y - y
+    assert mx * dy - my * dx == pytest.approx(0.0, abs=1e-6 * max(1.0, r_h))
+    assert mx * dx + my * dy > 0
+
+
+def test_degenerate_geometry_under_anchor() -> None:
+    s = site()
+    fc = FusionCycle(s, "uwb")
+    fc.on_ranges(update(stamp(0), {"B": 1.71}))
+    out = fc.step(Pose2D(stamp(0), 9.0, 2.4, 0.0))
+    assert out.landmarks == () and out.status.reason == "degenerate_geometry"
+
+
+def test_baseline_mode_no_landmarks_but_drift_and_features() -> None:
+    out = run_one(mode="baseline", r=8.0)
+    assert out.landmarks == ()  # type: ignore[attr-defined]
+    assert out.status.reason == "baseline" and not math.isnan(out.status.drift_m)  # type: ignore[attr-defined]
+    assert out.features is not None and len(out.features) == len(FEATURE_NAMES)  # type: ignore[attr-defined]
+
+
+def test_boost_override_only_in_ai_mode() -> None:
+    s = site()
+    with pytest.raises(ValueError, match="ai"):
+        FusionCycle(s, "uwb").step(pose(0, 10.0), boost_override=1.5)
+    fc = FusionCycle(s, "ai")
+    fc.on_ranges(update(stamp(0), {"B": true_range(s, "B", 10.0, 1.27)}))
+    out = fc.step(pose(0, 10.0), boost_override=7.0)
+    assert out.status.ai_source == "override" and out.status.factors is not None
+    assert out.status.factors.ai_boost == s.fusion.ai_boost_max
+    out = fc.step(pose(1, 10.0))
+    assert out.status.ai_source == "fallback:no_model" and out.status.factors is not None
+    assert out.status.factors.ai_boost == 1.0
+
+
+def test_bad_and_out_of_order_poses_rejected_without_state_change() -> None:
+    s = site()
+    fc = FusionCycle(s, "uwb")
+    fc.on_ranges(update(stamp(5), {"B": 5.0}))
+    first = fc.step(pose(5, 10.0))
+    bad = fc.step(Pose2D(stamp(6), math.nan, 1.0, 0.0))
+    assert bad.status.reason == "bad_pose" and bad.features is None and bad.landmarks == ()
+    old = fc.step(pose(4, 10.0))
+    assert old.status.reason == "pose_out_of_order" and old.features is None
+    nxt = fc.step(pose(6, 10.0))
+    assert nxt.status.cycles_since_switch == first.status.cycles_since_switch + 1
+    assert nxt.status.seq == 4
+
+
+def test_pose_glitch_suppresses_landmark() -> None:
+    s = site()
+    fc = FusionCycle(s, "uwb")
+    for k in range(30):
+        fc.on_ranges(update(stamp(k), {"B": 5.0, "C": 5.0}))
+        fc.step(pose(k, 10.0))
+    out = fc.step(pose(30, 45.0))
+    assert out.landmarks == () and out.status.reason == "pose_glitch"
+    assert out.status.zone == "B" and out.status.zone_glitches == 1
+
+
+def test_switch_restarts_transition_ramp() -> None:
+    s = site()
+    fc = FusionCycle(s, "uwb")
+    factors = []
+    for k in range(80):
+        x = 15.0 + 0.1 * k
+        fc.on_ranges(update(stamp(k), {a: true_range(s, a, x, 1.27) for a in ("B", "A")}))
+        out = fc.step(pose(k, x))
+        f = out.status.factors
+        factors.append((out.status.zone, f.transition if f else None))
+    first_a = next(i for i, (z, _) in enumerate(factors) if z == "A")
+    assert factors[first_a][1] == pytest.approx(0.1)
+    assert factors[first_a + 9][1] == 1.0
+    assert out.status.anchor_switches == 1
+
+
+def test_invalid_config_rejected() -> None:
+    with pytest.raises(ConfigError, match="drift_scale_m"):
+        FusionCycle(site(drift_scale_m=0.0), "uwb")
+    with pytest.raises(ValueError, match="mode"):
+        FusionCycle(site(), "fancy")  # type: ignore[arg-type]
+
+
+def _recorded_sequence(n: int = 1500) -> list[bytes]:
+    """A drive with noise, dropouts, spikes, a stale gap and a pose glitch, as wire bytes."""
+    from shared.records import encode
+
+    s = site()
+    rng = np.random.default_rng(7)
+    rec: list[bytes] = []
+    for k in range(n):
+        x = min(k * 0.05, 70.0) + rng.normal(0, 0.02)
+        if k == 400:
+            x += 40.0  # glitch: zone A -> D
+        y = 1.27 + rng.normal(0, 0.02)
+        rs: dict[str, float | None] = {}
+        for a in s.anchors:
+            r = true_range(s, a.id, x, y) + rng.normal(0, 0.05)
+            if rng.random() < 0.02:
+                r += 3.0
+            rs[a.id] = None if rng.random() < 0.03 else r
+        if not 700 <= k < 720:  # outage -> stale
+            rec.append(b"R" + encode(update(stamp(k) - 7_000_000, rs, seq=k)))
+        rec.append(b"P" + msgspec.msgpack.encode(Pose2D(stamp(k), x, y, 0.01 * math.sin(k))))
+    return rec
+
+
+def _replay(rec: list[bytes], mode: str, predictor: object = None) -> list[bytes]:
+    from shared.records import decode_range_update
+
+    fc = FusionCycle(site(), mode, predictor)  # type: ignore[arg-type]
+    outs = []
+    for item in rec:
+        if item[:1] == b"R":
+            fc.on_ranges(decode_range_update(item[1:]))
+        else:
+            p = msgspec.msgpack.decode(item[1:], type=Pose2D)
+            outs.append(msgspec.msgpack.encode(fc.step(p)))
+    return outs
+
+
+def test_replay_twice_identical(tmp_path: object) -> None:
+    from companion.predictor import DriftPredictor
+    from tools.bench.companion_cycle import lstm_onnx
+
+    rec = _recorded_sequence()
+    model = lstm_onnx()
+    a = _replay(rec, "ai", DriftPredictor(model))
+    b = _replay(rec, "ai", DriftPredictor(model))
+    assert a == b
+    assert _replay(rec, "uwb") == _replay(rec, "uwb")
+    decoded = [msgspec.msgpack.decode(o, type=FusionOutput) for o in a]
+    reasons = {d.status.reason for d in decoded}
+    assert {None, "stale", "pose_glitch"} <= reasons
+    assert any(d.status.ai_source == "model" for d in decoded)
+    assert sum(len(d.landmarks) for d in decoded) > 1000
+
+
+def test_rangeupdate_type_is_the_wire_record() -> None:
+    assert RangeUpdate.__struct_config__.tag == "r"
+    assert isinstance(site().anchors[0], AnchorConfig)

@@ -1,0 +1,171 @@
+"""The ONNX drift-predictor runtime: contract checks, normalisation, fallbacks, an LSTM."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from companion.errors import ModelError
+from companion.features import FEATURE_NAMES, N_FEATURES
+from companion.fusion import FusionCycle
+from companion.predictor import META_NAMES, DriftPredictor
+from shared.config import FusionConfig
+from tools.bench.companion_cycle import contract_metadata, linear_onnx, lstm_onnx
+
+from .helpers import pose, site, stamp, true_range, update
+
+W = 10
+
+
+def feats(k: int) -> list[float]:
+    return [float(k + i) for i in range(N_FEATURES)]
+
+
+@pytest.fixture(scope="module")
+def lstm_model() -> bytes:
+    return lstm_onnx()
+
+
+def test_lstm_two_layers_32_16_loads_and_predicts(lstm_model: bytes, tmp_path: Path) -> None:
+    import onnx
+
+    m = onnx.load_from_string(lstm_model)
+    lstms = [n for n in m.graph.node if n.op_type == "LSTM"]
+    assert [next(a.i for a in n.attribute if a.name == "hidden_size") for n in lstms] == [32, 16]
+    path = tmp_path / "drift_predictor.onnx"
+    path.write_bytes(lstm_model)
+    p = DriftPredictor(path)
+    assert p.available and p.info is not None and p.info.names == FEATURE_NAMES
+    rng = np.random.default_rng(0)
+    out = [p.step(list(rng.normal(size=N_FEATURES))) for _ in range(W + 5)]
+    assert all(b == out[0] for b in out[: W - 1]) and out[0].source == "fallback:short_history"
+    assert out[0].value == 1.0
+    assert all(b.source == "model" and 0.3 <= b.value <= 2.0 for b in out[W - 1 :])
+    assert len({b.value for b in out[W - 1 :]}) > 1  # it does respond to its input
+
+
+def test_normalisation_and_order_are_applied() -> None:
+    rng = np.random.default_rng(1)
+    coef = rng.normal(size=(W, N_FEATURES)).astype(np.float32) * 0.01
+    mean = list(rng.normal(size=N_FEATURES))
+    std = list(rng.uniform(0.5, 2.0, size=N_FEATURES))
+    model = linear_onnx(coef, 1.0, metadata=contract_metadata(mean=mean, std=std))
+    p = DriftPredictor(model)
+    hist = [feats(k) for k in range(W + 3)]
+    for f in hist:
+        b = p.step(f)
+    window = (np.array(hist[-W:]) - np.array(mean)) / np.array(std)  # newest row last
+    expected = float((coef * window).sum() + 1.0)
+    assert b.source == "model" and b.value == pytest.approx(expected, rel=1e-4)
+
+
+def test_output_is_clipped() -> None:
+    coef = np.zeros((W, N_FEATURES), np.float32)
+    for bias, want in ((50.0, 2.0), (-3.0, 0.3), (1.2, 1.2)):
+        p = DriftPredictor(linear_onnx(coef, bias))
+        for k in range(W):
+            b = p.step(feats(k))
+        assert b.value == pytest.approx(want) and b.source == "model"
+
+
+def test_nan_output_falls_back() -> None:
+    p = DriftPredictor(linear_onnx(np.zeros((W, N_FEATURES), np.float32), math.nan))
+    for k in range(W):
+        b = p.step(feats(k))
+    assert (b.value, b.source) == (1.0, "fallback:nan_output")
+
+
+def test_nan_input_falls_back() -> None:
+    p = DriftPredictor(linear_onnx(np.zeros((W, N_FEATURES), np.float32), 1.0))
+    for k in range(W):
+        p.push(feats(k))
+    p.push([math.nan] * N_FEATURES)
+    assert p.predict().source == "fallback:nan_input"
+
+
+def test_missing_model_falls_back(tmp_path: Path) -> None:
+    p = DriftPredictor(tmp_path / "nope.onnx")
+    assert not p.available
+    for k in range(W + 1):
+        b = p.step(feats(k))
+    assert (b.value, b.source) == (1.0, "fallback:no_model")
+    assert DriftPredictor(None).predict().source == "fallback:no_model"
+
+
+def test_reset_and_bad_length() -> None:
+    p = DriftPredictor(linear_onnx(np.zeros((W, N_FEATURES), np.float32), 1.0))
+    for k in range(W):
+        p.push(feats(k))
+    p.reset()
+    assert p.predict().source == "fallback:short_history"
+    with pytest.raises(ValueError, match="features"):
+        p.push([1.0, 2.0])
+
+
+def _meta(**kw: object) -> dict[str, str]:
+    return contract_metadata(**kw)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize(
+    ("meta", "match"),
+    [
+        (_meta(names=list(reversed(FEATURE_NAMES))), "names/order"),
+        (_meta(names=[*FEATURE_NAMES[:-1], "heading"]), "heading"),
+        (_meta(schema="uwb-carto-features/0"), "feature schema"),
+        (_meta(window=5), "window 5"),
+        (_meta(std=[1.0] * (N_FEATURES - 1) + [0.0]), "> 0"),
+        (_meta(mean=[0.0] * 3), "list of 10 numbers"),
+        ({k: v for k, v in _meta().items() if k != META_NAMES}, "lacks"),
+        ({**_meta(), META_NAMES: "not json"}, "not JSON"),
+    ],
+)
+def test_mismatched_metadata_is_a_model_error(meta: dict[str, str], match: str) -> None:
+    model = lstm_onnx(metadata=meta)
+    with pytest.raises(ModelError, match=match):
+        DriftPredictor(model)
+
+
+def test_lstm_with_wrong_feature_count_rejected() -> None:
+    # metadata right, graph for 11 features: the input shape check catches it
+    with pytest.raises(ModelError, match="input shape"):
+        DriftPredictor(lstm_onnx(n_features=N_FEATURES + 1))
+
+
+def test_wrong_output_size_rejected() -> None:
+    with pytest.raises(ModelError, match="one value"):
+        DriftPredictor(linear_onnx(np.zeros((W, N_FEATURES), np.float32), 1.0, output_width=3))
+
+
+def test_wrong_window_in_config_rejected(lstm_model: bytes) -> None:
+    with pytest.raises(ModelError, match="ai_window"):
+        DriftPredictor(lstm_model, FusionConfig(ai_window=8))
+
+
+def test_garbage_file_is_a_model_error(tmp_path: Path) -> None:
+    p = tmp_path / "bad.onnx"
+    p.write_bytes(b"\x00not a model")
+    with pytest.raises(ModelError, match="cannot load"):
+        DriftPredictor(p)
+
+
+def test_metadata_is_json_lists() -> None:
+    meta = contract_metadata()
+    assert json.loads(meta[META_NAMES]) == list(FEATURE_NAMES)
+
+
+def test_fusion_ai_mode_uses_model(lstm_model: bytes) -> None:
+    s = site()
+    fc = FusionCycle(s, "ai", DriftPredictor(lstm_model, s.fusion))
+    for k in range(12):
+        x = 10.0 + 0.05 * k
+        fc.on_ranges(update(stamp(k), {"B": true_range(s, "B", x, 1.27)}))
+        out = fc.step(pose(k, x))
+        if k < W - 1:
+            assert out.status.ai_source == "fallback:short_history"
+    assert out.status.ai_source == "model" and out.status.factors is not None
+    assert 0.3 <= out.status.factors.ai_boost <= 2.0
+    assert out.status.factors.ai_boost != 1.0
