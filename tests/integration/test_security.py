@@ -1,0 +1,413 @@
+"""Loopback tests of the secure Zenoh network: mutual TLS and the router's access-control list.
+
+A real router process is started with the shipped ``deploy/zenoh-router.json5`` rendered
+for a temporary site (certificates by ``tools/certs.py``); clients use the shipped
+edge/companion configs, rendered the same way, with the endpoint overridden to a free
+loopback port. Every negative check has a positive control on the same subscriber, so
+a test cannot pass because nothing works at all.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from shared import keys, records
+from shared.zenoh_session import ZenohOptions, build_config
+from tools.certs import SiteCerts, generate_site, render_configs
+
+zenoh = pytest.importorskip("zenoh")
+
+pytestmark = [
+    pytest.mark.integration,
+    pytest.mark.timeout(60),
+    pytest.mark.skipif(shutil.which("openssl") is None, reason="needs openssl"),
+]
+
+REPO = Path(__file__).resolve().parents[2]
+ROBOT = "bot7"
+LANDMARK_TYPE = "cartographer_ros_msgs/msg/LandmarkList"
+REFUSE_TIMEOUT_MS = 1500
+"""How long a client keeps trying before its open() gives up (the router refuses it)."""
+
+_ROUTER_SCRIPT = """
+import sys
+from shared.zenoh_session import ZenohOptions, open_session
+session = open_session(ZenohOptions(config_file=sys.argv[1], listen=(sys.argv[2],),
+                                    scouting=False))
+print("READY", flush=True)
+sys.stdin.read()  # run until the test closes our stdin
+session.close()
+"""
+
+
+@dataclass(frozen=True)
+class Site:
+    certs: SiteCerts
+    configs: dict[str, Path]
+    other: SiteCerts
+    self_signed: tuple[Path, Path]
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port: int = s.getsockname()[1]
+        return port
+
+
+@pytest.fixture(scope="module")
+def site(tmp_path_factory: pytest.TempPathFactory) -> Site:
+    root = tmp_path_factory.mktemp("secure-site")
+    good = generate_site("test-site", root / "site", robot=ROBOT, days=2,
+                         extra_roles=["ros", "visitor"])
+    configs = render_configs(root / "site", ROBOT)
+    # Another site's CA issuing a certificate with the very same CN as our edge.
+    other = generate_site("evil-site", root / "other", robot=ROBOT, days=2)
+    key, cert = root / "self-key.pem", root / "self-cert.pem"
+    subprocess.run(
+        ["openssl", "req", "-x509", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:P-256",
+         "-nodes", "-keyout", str(key), "-out", str(cert), "-days", "2",
+         "-subj", f"/CN=edge.{ROBOT}",
+         "-addext", "subjectAltName=DNS:localhost,IP:127.0.0.1"],
+        check=True, capture_output=True, timeout=30,
+    )
+    return Site(certs=good, configs=configs, other=other, self_signed=(cert, key))
+
+
+def _wait_listening(port: int, proc: subprocess.Popen[str], deadline_s: float) -> None:
+    end = time.monotonic() + deadline_s
+    while time.monotonic() < end:
+        if proc.poll() is not None:
+            err = proc.stderr.read() if proc.stderr else ""
+            raise AssertionError(f"router exited early: {err}")
+        try:
+            with socket.create_connection(("127.0.0.1", port), timeout=0.2):
+                return
+        except OSError:
+            time.sleep(0.1)
+    raise AssertionError(f"router not listening on {port} after {deadline_s} s")
+
+
+@pytest.fixture(scope="module")
+def router(site: Site) -> Iterator[int]:
+    """A router process with the rendered deploy/zenoh-router.json5; yields its port."""
+    port = _free_port()
+    env = {**os.environ, "PYTHONPATH": str(REPO), "RUST_LOG": "error"}
+    proc = subprocess.Popen(
+        [sys.executable, "-c", _ROUTER_SCRIPT, str(site.configs["router"]),
+         f"tls/127.0.0.1:{port}"],
+        cwd=REPO, env=env, stdin=subprocess.PIPE, stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE, text=True,
+    )
+    try:
+        _wait_listening(port, proc, 15.0)
+        yield port
+    finally:
+        if proc.stdin:
+            proc.stdin.close()
+        try:
+            proc.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout=5)
+
+
+def _conf(
+    config: Path, port: int, *, tls: dict[str, Any] | None = None, mode: str = "client",
+    proto: str = "tls", timeout_ms: int | None = None,
+) -> Any:
+    conf = build_config(ZenohOptions(config_file=str(config), mode=mode,  # type: ignore[arg-type]
+                                     connect=(f"{proto}/127.0.0.1:{port}",), scouting=False))
+    if tls is not None:
+        conf.insert_json5("transport/link/tls", json.dumps(tls))
+    if proto != "tls":
+        conf.insert_json5("transport/link/protocols", json.dumps([proto]))
+    if timeout_ms is not None:
+        conf.insert_json5("connect/timeout_ms", str(timeout_ms))
+    if mode == "peer":  # a peer opens without any link and keeps trying in the background
+        conf.insert_json5("listen/endpoints", "[]")
+        conf.insert_json5("connect/exit_on_failure", "false")
+    return conf
+
+
+def _tls(ca: Path, cert: Path | None = None, key: Path | None = None) -> dict[str, Any]:
+    out: dict[str, Any] = {"root_ca_certificate": str(ca), "enable_mtls": cert is not None}
+    if cert is not None and key is not None:
+        out.update(connect_certificate=str(cert), connect_private_key=str(key))
+    return out
+
+
+def _as(site: Site, role: str) -> dict[str, Any]:
+    """TLS section for a site machine ``role`` (e.g. the extra ``visitor``)."""
+    m = site.certs.machines[role]
+    return _tls(m.ca, m.cert, m.key)
+
+
+class Inbox:
+    """Collects samples from a subscriber callback (Zenoh calls it on its own thread)."""
+
+    def __init__(self) -> None:
+        self.items: list[tuple[str, str, bytes]] = []
+        self._cond = threading.Condition()
+
+    def __call__(self, sample: Any) -> None:
+        with self._cond:
+            self.items.append((str(sample.key_expr), str(sample.kind),
+                               bytes(sample.payload.to_bytes())))
+            self._cond.notify_all()
+
+    def payloads(self) -> list[bytes]:
+        with self._cond:
+            return [p for _, _, p in self.items]
+
+    def wait_for(self, pred: Callable[[list[tuple[str, str, bytes]]], bool],
+                 timeout: float = 5.0) -> bool:
+        end = time.monotonic() + timeout
+        with self._cond:
+            while not pred(self.items):
+                left = end - time.monotonic()
+                if left <= 0:
+                    return False
+                self._cond.wait(left)
+            return True
+
+
+@pytest.fixture
+def sessions() -> Iterator[list[Any]]:
+    opened: list[Any] = []
+    yield opened
+    for s in reversed(opened):
+        s.close()
+
+
+def _open(sessions: list[Any], conf: Any) -> Any:
+    s = zenoh.open(conf)
+    sessions.append(s)
+    return s
+
+
+def _put_until_received(publish: Callable[[], None], inbox: Inbox, marker: bytes,
+                        timeout: float = 8.0) -> None:
+    """Publish repeatedly until ``marker`` arrives (declarations take a moment to route)."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        publish()
+        if inbox.wait_for(lambda items: any(p == marker for _, _, p in items), 0.2):
+            return
+    raise AssertionError(f"{marker!r} never arrived: the legitimate path is broken")
+
+
+def _publish_for(seconds: float, put: Callable[[], None]) -> None:
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        put()
+        time.sleep(0.05)
+
+
+# ---------------------------------------------------------------- (a) no valid certificate
+def _bad_tls(site: Site, kind: str) -> tuple[dict[str, Any] | None, str]:
+    ca = site.certs.machines["edge"].ca
+    if kind == "no-certificate":
+        return _tls(ca), "tls"
+    if kind == "other-site-ca":
+        m = site.other.machines["edge"]
+        return _tls(ca, m.cert, m.key), "tls"
+    if kind == "self-signed":
+        cert, key = site.self_signed
+        return _tls(ca, cert, key), "tls"
+    if kind == "plain-tcp":
+        return None, "tcp"
+    raise AssertionError(kind)
+
+
+BAD_KINDS = ["no-certificate", "other-site-ca", "self-signed", "plain-tcp"]
+
+
+@pytest.mark.parametrize("kind", BAD_KINDS)
+def test_client_without_valid_certificate_cannot_connect(
+    site: Site, router: int, kind: str
+) -> None:
+    tls, proto = _bad_tls(site, kind)
+    conf = _conf(site.configs["edge"], router, tls=tls, proto=proto, timeout_ms=REFUSE_TIMEOUT_MS)
+    if proto == "tcp":
+        conf.insert_json5("transport/link/tls", "{}")
+    t0 = time.monotonic()
+    with pytest.raises(zenoh.ZError, match="Unable to connect"):
+        zenoh.open(conf)
+    assert time.monotonic() - t0 < 10.0
+
+
+@pytest.mark.parametrize("kind", BAD_KINDS)
+def test_peer_without_valid_certificate_puts_never_arrive(
+    site: Site, router: int, sessions: list[Any], kind: str
+) -> None:
+    inbox = Inbox()
+    listener = _open(sessions, _conf(site.configs["companion"], router))
+    listener.declare_subscriber(keys.ranges(ROBOT), inbox)
+    tls, proto = _bad_tls(site, kind)
+    conf = _conf(site.configs["edge"], router, tls=tls, proto=proto, mode="peer")
+    if proto == "tcp":
+        conf.insert_json5("transport/link/tls", "{}")
+    intruder = _open(sessions, conf)  # a peer opens even when its links are refused
+    _publish_for(1.0, lambda: intruder.put(keys.ranges(ROBOT), b"intruder"))
+    assert list(intruder.info.routers_zid()) == []
+    edge = _open(sessions, _conf(site.configs["edge"], router))
+    _put_until_received(lambda: edge.put(keys.ranges(ROBOT), b"edge"), inbox, b"edge")
+    time.sleep(0.3)
+    assert b"intruder" not in inbox.payloads()
+
+
+def test_edge_refuses_a_router_of_another_ca(site: Site, sessions: list[Any]) -> None:
+    # An impostor router (valid chain, but of another site) must not get the edge's data.
+    port = _free_port()
+    rogue = site.other.machines["router"]
+    rconf = zenoh.Config.from_file(str(site.configs["router"]))
+    rconf.insert_json5("listen/endpoints", json.dumps([f"tls/127.0.0.1:{port}"]))
+    rconf.insert_json5("transport/link/tls", json.dumps({
+        **_tls(rogue.ca, None, None), "enable_mtls": True,
+        "listen_certificate": str(rogue.cert), "listen_private_key": str(rogue.key)}))
+    rconf.insert_json5("access_control/enabled", "false")
+    _open(sessions, rconf)
+    with pytest.raises(zenoh.ZError, match="Unable to connect"):
+        zenoh.open(_conf(site.configs["edge"], port, timeout_ms=REFUSE_TIMEOUT_MS))
+
+
+# ------------------------------------------------------- (b) valid certificate, wrong role
+def test_companion_certificate_cannot_publish_edge_keys(
+    site: Site, router: int, sessions: list[Any]
+) -> None:
+    inbox, alive = Inbox(), Inbox()
+    listener = _open(sessions, _conf(site.configs["companion"], router))
+    listener.declare_subscriber(f"uwbcarto/{ROBOT}/edge/**", inbox)
+    listener.liveliness().declare_subscriber(keys.edge_alive(ROBOT), alive)
+    rogue = _open(sessions, _conf(site.configs["companion"], router))
+    pub = rogue.declare_publisher(keys.ranges(ROBOT))
+    rogue.liveliness().declare_token(keys.edge_alive(ROBOT))
+
+    def forge() -> None:
+        pub.put(b"forged-range")
+        rogue.put(keys.health(ROBOT), b"forged-health")
+
+    _publish_for(1.0, forge)
+    edge = _open(sessions, _conf(site.configs["edge"], router))
+    edge.liveliness().declare_token(keys.edge_alive(ROBOT))
+    _put_until_received(lambda: edge.put(keys.ranges(ROBOT), b"edge"), inbox, b"edge")
+    assert alive.wait_for(lambda items: len(items) >= 1), "the edge's token never arrived"
+    time.sleep(0.3)
+    assert not {b"forged-range", b"forged-health"} & set(inbox.payloads())
+    # Exactly one live token: the edge's; the companion's forged one was denied.
+    assert len([i for i in alive.items if i[1] == "SampleKind.PUT"]) == 1
+
+
+def test_edge_certificate_cannot_publish_landmarks_or_status(
+    site: Site, router: int, sessions: list[Any]
+) -> None:
+    from companion.ros.bridge import rmw_zenoh_key
+
+    rmw_key = rmw_zenoh_key(0, "landmark", LANDMARK_TYPE, "RIHS01_" + "0" * 64)
+    ros_inbox, status_inbox = Inbox(), Inbox()
+    ros = _open(sessions, _conf(site.configs["edge"], router, tls=_as(site, "ros")))
+    ros.declare_subscriber("landmark", ros_inbox)
+    ros.declare_subscriber(rmw_key, ros_inbox)
+    monitor = _open(sessions, _conf(site.configs["companion"], router))
+    monitor.declare_subscriber(keys.status(ROBOT), status_inbox)
+    edge = _open(sessions, _conf(site.configs["edge"], router))
+
+    def forge() -> None:
+        edge.put("landmark", b"forged-landmark")
+        edge.put(rmw_key, b"forged-rmw")
+        edge.put(keys.status(ROBOT), b"forged-status")
+
+    _publish_for(1.0, forge)
+    companion = _open(sessions, _conf(site.configs["companion"], router))
+    _put_until_received(lambda: companion.put("landmark", b"lm"), ros_inbox, b"lm")
+    _put_until_received(lambda: companion.put(rmw_key, b"rmw"), ros_inbox, b"rmw")
+    _put_until_received(lambda: companion.put(keys.status(ROBOT), b"st"), status_inbox, b"st")
+    time.sleep(0.3)
+    assert not {b"forged-landmark", b"forged-rmw"} & set(ros_inbox.payloads())
+    assert b"forged-status" not in status_inbox.payloads()
+
+
+def test_certificate_without_a_role_can_neither_publish_nor_listen(
+    site: Site, router: int, sessions: list[Any]
+) -> None:
+    # "visitor" is signed by the site CA, but the ACL names no such subject: deny all.
+    visitor = _open(sessions, _conf(site.configs["edge"], router, tls=_as(site, "visitor")))
+    spy = Inbox()
+    visitor.declare_subscriber(keys.ranges(ROBOT), spy)
+    inbox = Inbox()
+    listener = _open(sessions, _conf(site.configs["companion"], router))
+    listener.declare_subscriber(keys.ranges(ROBOT), inbox)
+    _publish_for(0.5, lambda: visitor.put(keys.ranges(ROBOT), b"visitor"))
+    edge = _open(sessions, _conf(site.configs["edge"], router))
+    _put_until_received(lambda: edge.put(keys.ranges(ROBOT), b"edge"), inbox, b"edge")
+    time.sleep(0.3)
+    assert b"visitor" not in inbox.payloads()
+    assert b"edge" not in spy.payloads()
+
+
+# --------------------------------------------------------------- (c) the legitimate pair
+def test_legitimate_edge_and_companion_work(
+    site: Site, router: int, sessions: list[Any]
+) -> None:
+    from companion.ros.bridge import encode_attachment, gid_for, rmw_zenoh_key
+    from companion.ros.messages import decode_landmark_list, encode_landmark_list, get_codec
+
+    ranges_in, alive_in, ros_in = Inbox(), Inbox(), Inbox()
+    companion = _open(sessions, _conf(site.configs["companion"], router))
+    companion.declare_subscriber(keys.ranges(ROBOT), ranges_in)
+    companion.liveliness().declare_subscriber(keys.edge_alive(ROBOT), alive_in, history=True)
+    hash_ = get_codec("jazzy").type_hash(LANDMARK_TYPE)
+    rmw_key = rmw_zenoh_key(0, "landmark", LANDMARK_TYPE, hash_)
+    ros = _open(sessions, _conf(site.configs["edge"], router, tls=_as(site, "ros")))
+    ros.declare_subscriber("landmark", ros_in)
+    ros.declare_subscriber(rmw_key, ros_in)
+
+    edge = _open(sessions, _conf(site.configs["edge"], router))
+    token = edge.liveliness().declare_token(keys.edge_alive(ROBOT))
+    publisher = edge.declare_publisher(keys.ranges(ROBOT))
+    update = records.RangeUpdate(
+        v=records.SCHEMA_VERSION, stamp_ns=1_700_000_000_000_000_000, seq=42,
+        ranges=(records.AnchorRange(anchor="A", raw_mm=12_345, filtered_mm=12_300,
+                                    confidence_pm=930, flags=int(records.RangeFlag.NONE)),),
+    )
+    wire = records.encode(update)
+    _put_until_received(lambda: publisher.put(wire), ranges_in, wire)
+    assert records.decode_range_update(ranges_in.payloads()[0]) == update
+    assert alive_in.wait_for(lambda items: any(k == keys.edge_alive(ROBOT) for k, _, _ in items))
+
+    @dataclass(frozen=True)
+    class Obs:
+        id: str
+        x: float
+        y: float
+        z: float
+        translation_weight: float
+        rotation_weight: float = 0.0
+
+    cdr = encode_landmark_list(update.stamp_ns, "base_link", [Obs("A", 3.0, 1.5, 1.7, 42.0)])
+    _put_until_received(lambda: companion.put("landmark", cdr), ros_in, cdr)
+    att = encode_attachment(1, update.stamp_ns, gid_for(rmw_key))
+    got_rmw = Inbox()
+    ros.declare_subscriber(rmw_key, got_rmw)
+    _put_until_received(lambda: companion.put(rmw_key, cdr, attachment=att), got_rmw, cdr)
+    lm = decode_landmark_list(ros_in.payloads()[0])
+    assert [e.id for e in lm.landmarks] == ["A"] and lm.landmarks[0].translation_weight == 42.0
+
+    # The edge going away is seen at once through its liveliness token.
+    token.undeclare()
+    assert alive_in.wait_for(lambda items: any(kind == "SampleKind.DELETE"
+                                               for _, kind, _ in items))
