@@ -232,6 +232,13 @@ class CompanionStatus(msgspec.Struct, array_like=True, frozen=True, tag="s", tag
         horizontal_range_m: Measured horizontal range to the anchor used or
             considered (m), NaN if none.
         anchor_switches: Anchor switches since start.
+        clock_offset_ms: Estimated companion-minus-edge clock offset (ms): the smallest
+            recent arrival time minus record stamp, i.e. offset plus the minimum latency.
+        clock_ok: False when ``|clock_offset_ms|`` exceeds the app's limit (clocks not
+            synchronised: range ages and staleness are then wrong).
+        range_rate_hz: Range records received per second (recent window).
+        pose_rate_hz: Poses (fusion cycles) per second (recent window).
+        bridge: ROS bridge summary, e.g. ``rmw_zenoh hash=liveliness`` or ``ros2dds``.
     """
 
     v: int
@@ -258,6 +265,11 @@ class CompanionStatus(msgspec.Struct, array_like=True, frozen=True, tag="s", tag
     cycles_since_switch: int = -1
     horizontal_range_m: float = math.nan
     anchor_switches: int = 0
+    clock_offset_ms: float = 0.0
+    clock_ok: bool = True
+    range_rate_hz: float = 0.0
+    pose_rate_hz: float = 0.0
+    bridge: str = ""
 
 
 Record = RangeUpdate | EdgeHealth | CompanionStatus

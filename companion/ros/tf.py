@@ -26,7 +26,7 @@ from collections.abc import Iterable
 from typing import Final
 
 from companion.errors import TransformError
-from companion.ros._fusion_types import Pose2D
+from companion.fusion import Pose2D
 from companion.ros.messages import PoseStamped, Transform
 
 _NS: Final = 1e9

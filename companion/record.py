@@ -1,0 +1,374 @@
+"""Recording the companion's traffic to a rosbag2 MCAP, and replaying it through the fusion.
+
+Topics of a recording (all declared at open, so every bag lists every topic):
+
+==================== ================================== =====================================
+``/tf``              ``tf2_msgs/msg/TFMessage``          the CDR bytes received, unchanged
+``/tracked_pose``    ``geometry_msgs/msg/PoseStamped``   the CDR bytes received, unchanged
+``/landmark``        ``cartographer_ros_msgs/msg/        the CDR bytes published
+                     LandmarkList``
+``/uwbcarto/ranges`` ``std_msgs/msg/String``             one JSON object per range record
+``/uwbcarto/status`` ``std_msgs/msg/String``             one JSON object per status record
+==================== ================================== =====================================
+
+Why ``std_msgs/String`` with JSON for the project's own records: every ROS 2 tool and
+Foxglove decode it without any package installed (the MCAP carries the schema of the
+standard type), and the JSON object keeps field names, so Foxglove's Raw Messages panel
+and ``ros2 bag play`` + ``ros2 topic echo`` show readable records. A custom message
+would make the fields plottable in Foxglove but would need a ROS package built on every
+machine that plays the bag in ROS. JSON turns NaN into ``null``; decoding restores it.
+``/landmark`` uses the real Cartographer type, with its definition embedded in the MCAP,
+so Foxglove shows the entries and ``ros2 bag play`` can feed a real Cartographer.
+
+Log times are the companion's wall clock at arrival/publication.
+
+Public API: ``BagRecorder(path, codec)`` (``write_ranges``, ``write_status``, ``write_tf``,
+``write_tracked_pose``, ``write_landmarks``, ``close``; a context manager),
+``bag_dir_for(path)``, ``record_to_json``, ``range_update_from_json``,
+``status_from_json``, ``replay_bag(path, site, mode, ...) -> ReplaySummary``, ``TOPICS``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from collections.abc import Iterator
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Final, Literal
+
+import msgspec
+
+from companion.errors import CompanionError
+from companion.ros.messages import (
+    LANDMARK_LIST,
+    POSE_STAMPED,
+    STRING,
+    TF_MESSAGE,
+    RosCodec,
+)
+from shared.errors import RecordError
+from shared.records import (
+    AnchorRange,
+    CompanionStatus,
+    RangeUpdate,
+    WeightFactors,
+    decode_range_update,
+    decode_status,
+)
+from shared.records import encode as encode_record
+
+if TYPE_CHECKING:
+    from companion.fusion import Mode
+    from companion.predictor import DriftPredictor
+    from shared.config import SiteConfig
+
+TOPIC_TF: Final = "/tf"
+TOPIC_TRACKED_POSE: Final = "/tracked_pose"
+TOPIC_LANDMARK: Final = "/landmark"
+TOPIC_RANGES: Final = "/uwbcarto/ranges"
+TOPIC_STATUS: Final = "/uwbcarto/status"
+TOPICS: Final = {
+    TOPIC_TF: TF_MESSAGE,
+    TOPIC_TRACKED_POSE: POSE_STAMPED,
+    TOPIC_LANDMARK: LANDMARK_LIST,
+    TOPIC_RANGES: STRING,
+    TOPIC_STATUS: STRING,
+}
+"""Topic → message type of every recording."""
+
+_JSON_ENC: Final = msgspec.json.Encoder()
+
+
+class RecordingError(CompanionError):
+    """A bag cannot be written or read."""
+
+
+def bag_dir_for(path: Path | str) -> Path:
+    """The rosbag2 directory for a requested ``OUT.mcap``: ``OUT/`` (with ``OUT/OUT.mcap``).
+
+    A rosbag2 bag is a directory (``metadata.yaml`` + the storage file); a ``.mcap``
+    suffix is dropped so ``record run1.mcap`` gives ``run1/run1.mcap``.
+    """
+    p = Path(path)
+    return p.with_suffix("") if p.suffix == ".mcap" else p
+
+
+def _to_obj(value: Any) -> Any:
+    if isinstance(value, msgspec.Struct):
+        obj = {f: _to_obj(getattr(value, f)) for f in value.__struct_fields__}
+        tag = type(value).__struct_config__.tag
+        return {"k": tag, **obj} if isinstance(tag, str) else obj
+    if isinstance(value, tuple | list):
+        return [_to_obj(v) for v in value]
+    return value
+
+
+def record_to_json(record: RangeUpdate | CompanionStatus) -> str:
+    """A record as one JSON object with field names (``k`` is the record tag)."""
+    return _JSON_ENC.encode(_to_obj(record)).decode()
+
+
+def _floats_back(cls: type[msgspec.Struct], obj: dict[str, Any]) -> dict[str, Any]:
+    out = dict(obj)
+    for f in msgspec.structs.fields(cls):
+        if f.type is float and out.get(f.name, 0.0) is None:
+            out[f.name] = math.nan  # JSON has no NaN: it was written as null
+    return out
+
+
+def range_update_from_json(text: str) -> RangeUpdate:
+    """Inverse of ``record_to_json`` for a ``RangeUpdate`` (validated like the wire).
+
+    Raises:
+        RecordError: not JSON, or not a valid range record.
+    """
+    try:
+        obj = msgspec.json.decode(text)
+        obj.pop("k", None)
+        ranges = tuple(AnchorRange(**r) for r in obj.pop("ranges"))
+        rec = RangeUpdate(**obj, ranges=ranges)
+    except (msgspec.DecodeError, TypeError, KeyError, AttributeError) as err:
+        raise RecordError(f"not a range record: {err}") from err
+    return decode_range_update(encode_record(rec))  # type and version check
+
+
+def status_from_json(text: str) -> CompanionStatus:
+    """Inverse of ``record_to_json`` for a ``CompanionStatus``.
+
+    Raises:
+        RecordError: not JSON, or not a valid status record.
+    """
+    try:
+        obj = msgspec.json.decode(text)
+        obj.pop("k", None)
+        f = obj.pop("factors", None)
+        factors = None if f is None else WeightFactors(**_floats_back(WeightFactors, f))
+        rec = CompanionStatus(**_floats_back(CompanionStatus, obj), factors=factors)
+    except (msgspec.DecodeError, TypeError, KeyError, AttributeError) as err:
+        raise RecordError(f"not a status record: {err}") from err
+    return decode_status(encode_record(rec))
+
+
+class BagRecorder:
+    """Writes a rosbag2 (version 9, MCAP storage) with the topics in ``TOPICS``.
+
+    Not thread-safe: the app calls it from its single worker thread.
+
+    Args:
+        path: ``OUT.mcap`` or a bag directory (see ``bag_dir_for``); must not exist.
+        codec: Supplies the typestore (message definitions embedded in the MCAP).
+
+    Raises:
+        RecordingError: the bag exists already or cannot be created.
+    """
+
+    def __init__(self, path: Path | str, codec: RosCodec) -> None:
+        from rosbags.rosbag2 import StoragePlugin, Writer
+
+        self.path = bag_dir_for(path)
+        self._codec = codec
+        try:
+            self._writer: Any = Writer(self.path, version=9, storage_plugin=StoragePlugin.MCAP)
+            self._writer.open()
+            self._conns = {
+                topic: self._writer.add_connection(topic, typ, typestore=codec.typestore)
+                for topic, typ in TOPICS.items()
+            }
+        except Exception as err:  # WriterError, OSError
+            raise RecordingError(f"cannot create bag {self.path}: {err}") from err
+        self.counts: Counter[str] = Counter()
+        self._closed = False
+
+    def _write(self, topic: str, log_ns: int, data: bytes) -> None:
+        if self._closed:
+            raise RecordingError(f"bag {self.path} is closed")
+        self._writer.write(self._conns[topic], max(0, log_ns), data)
+        self.counts[topic] += 1
+
+    def write_ranges(self, log_ns: int, update: RangeUpdate) -> None:
+        """Record one range record."""
+        self._write(TOPIC_RANGES, log_ns, self._codec.encode_string(record_to_json(update)))
+
+    def write_status(self, log_ns: int, status: CompanionStatus) -> None:
+        """Record one status record."""
+        self._write(TOPIC_STATUS, log_ns, self._codec.encode_string(record_to_json(status)))
+
+    def write_tf(self, log_ns: int, cdr: bytes) -> None:
+        """Record one ``/tf`` message (CDR as received)."""
+        self._write(TOPIC_TF, log_ns, cdr)
+
+    def write_tracked_pose(self, log_ns: int, cdr: bytes) -> None:
+        """Record one ``tracked_pose`` message (CDR as received)."""
+        self._write(TOPIC_TRACKED_POSE, log_ns, cdr)
+
+    def write_landmarks(self, log_ns: int, cdr: bytes) -> None:
+        """Record one published LandmarkList (CDR)."""
+        self._write(TOPIC_LANDMARK, log_ns, cdr)
+
+    def close(self) -> None:
+        """Finish the bag (writes ``metadata.yaml``); idempotent."""
+        if not self._closed:
+            self._closed = True
+            self._writer.close()
+
+    def __enter__(self) -> BagRecorder:
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.close()
+
+
+def iter_bag(path: Path | str, codec: RosCodec) -> Iterator[tuple[str, int, bytes]]:
+    """``(topic, log_ns, raw)`` of every message of a bag, in log-time order.
+
+    Raises:
+        RecordingError: the bag cannot be opened.
+    """
+    from rosbags.rosbag2 import Reader
+
+    p = Path(path)
+    if not p.exists() and bag_dir_for(p).exists():
+        p = bag_dir_for(p)
+    try:
+        reader = Reader(p)
+        reader.open()
+    except Exception as err:
+        raise RecordingError(f"cannot open bag {p}: {err}") from err
+    try:
+        for conn, t, raw in reader.messages():
+            yield conn.topic, int(t), bytes(raw)
+    finally:
+        reader.close()
+
+
+class ReplaySummary(msgspec.Struct, frozen=True):
+    """What a replay through the fusion produced.
+
+    Attributes:
+        cycles: Fusion cycles run.
+        nonempty: Cycles that produced a landmark.
+        reasons: Why cycles produced none (reason → count).
+        anchors: Anchor → landmarks produced.
+        range_records: Range records fed.
+        bad_records: Records or messages that failed to decode.
+        pose_errors: Poses that could not be looked up.
+        mean_weight: Mean translation weight of the landmarks produced (0 if none).
+        recorded_lists: LandmarkLists in the bag (what the live run published).
+        recorded_nonempty: Of those, the non-empty ones.
+    """
+
+    cycles: int
+    nonempty: int
+    reasons: dict[str, int]
+    anchors: dict[str, int]
+    range_records: int
+    bad_records: int
+    pose_errors: int
+    mean_weight: float
+    recorded_lists: int
+    recorded_nonempty: int
+
+
+def replay_bag(
+    path: Path | str,
+    site: SiteConfig,
+    mode: Mode,
+    codec: RosCodec,
+    predictor: DriftPredictor | None = None,
+    pose_source: Literal["auto", "tf", "tracked_pose"] = "auto",
+    map_frame: str = "map",
+    odom_frame: str = "odom",
+    base_frame: str | None = None,
+    max_rate_hz: float = 20.0,
+) -> ReplaySummary:
+    """Feed a recorded bag through a fresh ``FusionCycle`` (offline, stamp-driven).
+
+    Ranges go to ``on_ranges``; each pose (``/tf`` composed by a ``TfBuffer``, or
+    ``/tracked_pose``) runs one cycle, at most ``max_rate_hz`` by pose stamps, exactly
+    as the live app does. The live app's edge watchdog (wall-clock) is not replayed.
+
+    Args:
+        path: The bag directory (or the ``OUT.mcap`` name given to ``record``).
+        site: Site configuration.
+        mode: Fusion mode.
+        codec: CDR codec.
+        predictor: Drift predictor for ``ai``.
+        pose_source: ``auto`` uses ``/tf`` if the bag has any, else ``/tracked_pose``.
+        map_frame: Map frame of the TF chain.
+        odom_frame: Odom frame ("" for a direct map→base chain).
+        base_frame: Robot frame; None = ``site.fusion.tracking_frame``.
+        max_rate_hz: Cycle rate bound.
+    """
+    from companion.fusion import FusionCycle
+    from companion.ros.tf import TfBuffer, pose_from_tracked_pose
+
+    msgs = list(iter_bag(path, codec))
+    if pose_source == "auto":
+        pose_source = "tf" if any(t == TOPIC_TF for t, _, _ in msgs) else "tracked_pose"
+    fusion = FusionCycle(site, mode, predictor)
+    tf = TfBuffer(map_frame, odom_frame or None, base_frame or site.fusion.tracking_frame)
+    period = round(1e9 / max_rate_hz)
+    last: int | None = None
+    cycles = nonempty = ranges = bad = pose_err = rec_lists = rec_nonempty = 0
+    reasons: Counter[str] = Counter()
+    anchors: Counter[str] = Counter()
+    weights: list[float] = []
+
+    def cycle(pose: Any) -> None:
+        nonlocal cycles, nonempty
+        out = fusion.step(pose)
+        cycles += 1
+        if out.landmarks:
+            nonempty += 1
+            for lm in out.landmarks:
+                anchors[lm.id] += 1
+                weights.append(lm.translation_weight)
+        else:
+            reasons[out.status.reason or "none"] += 1
+
+    for topic, _t, raw in msgs:
+        try:
+            if topic == TOPIC_RANGES:
+                fusion.on_ranges(range_update_from_json(codec.decode_string(raw)))
+                ranges += 1
+            elif topic == TOPIC_LANDMARK:
+                rec_lists += 1
+                rec_nonempty += bool(codec.decode_landmark_list(raw).landmarks)
+            elif topic == TOPIC_TF and pose_source == "tf":
+                if not tf.add_all(codec.decode_tf(raw)):
+                    continue
+                stamp = tf.latest_stamp()
+                if stamp is None or (last is not None and stamp - last < period):
+                    continue
+                last = stamp
+                try:
+                    pose = tf.lookup(stamp)
+                except CompanionError:
+                    pose_err += 1
+                    continue
+                cycle(pose)
+            elif topic == TOPIC_TRACKED_POSE and pose_source == "tracked_pose":
+                ps = codec.decode_pose_stamped(raw)
+                if last is not None and ps.stamp_ns - last < period:
+                    continue
+                last = ps.stamp_ns
+                try:
+                    pose = pose_from_tracked_pose(ps, map_frame)
+                except CompanionError:
+                    pose_err += 1
+                    continue
+                cycle(pose)
+        except (CompanionError, RecordError):
+            bad += 1
+    return ReplaySummary(
+        cycles=cycles,
+        nonempty=nonempty,
+        reasons=dict(reasons),
+        anchors=dict(anchors),
+        range_records=ranges,
+        bad_records=bad,
+        pose_errors=pose_err,
+        mean_weight=sum(weights) / len(weights) if weights else 0.0,
+        recorded_lists=rec_lists,
+        recorded_nonempty=rec_nonempty,
+    )

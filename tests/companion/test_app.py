@@ -1,0 +1,318 @@
+"""The companion app in-process on loopback Zenoh: landmarks, degrade/recover, counters."""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections.abc import Iterator
+from typing import Any
+
+import pytest
+
+from companion.app import AppConfig, ClockOffset, CompanionApp
+from companion.ros.bridge import BridgeConfig, decode_attachment
+from companion.ros.messages import LandmarkList, PoseStamped, Transform, get_codec
+from shared import keys
+from shared.config import load_site
+from shared.records import (
+    SCHEMA_VERSION,
+    AnchorRange,
+    CompanionStatus,
+    RangeUpdate,
+    decode_status,
+    encode,
+)
+from shared.zenoh_session import open_session
+from tests.companion.ros.loopback import connect_opts, free_port, listen_opts, wait_for
+from tests.conftest import SITE_EXAMPLE
+
+ROBOT = "t1"
+CODEC = get_codec("jazzy")
+
+
+class World:
+    """The companion's session plus an 'edge' and a 'cartographer' session."""
+
+    def __init__(self) -> None:
+        port = free_port()
+        self.comp = open_session(listen_opts(port))
+        self.edge = open_session(connect_opts(port))
+        self.carto = open_session(connect_opts(port))
+        time.sleep(0.3)
+        self.lists: list[tuple[float, LandmarkList, bytes | None]] = []
+        self.statuses: list[CompanionStatus] = []
+        self.lock = threading.Lock()
+        self.stop = threading.Event()
+        self.threads: list[threading.Thread] = []
+        self.ranges_on = threading.Event()
+        self.ranges_on.set()
+        self.range_stamp_offset_ns = 0
+        self.seq = 0
+        self.token: Any = None
+        self.handles: list[Any] = [
+            self.edge.declare_subscriber(keys.status(ROBOT), self._on_status)
+        ]
+
+    def _on_status(self, s: Any) -> None:
+        with self.lock:
+            self.statuses.append(decode_status(s.payload.to_bytes()))
+
+    def listen_landmarks(self, key: str) -> None:
+        def cb(s: Any) -> None:
+            att = s.attachment
+            lst = CODEC.decode_landmark_list(s.payload.to_bytes())
+            with self.lock:
+                self.lists.append(
+                    (time.monotonic(), lst, None if att is None else att.to_bytes())
+                )
+
+        self.handles.append(self.carto.declare_subscriber(key, cb))
+
+    def edge_token(self, on: bool) -> None:
+        if on and self.token is None:
+            self.token = self.edge.liveliness().declare_token(keys.edge_alive(ROBOT))
+        elif not on and self.token is not None:
+            self.token.undeclare()
+            self.token = None
+
+    def range_update(self, stamp: int) -> RangeUpdate:
+        self.seq += 1
+        return RangeUpdate(
+            v=SCHEMA_VERSION, stamp_ns=stamp, seq=self.seq,
+            ranges=(AnchorRange("B", 2420, 2420, 950, 0),),
+        )
+
+    def start_ranges(self, hz: float = 20.0) -> None:
+        def run() -> None:
+            while not self.stop.is_set():
+                if self.ranges_on.is_set():
+                    u = self.range_update(time.time_ns() + self.range_stamp_offset_ns)
+                    self.edge.put(keys.ranges(ROBOT), encode(u))
+                time.sleep(1 / hz)
+
+        self._spawn(run)
+
+    def start_poses(self, key: str, kind: str = "tf", hz: float = 20.0,
+                    with_map: bool = True) -> None:
+        def run() -> None:
+            while not self.stop.is_set():
+                t = time.time_ns()
+                if kind == "tf":
+                    tfs = [Transform(t, "odom", "base_link", 10.0, 1.0, 0.0, 0, 0, 0, 1)]
+                    if with_map:
+                        tfs.insert(0, Transform(t, "map", "odom", 0.0, 0.0, 0.0, 0, 0, 0, 1))
+                    self.carto.put(key, CODEC.encode_tf(tfs))
+                else:
+                    p = PoseStamped(t, "map", 10.0, 1.0, 0.0, 0, 0, 0, 1)
+                    self.carto.put(key, CODEC.encode_pose_stamped(p))
+                time.sleep(1 / hz)
+
+        self._spawn(run)
+
+    def _spawn(self, fn: Any) -> None:
+        th = threading.Thread(target=fn, daemon=True)
+        th.start()
+        self.threads.append(th)
+
+    def lists_since(self, t: float) -> list[LandmarkList]:
+        with self.lock:
+            return [lst for (tt, lst, _) in self.lists if tt >= t]
+
+    def close(self) -> None:
+        self.stop.set()
+        for th in self.threads:
+            th.join(2)
+        for h in self.handles:
+            h.undeclare()
+        self.edge_token(False)
+        for s in (self.carto, self.edge, self.comp):
+            s.close()
+
+
+@pytest.fixture
+def world() -> Iterator[World]:
+    w = World()
+    yield w
+    w.close()
+
+
+def make_app(w: World, **kw: Any) -> CompanionApp:
+    cfg = AppConfig(robot=ROBOT, mode="uwb", discover_timeout_s=0.2, **kw)
+    app = CompanionApp(w.comp, load_site(SITE_EXAMPLE), cfg)
+    app.start()
+    return app
+
+
+def first_empty_after(w: World, t0: float, timeout: float = 2.0) -> float | None:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        with w.lock:
+            for tt, lst, _ in w.lists:
+                if tt >= t0 and not lst.landmarks:
+                    return tt - t0
+        time.sleep(0.01)
+    return None
+
+
+def nonempty_after(w: World, t0: float, timeout: float = 3.0) -> bool:
+    return wait_for(lambda: any(lst.landmarks for lst in w.lists_since(t0)), timeout)
+
+
+def test_landmarks_flow_degrade_on_liveliness_loss_and_stale_data_then_recover(
+    world: World,
+) -> None:
+    world.listen_landmarks("landmark")
+    app = make_app(world)
+    try:
+        world.edge_token(True)
+        world.start_ranges()
+        world.start_poses("tf")
+        assert nonempty_after(world, 0.0)
+        lst = next(x for x in world.lists_since(0.0) if x.landmarks)
+        assert [e.id for e in lst.landmarks] == ["B"]
+        assert lst.frame_id == "base_link"
+        e = lst.landmarks[0]
+        assert math.hypot(e.x, e.y) == pytest.approx(math.sqrt(2.42**2 - 1.7**2), abs=0.02)
+        assert e.translation_weight > 0 and e.rotation_weight == 0.0
+
+        # 1) the edge's liveliness token goes (data still flowing): empty within 0.5 s.
+        t0 = time.monotonic()
+        world.edge_token(False)
+        dt = first_empty_after(world, t0)
+        assert dt is not None and dt < 0.5, dt
+        time.sleep(0.3)
+        t1 = time.monotonic()
+        time.sleep(0.3)
+        after = world.lists_since(t1)
+        assert after and all(not x.landmarks for x in after)  # every cycle, all empty
+        assert app.last_status is not None and app.last_status.reason == "edge_lost"
+        assert not app.last_status.edge_alive
+        # recovers by itself
+        t2 = time.monotonic()
+        world.edge_token(True)
+        assert nonempty_after(world, t2)
+
+        # 2) the data goes stale (token still there): empty within 0.5 s, then back.
+        t3 = time.monotonic()
+        world.ranges_on.clear()
+        dt = first_empty_after(world, t3)
+        assert dt is not None and dt < 0.5, dt
+        time.sleep(0.2)
+        assert app.last_status is not None and app.last_status.reason == "edge_stale"
+        t4 = time.monotonic()
+        world.ranges_on.set()
+        assert nonempty_after(world, t4)
+        c = app.counters()
+        assert c["landmark_lists"] == c["cycles"] > 20
+        assert c["decode_errors"] == 0 and c["cycle_errors"] == 0
+        # about 20 Hz of lists, one per cycle
+        assert wait_for(lambda: bool(world.statuses))
+        assert 10 < world.statuses[-1].pose_rate_hz < 30
+    finally:
+        app.stop()
+
+
+def test_decode_failures_and_sequence_gaps_are_counted_not_fatal(world: World) -> None:
+    world.listen_landmarks("landmark")
+    app = make_app(world)
+    try:
+        world.edge_token(True)
+        k = keys.ranges(ROBOT)
+        now = time.time_ns()
+        world.edge.put(k, b"\x00garbage")
+        world.edge.put(k, b"")
+        world.edge.put(k, encode(CompanionStatus(
+            SCHEMA_VERSION, 1, 1, "uwb", "", None, None, 0.0, 0.0, 0.0, 0.0, 0.0, None, "off", 0
+        )))  # a valid record of the wrong kind
+        for seq in (1, 2, 5, 6, 10):  # gaps: 3,4 and 7,8,9 -> 5 lost
+            world.seq = seq - 1
+            world.edge.put(k, encode(world.range_update(now + seq)))
+        assert wait_for(lambda: app.counters()["ranges"] == 5)
+        c = app.counters()
+        assert c["decode_errors"] == 3
+        assert c["seq_gaps"] == 5
+        # an edge restart (sequence back to 1) is not a gap
+        world.seq = 0
+        world.edge.put(k, encode(world.range_update(now + 20)))
+        assert wait_for(lambda: app.counters()["edge_restarts"] == 1)
+        assert app.counters()["seq_gaps"] == 5
+        # still alive and publishing, with the counters in the status record
+        world.start_ranges()
+        world.start_poses("tf")
+        assert nonempty_after(world, 0.0)
+        assert wait_for(lambda: bool(world.statuses) and world.statuses[-1].decode_errors == 3)
+        assert world.statuses[-1].seq_gaps == 5
+    finally:
+        app.stop()
+
+
+def test_clock_offset_is_estimated_and_flagged(world: World) -> None:
+    world.listen_landmarks("landmark")
+    app = make_app(world, clock_tolerance_ms=200.0)
+    try:
+        world.edge_token(True)
+        world.range_stamp_offset_ns = -3_000_000_000  # edge clock 3 s behind
+        world.start_ranges()
+        world.start_poses("tf")
+        assert wait_for(lambda: app.last_status is not None and not app.last_status.clock_ok)
+        st = app.last_status
+        assert st is not None
+        assert st.clock_offset_ms == pytest.approx(3000.0, abs=150.0)
+        # ranges 3 s old by the pose clock: no landmark
+        assert all(not x.landmarks for x in world.lists_since(0.0))
+    finally:
+        app.stop()
+
+
+def test_missing_map_odom_gives_empty_lists_with_no_pose(world: World) -> None:
+    world.listen_landmarks("landmark")
+    app = make_app(world)
+    try:
+        world.edge_token(True)
+        world.start_ranges()
+        world.start_poses("tf", with_map=False)
+        assert wait_for(lambda: len(world.lists) >= 5)
+        assert all(not x.landmarks for x in world.lists_since(0.0))
+        assert app.last_status is not None and app.last_status.reason == "no_pose"
+        assert app.counters()["pose_errors"] >= 5
+    finally:
+        app.stop()
+
+
+def test_rmw_zenoh_with_tracked_pose(world: World) -> None:
+    bridge = BridgeConfig(kind="rmw_zenoh", distro="humble", domain=3)
+    lm_key = "3/landmark/cartographer_ros_msgs::msg::dds_::LandmarkList_/TypeHashNotSupported"
+    world.listen_landmarks(lm_key)
+    app = make_app(world, bridge=bridge, pose_source="tracked_pose")
+    try:
+        world.edge_token(True)
+        world.start_ranges()
+        world.start_poses(
+            "3/tracked_pose/geometry_msgs::msg::dds_::PoseStamped_/TypeHashNotSupported",
+            kind="pose",
+        )
+        assert nonempty_after(world, 0.0)
+        with world.lock:
+            atts = [a for _, _, a in world.lists]
+        assert all(a is not None and len(a) == 33 for a in atts)
+        seqs = [decode_attachment(a).seq for a in atts if a is not None]
+        assert seqs == sorted(seqs) and len(set(seqs)) == len(seqs)
+        assert app.last_status is not None
+        assert app.last_status.bridge == "rmw_zenoh hash=computed"
+    finally:
+        app.stop()
+
+
+def test_clock_offset_estimator() -> None:
+    c = ClockOffset(window=3, tolerance_ms=100.0)
+    assert c.ok and c.offset_ms == 0.0
+    for arrival, stamp in ((1_050_000_000, 1_000_000_000), (2_010_000_000, 2_000_000_000),
+                           (3_300_000_000, 3_000_000_000)):
+        c.add(arrival, stamp)
+    assert c.offset_ms == pytest.approx(10.0)  # the minimum: least-delayed record
+    assert c.ok
+    c.add(4_500_000_000, 4_000_000_000)
+    c.add(5_500_000_000, 5_000_000_000)
+    c.add(6_500_000_000, 6_000_000_000)
+    assert c.offset_ms == pytest.approx(500.0) and not c.ok
