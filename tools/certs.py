@@ -65,8 +65,10 @@ CONFIG_FOR_ROLE = {
 """Which shipped Zenoh config each role's machine uses."""
 
 _NAME_RE = re.compile(r"^[a-z0-9](?:[a-z0-9-]{0,30}[a-z0-9])?$")
-_DNS_RE = re.compile(r"^(?=.{1,253}$)[A-Za-z0-9](?:[A-Za-z0-9-]{0,61}[A-Za-z0-9])?"
-                     r"(?:\.[A-Za-z0-9](?:[A-Za-z0-9-]{0,61}[A-Za-z0-9])?)*$")
+_DNS_RE = re.compile(
+    r"^(?=.{1,253}$)[A-Za-z0-9](?:[A-Za-z0-9-]{0,61}[A-Za-z0-9])?"
+    r"(?:\.[A-Za-z0-9](?:[A-Za-z0-9-]{0,61}[A-Za-z0-9])?)*$"
+)
 
 
 class CertError(UwbCartoError):
@@ -172,8 +174,9 @@ def _serial() -> str:
 
 
 def _make_key(path: Path) -> None:
-    _openssl(["genpkey", "-algorithm", "EC", "-pkeyopt", "ec_paramgen_curve:P-256",
-              "-out", str(path)])
+    _openssl(
+        ["genpkey", "-algorithm", "EC", "-pkeyopt", "ec_paramgen_curve:P-256", "-out", str(path)]
+    )
     path.chmod(0o600)
 
 
@@ -190,47 +193,102 @@ def _make_ca(site: str, out: Path, days: int) -> tuple[Path, Path]:
     ca_dir.chmod(0o700)
     key, cert = ca_dir / "ca.key", ca_dir / "ca.pem"
     _make_key(key)
-    _openssl([
-        "req", "-new", "-x509", "-key", str(key), "-out", str(cert), "-days", str(days),
-        "-sha256", "-set_serial", _serial(),
-        "-subj", f"/O=uwb-carto/OU={_subject_part(site)}/CN=uwb-carto {site} CA",
-        "-addext", "basicConstraints=critical,CA:TRUE,pathlen:0",
-        "-addext", "keyUsage=critical,keyCertSign,cRLSign",
-        "-addext", "subjectKeyIdentifier=hash",
-    ])
+    _openssl(
+        [
+            "req",
+            "-new",
+            "-x509",
+            "-key",
+            str(key),
+            "-out",
+            str(cert),
+            "-days",
+            str(days),
+            "-sha256",
+            "-set_serial",
+            _serial(),
+            "-subj",
+            f"/O=uwb-carto/OU={_subject_part(site)}/CN=uwb-carto {site} CA",
+            "-addext",
+            "basicConstraints=critical,CA:TRUE,pathlen:0",
+            "-addext",
+            "keyUsage=critical,keyCertSign,cRLSign",
+            "-addext",
+            "subjectKeyIdentifier=hash",
+        ]
+    )
     cert.chmod(0o644)
     return cert, key
 
 
 def _make_leaf(
-    role: str, robot: str, site: str, out: Path, ca_cert: Path, ca_key: Path,
-    days: int, extra_sans: Iterable[str],
+    role: str,
+    robot: str,
+    site: str,
+    out: Path,
+    ca_cert: Path,
+    ca_key: Path,
+    days: int,
+    extra_sans: Iterable[str],
 ) -> MachineCert:
     mdir = out / role
     mdir.mkdir(parents=True, exist_ok=True)
     key, cert, ca_copy = mdir / "key.pem", mdir / "cert.pem", mdir / "ca.pem"
     cn = common_name(role, robot)
     _make_key(key)
-    ext = "\n".join([
-        "[leaf]",
-        "basicConstraints = critical,CA:FALSE",
-        "keyUsage = critical,digitalSignature",
-        # Both: a router also opens links to other routers, and clients only need clientAuth
-        # but carrying serverAuth costs nothing and keeps one certificate profile.
-        "extendedKeyUsage = serverAuth,clientAuth",
-        "subjectKeyIdentifier = hash",
-        "authorityKeyIdentifier = keyid:always",
-        "subjectAltName = " + ",".join(_sans(role, robot, extra_sans)),
-        "",
-    ])
+    ext = "\n".join(
+        [
+            "[leaf]",
+            "basicConstraints = critical,CA:FALSE",
+            "keyUsage = critical,digitalSignature",
+            # Both: a router also opens links to other routers, and clients only need clientAuth
+            # but carrying serverAuth costs nothing and keeps one certificate profile.
+            "extendedKeyUsage = serverAuth,clientAuth",
+            "subjectKeyIdentifier = hash",
+            "authorityKeyIdentifier = keyid:always",
+            "subjectAltName = " + ",".join(_sans(role, robot, extra_sans)),
+            "",
+        ]
+    )
     with tempfile.TemporaryDirectory(prefix="uwbcarto-certs-") as tmp:
         csr, extfile = Path(tmp) / "leaf.csr", Path(tmp) / "leaf.ext"
         extfile.write_text(ext)
-        _openssl(["req", "-new", "-key", str(key), "-out", str(csr), "-sha256",
-                  "-subj", f"/O=uwb-carto/OU={_subject_part(site)}/CN={cn}"])
-        _openssl(["x509", "-req", "-in", str(csr), "-CA", str(ca_cert), "-CAkey", str(ca_key),
-                  "-set_serial", _serial(), "-days", str(days), "-sha256",
-                  "-extfile", str(extfile), "-extensions", "leaf", "-out", str(cert)])
+        _openssl(
+            [
+                "req",
+                "-new",
+                "-key",
+                str(key),
+                "-out",
+                str(csr),
+                "-sha256",
+                "-subj",
+                f"/O=uwb-carto/OU={_subject_part(site)}/CN={cn}",
+            ]
+        )
+        _openssl(
+            [
+                "x509",
+                "-req",
+                "-in",
+                str(csr),
+                "-CA",
+                str(ca_cert),
+                "-CAkey",
+                str(ca_key),
+                "-set_serial",
+                _serial(),
+                "-days",
+                str(days),
+                "-sha256",
+                "-extfile",
+                str(extfile),
+                "-extensions",
+                "leaf",
+                "-out",
+                str(cert),
+            ]
+        )
     cert.chmod(0o644)
     shutil.copyfile(ca_cert, ca_copy)
     ca_copy.chmod(0o644)
@@ -292,16 +350,20 @@ def generate_site(
         if not ca_cert.is_file() or not ca_key.is_file():
             raise CertError(f"CA files not found: {ca_cert}, {ca_key}")
     machines = {
-        role: _make_leaf(role, robot, site, out, ca_cert, ca_key, days,
-                         router_sans if role == "router" else ())
+        role: _make_leaf(
+            role, robot, site, out, ca_cert, ca_key, days, router_sans if role == "router" else ()
+        )
         for role in roles
     }
-    return SiteCerts(site=site, robot=robot, out=out, ca_cert=ca_cert, ca_key=ca_key,
-                     machines=machines)
+    return SiteCerts(
+        site=site, robot=robot, out=out, ca_cert=ca_cert, ca_key=ca_key, machines=machines
+    )
 
 
 def render_config(
-    template: Path, machine_dir: Path, robot: str = DEFAULT_ROBOT,
+    template: Path,
+    machine_dir: Path,
+    robot: str = DEFAULT_ROBOT,
 ) -> str:
     """Return the text of a shipped Zenoh config with its paths and robot id filled in.
 
@@ -335,7 +397,9 @@ def render_config(
 
 
 def render_configs(
-    site_dir: Path, robot: str = DEFAULT_ROBOT, deploy_dir: Path = DEPLOY_DIR,
+    site_dir: Path,
+    robot: str = DEFAULT_ROBOT,
+    deploy_dir: Path = DEPLOY_DIR,
 ) -> dict[str, Path]:
     """Write ``<site_dir>/<role>/zenoh.json5`` for router, edge and companion.
 
@@ -355,8 +419,9 @@ def render_configs(
         mdir = Path(site_dir) / role
         text = render_config(deploy_dir / name, mdir, robot)
         path = mdir / "zenoh.json5"
-        path.write_text(f"// Rendered by tools/certs.py from deploy/{name}; edit that file.\n"
-                        + text)
+        path.write_text(
+            f"// Rendered by tools/certs.py from deploy/{name}; edit that file.\n" + text
+        )
         written[role] = path
     return written
 
@@ -365,21 +430,37 @@ def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="python -m tools.certs",
         description="Generate a site CA and mutual-TLS certificates for the robot's Zenoh "
-                    "network (router, edge, companion, plus extras).",
+        "network (router, edge, companion, plus extras).",
     )
     p.add_argument("--site", required=True, help="site name (in the certificates' subject)")
     p.add_argument("--out", required=True, type=Path, help="output folder")
-    p.add_argument("--robot", default=DEFAULT_ROBOT,
-                   help=f"robot id used in the CNs and Zenoh keys (default {DEFAULT_ROBOT})")
+    p.add_argument(
+        "--robot",
+        default=DEFAULT_ROBOT,
+        help=f"robot id used in the CNs and Zenoh keys (default {DEFAULT_ROBOT})",
+    )
     p.add_argument("--days", type=int, default=825, help="validity in days (default 825)")
-    p.add_argument("--extra", action="append", default=[], metavar="NAME",
-                   help="another machine to certify, e.g. 'ros' (repeatable)")
-    p.add_argument("--router-san", action="append", default=[], metavar="NAME_OR_IP",
-                   help="a DNS name or IP the router is reached at (repeatable)")
+    p.add_argument(
+        "--extra",
+        action="append",
+        default=[],
+        metavar="NAME",
+        help="another machine to certify, e.g. 'ros' (repeatable)",
+    )
+    p.add_argument(
+        "--router-san",
+        action="append",
+        default=[],
+        metavar="NAME_OR_IP",
+        help="a DNS name or IP the router is reached at (repeatable)",
+    )
     p.add_argument("--ca-cert", type=Path, help="sign with this existing CA certificate")
     p.add_argument("--ca-key", type=Path, help="... and this CA key")
-    p.add_argument("--render", action="store_true",
-                   help="also write <out>/<role>/zenoh.json5 from the deploy/ templates")
+    p.add_argument(
+        "--render",
+        action="store_true",
+        help="also write <out>/<role>/zenoh.json5 from the deploy/ templates",
+    )
     return p
 
 
@@ -391,7 +472,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     try:
         result = generate_site(
-            args.site, args.out, robot=args.robot, days=args.days, extra_roles=args.extra,
+            args.site,
+            args.out,
+            robot=args.robot,
+            days=args.days,
+            extra_roles=args.extra,
             router_sans=args.router_san,
             ca=(args.ca_cert, args.ca_key) if args.ca_cert else None,
         )

@@ -71,18 +71,37 @@ def _free_port() -> int:
 @pytest.fixture(scope="module")
 def site(tmp_path_factory: pytest.TempPathFactory) -> Site:
     root = tmp_path_factory.mktemp("secure-site")
-    good = generate_site("test-site", root / "site", robot=ROBOT, days=2,
-                         extra_roles=["ros", "visitor"])
+    good = generate_site(
+        "test-site", root / "site", robot=ROBOT, days=2, extra_roles=["ros", "visitor"]
+    )
     configs = render_configs(root / "site", ROBOT)
     # Another site's CA issuing a certificate with the very same CN as our edge.
     other = generate_site("evil-site", root / "other", robot=ROBOT, days=2)
     key, cert = root / "self-key.pem", root / "self-cert.pem"
     subprocess.run(
-        ["openssl", "req", "-x509", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:P-256",
-         "-nodes", "-keyout", str(key), "-out", str(cert), "-days", "2",
-         "-subj", f"/CN=edge.{ROBOT}",
-         "-addext", "subjectAltName=DNS:localhost,IP:127.0.0.1"],
-        check=True, capture_output=True, timeout=30,
+        [
+            "openssl",
+            "req",
+            "-x509",
+            "-newkey",
+            "ec",
+            "-pkeyopt",
+            "ec_paramgen_curve:P-256",
+            "-nodes",
+            "-keyout",
+            str(key),
+            "-out",
+            str(cert),
+            "-days",
+            "2",
+            "-subj",
+            f"/CN=edge.{ROBOT}",
+            "-addext",
+            "subjectAltName=DNS:localhost,IP:127.0.0.1",
+        ],
+        check=True,
+        capture_output=True,
+        timeout=30,
     )
     return Site(certs=good, configs=configs, other=other, self_signed=(cert, key))
 
@@ -107,10 +126,19 @@ def router(site: Site) -> Iterator[int]:
     port = _free_port()
     env = {**os.environ, "PYTHONPATH": str(REPO), "RUST_LOG": "error"}
     proc = subprocess.Popen(
-        [sys.executable, "-c", _ROUTER_SCRIPT, str(site.configs["router"]),
-         f"tls/127.0.0.1:{port}"],
-        cwd=REPO, env=env, stdin=subprocess.PIPE, stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE, text=True,
+        [
+            sys.executable,
+            "-c",
+            _ROUTER_SCRIPT,
+            str(site.configs["router"]),
+            f"tls/127.0.0.1:{port}",
+        ],
+        cwd=REPO,
+        env=env,
+        stdin=subprocess.PIPE,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
     )
     try:
         _wait_listening(port, proc, 15.0)
@@ -126,11 +154,22 @@ def router(site: Site) -> Iterator[int]:
 
 
 def _conf(
-    config: Path, port: int, *, tls: dict[str, Any] | None = None, mode: str = "client",
-    proto: str = "tls", timeout_ms: int | None = None,
+    config: Path,
+    port: int,
+    *,
+    tls: dict[str, Any] | None = None,
+    mode: str = "client",
+    proto: str = "tls",
+    timeout_ms: int | None = None,
 ) -> Any:
-    conf = build_config(ZenohOptions(config_file=str(config), mode=mode,  # type: ignore[arg-type]
-                                     connect=(f"{proto}/127.0.0.1:{port}",), scouting=False))
+    conf = build_config(
+        ZenohOptions(
+            config_file=str(config),
+            mode=mode,  # type: ignore[arg-type]
+            connect=(f"{proto}/127.0.0.1:{port}",),
+            scouting=False,
+        )
+    )
     if tls is not None:
         conf.insert_json5("transport/link/tls", json.dumps(tls))
     if proto != "tls":
@@ -165,16 +204,18 @@ class Inbox:
 
     def __call__(self, sample: Any) -> None:
         with self._cond:
-            self.items.append((str(sample.key_expr), str(sample.kind),
-                               bytes(sample.payload.to_bytes())))
+            self.items.append(
+                (str(sample.key_expr), str(sample.kind), bytes(sample.payload.to_bytes()))
+            )
             self._cond.notify_all()
 
     def payloads(self) -> list[bytes]:
         with self._cond:
             return [p for _, _, p in self.items]
 
-    def wait_for(self, pred: Callable[[list[tuple[str, str, bytes]]], bool],
-                 timeout: float = 5.0) -> bool:
+    def wait_for(
+        self, pred: Callable[[list[tuple[str, str, bytes]]], bool], timeout: float = 5.0
+    ) -> bool:
         end = time.monotonic() + timeout
         with self._cond:
             while not pred(self.items):
@@ -199,8 +240,9 @@ def _open(sessions: list[Any], conf: Any) -> Any:
     return s
 
 
-def _put_until_received(publish: Callable[[], None], inbox: Inbox, marker: bytes,
-                        timeout: float = 8.0) -> None:
+def _put_until_received(
+    publish: Callable[[], None], inbox: Inbox, marker: bytes, timeout: float = 8.0
+) -> None:
     """Publish repeatedly until ``marker`` arrives (declarations take a moment to route)."""
     end = time.monotonic() + timeout
     while time.monotonic() < end:
@@ -276,9 +318,17 @@ def test_edge_refuses_a_router_of_another_ca(site: Site, sessions: list[Any]) ->
     rogue = site.other.machines["router"]
     rconf = zenoh.Config.from_file(str(site.configs["router"]))
     rconf.insert_json5("listen/endpoints", json.dumps([f"tls/127.0.0.1:{port}"]))
-    rconf.insert_json5("transport/link/tls", json.dumps({
-        **_tls(rogue.ca, None, None), "enable_mtls": True,
-        "listen_certificate": str(rogue.cert), "listen_private_key": str(rogue.key)}))
+    rconf.insert_json5(
+        "transport/link/tls",
+        json.dumps(
+            {
+                **_tls(rogue.ca, None, None),
+                "enable_mtls": True,
+                "listen_certificate": str(rogue.cert),
+                "listen_private_key": str(rogue.key),
+            }
+        ),
+    )
     rconf.insert_json5("access_control/enabled", "false")
     _open(sessions, rconf)
     with pytest.raises(zenoh.ZError, match="Unable to connect"):
@@ -360,9 +410,7 @@ def test_certificate_without_a_role_can_neither_publish_nor_listen(
 
 
 # --------------------------------------------------------------- (c) the legitimate pair
-def test_legitimate_edge_and_companion_work(
-    site: Site, router: int, sessions: list[Any]
-) -> None:
+def test_legitimate_edge_and_companion_work(site: Site, router: int, sessions: list[Any]) -> None:
     from companion.ros.bridge import encode_attachment, gid_for, rmw_zenoh_key
     from companion.ros.messages import decode_landmark_list, encode_landmark_list, get_codec
 
@@ -380,9 +428,18 @@ def test_legitimate_edge_and_companion_work(
     token = edge.liveliness().declare_token(keys.edge_alive(ROBOT))
     publisher = edge.declare_publisher(keys.ranges(ROBOT))
     update = records.RangeUpdate(
-        v=records.SCHEMA_VERSION, stamp_ns=1_700_000_000_000_000_000, seq=42,
-        ranges=(records.AnchorRange(anchor="A", raw_mm=12_345, filtered_mm=12_300,
-                                    confidence_pm=930, flags=int(records.RangeFlag.NONE)),),
+        v=records.SCHEMA_VERSION,
+        stamp_ns=1_700_000_000_000_000_000,
+        seq=42,
+        ranges=(
+            records.AnchorRange(
+                anchor="A",
+                raw_mm=12_345,
+                filtered_mm=12_300,
+                confidence_pm=930,
+                flags=int(records.RangeFlag.NONE),
+            ),
+        ),
     )
     wire = records.encode(update)
     _put_until_received(lambda: publisher.put(wire), ranges_in, wire)
@@ -409,5 +466,4 @@ def test_legitimate_edge_and_companion_work(
 
     # The edge going away is seen at once through its liveliness token.
     token.undeclare()
-    assert alive_in.wait_for(lambda items: any(kind == "SampleKind.DELETE"
-                                               for _, kind, _ in items))
+    assert alive_in.wait_for(lambda items: any(kind == "SampleKind.DELETE" for _, kind, _ in items))

@@ -19,8 +19,9 @@ DEPLOY = Path(__file__).resolve().parents[2] / "deploy"
 
 
 def _openssl(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(["openssl", *args], capture_output=True, text=True, timeout=30,
-                          check=False)
+    return subprocess.run(
+        ["openssl", *args], capture_output=True, text=True, timeout=30, check=False
+    )
 
 
 def _x509(cert: Path, *opts: str) -> str:
@@ -32,8 +33,14 @@ def _x509(cert: Path, *opts: str) -> str:
 @pytest.fixture(scope="module")
 def site(tmp_path_factory: pytest.TempPathFactory) -> certs.SiteCerts:
     out = tmp_path_factory.mktemp("site")
-    return generate_site("plant-a", out, robot="r2", days=30, extra_roles=["ros"],
-                         router_sans=["192.168.1.20", "robot.plant.example"])
+    return generate_site(
+        "plant-a",
+        out,
+        robot="r2",
+        days=30,
+        extra_roles=["ros"],
+        router_sans=["192.168.1.20", "robot.plant.example"],
+    )
 
 
 @pytest.fixture(scope="module")
@@ -52,19 +59,20 @@ def test_layout_and_roles(site: certs.SiteCerts) -> None:
 
 def test_every_leaf_verifies_against_the_site_ca(site: certs.SiteCerts) -> None:
     for m in site.machines.values():
-        proc = _openssl("verify", "-CAfile", str(site.ca_cert), "-purpose", "sslclient",
-                        str(m.cert))
+        proc = _openssl(
+            "verify", "-CAfile", str(site.ca_cert), "-purpose", "sslclient", str(m.cert)
+        )
         assert proc.returncode == 0 and ": OK" in proc.stdout, proc.stderr
-        proc = _openssl("verify", "-CAfile", str(site.ca_cert), "-purpose", "sslserver",
-                        str(m.cert))
+        proc = _openssl(
+            "verify", "-CAfile", str(site.ca_cert), "-purpose", "sslserver", str(m.cert)
+        )
         assert proc.returncode == 0, proc.stderr
 
 
 def test_leaf_of_another_site_does_not_verify(
     site: certs.SiteCerts, other_site: certs.SiteCerts
 ) -> None:
-    proc = _openssl("verify", "-CAfile", str(site.ca_cert),
-                    str(other_site.machines["edge"].cert))
+    proc = _openssl("verify", "-CAfile", str(site.ca_cert), str(other_site.machines["edge"].cert))
     assert proc.returncode != 0
 
 
@@ -118,8 +126,14 @@ def test_serials_are_unique(site: certs.SiteCerts) -> None:
 
 
 def test_add_machine_with_existing_ca(site: certs.SiteCerts, tmp_path: Path) -> None:
-    more = generate_site("plant-a", tmp_path, robot="r2", days=5, extra_roles=["monitor"],
-                         ca=(site.ca_cert, site.ca_key))
+    more = generate_site(
+        "plant-a",
+        tmp_path,
+        robot="r2",
+        days=5,
+        extra_roles=["monitor"],
+        ca=(site.ca_cert, site.ca_key),
+    )
     assert not (tmp_path / "ca").exists()
     proc = _openssl("verify", "-CAfile", str(site.ca_cert), str(more.machines["monitor"].cert))
     assert proc.returncode == 0, proc.stderr
@@ -146,8 +160,9 @@ def test_bad_arguments_are_named(tmp_path: Path, kwargs: dict[str, object], matc
 
 def test_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "cli"
-    rc = certs.main(["--site", "demo", "--out", str(out), "--robot", "bot7", "--days", "3",
-                     "--render"])
+    rc = certs.main(
+        ["--site", "demo", "--out", str(out), "--robot", "bot7", "--days", "3", "--render"]
+    )
     assert rc == 0
     text = capsys.readouterr().out
     assert "CN=edge.bot7" in text and "keep it off the robot" in text
