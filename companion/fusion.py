@@ -236,7 +236,7 @@ class FusionCycle:
 
         Raises:
             ValueError: unknown mode.
-            ConfigError: unusable fusion tuning.
+            ConfigError: unusable fusion tuning, or a predictor built for another window.
         """
         if mode not in MODES:
             raise ValueError(f"unknown fusion mode {mode!r}; expected one of {MODES}")
@@ -245,6 +245,11 @@ class FusionCycle:
         self.mode: Mode = mode
         self._cfg = site.fusion
         self._predictor = predictor if mode == "ai" else None
+        if self._predictor is not None and self._predictor.window != self._cfg.ai_window:
+            raise ConfigError(
+                f"the drift predictor keeps {self._predictor.window} feature vectors but "
+                f"fusion.ai_window is {self._cfg.ai_window}: build it with the site's fusion config"
+            )
         self._anchors = {a.id: a for a in site.anchors}
         self._tag_h = site.robot.tag_height_m
         self._max_age_ns = self._cfg.max_range_age_s * 1e9

@@ -169,3 +169,11 @@ def test_fusion_ai_mode_uses_model(lstm_model: bytes) -> None:
     assert out.status.ai_source == "model" and out.status.factors is not None
     assert 0.3 <= out.status.factors.ai_boost <= 2.0
     assert out.status.factors.ai_boost != 1.0
+
+
+def test_fusion_rejects_predictor_with_other_window() -> None:
+    from shared.errors import ConfigError
+
+    p = DriftPredictor(None, FusionConfig(ai_window=8))
+    with pytest.raises(ConfigError, match="ai_window"):
+        FusionCycle(site(), "ai", p)
