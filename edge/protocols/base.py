@@ -122,8 +122,8 @@ NUMBER_RE = f"(?:{_NUMBER})"
 
 Stricter than ``float()``, which would also take ``1_0`` or ``infinity``.
 """
-_NUMBER_FULL = re.compile(f"(?i:{NUMBER_RE})")
-_HEX_ID = re.compile(r"(?:0[xX])?([0-9A-Fa-f]+)")
+_NUMBER_FULL = re.compile(f"(?i:{NUMBER_RE})", re.ASCII)
+_HEX_ID = re.compile(r"(?:0[xX])?([0-9A-Fa-f]+)", re.ASCII)
 
 
 def parse_number(text: str) -> float | None:
@@ -178,14 +178,7 @@ class LineParser(Parser):
     def feed(self, data: bytes) -> list[Event]:
         """Consume bytes; return the events of every line they complete."""
         events: list[Event] = []
-        try:
-            self._feed(bytes(data), events)
-        except Exception as err:  # pragma: no cover - last line of defence, never expected
-            # A daemon must never die on bad bytes: a bug in a line handler is
-            # reported as an event and the parser starts over on a clean line.
-            self._buf.clear()
-            self._discarding = True
-            events.append(ParseErrorEvent("internal", b"", f"{type(err).__name__}: {err}"))
+        self._feed(bytes(data), events)
         return events
 
     def _feed(self, data: bytes, events: list[Event]) -> None:
@@ -207,7 +200,7 @@ class LineParser(Parser):
             else:
                 line = bytes(self._buf) + data[start:nl]
                 self._buf.clear()
-                events.extend(self._handle(line))
+                events.extend(self._handle_safely(line))
             start = nl + 1
 
     def _overflow(self, head: bytes | bytearray, events: list[Event]) -> None:
@@ -226,9 +219,14 @@ class LineParser(Parser):
         was_discarding, self._discarding = self._discarding, False
         if was_discarding or not line.strip():
             return []
+        return self._handle_safely(line)
+
+    def _handle_safely(self, line: bytes) -> list[Event]:
         try:
             return self._handle(line)
-        except Exception as err:  # pragma: no cover - see feed
+        except Exception as err:  # pragma: no cover - last line of defence, never expected
+            # A daemon must never die on bad bytes: a bug in a line handler costs
+            # that one line, reported as an ``internal`` event (the fuzzer counts them).
             return [ParseErrorEvent("internal", sample(line), f"{type(err).__name__}: {err}")]
 
     def _handle(self, line: bytes) -> list[Event]:

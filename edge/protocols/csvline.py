@@ -22,9 +22,9 @@ from edge.protocols.base import (
     sample,
 )
 
-_ID = re.compile(r"[A-Za-z0-9_.:-]{1,32}")
-_HEADER_WORD = re.compile(r"[A-Za-z_][A-Za-z0-9_ ()\[\]/.-]*")
-_HEADER_HINT = re.compile(r"anchor|range|dist|rssi|power|\bid\b", re.IGNORECASE)
+_ID = re.compile(r"[A-Za-z0-9_.:-]{1,32}", re.ASCII)
+_HEADER_WORD = re.compile(r"[A-Za-z_][A-Za-z0-9_ ()\[\]/.-]*", re.ASCII)
+_HEADER_HINT = re.compile(r"anchor|range|dist|rssi|power|\bid\b", re.IGNORECASE | re.ASCII)
 
 
 @register

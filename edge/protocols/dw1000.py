@@ -34,10 +34,11 @@ _NUM = rf"({NUMBER_RE}|ovf)"
 _FROM = re.compile(
     rf"from:\s*(?:0[xX])?([0-9A-Fa-f]+)\s+Range:\s*{_NUM}\s*m"
     rf"(?:\s+RX power:\s*{_NUM}\s*dBm)?",
+    re.ASCII,
 )
-_TAG = re.compile(rf"\[TAG\]\s*([A-Za-z0-9_]+)\s*=\s*{_NUM}\s*m\b")
+_TAG = re.compile(rf"\[TAG\]\s*([A-Za-z0-9_]+)\s*=\s*{_NUM}\s*m\b", re.ASCII)
 # IDE serial monitor prefix "HH:MM:SS.mmm -> ".
-_MONITOR = re.compile(r"^\d{1,2}:\d{2}:\d{2}(?:\.\d+)?\s*->\s?")
+_MONITOR = re.compile(r"^\d{1,2}:\d{2}:\d{2}(?:\.\d+)?\s*->\s?", re.ASCII)
 _STATUS = (
     "device added",  # "ranging init; 1 device added ! ->  short:1782", "blink; ..."
     "delete inactive device",

@@ -38,14 +38,15 @@ from edge.protocols.base import (
 )
 
 _N = f"({NUMBER_RE})"
-_GROUP = re.compile(rf"AN(\d+),([0-9A-Fa-f]{{1,16}}),{_N},{_N},{_N},{_N}")
-_POS = re.compile(rf"POS,{_N},{_N},{_N},(\d{{1,3}})")
-_POS_LISTENER = re.compile(rf"POS,(\d+),([^,]+),{_N},{_N},{_N},(\d{{1,3}}),?(.*)")
+_GROUP = re.compile(rf"AN(\d+),([0-9A-Fa-f]{{1,16}}),{_N},{_N},{_N},{_N}", re.ASCII)
+_POS = re.compile(rf"POS,{_N},{_N},{_N},(\d{{1,3}})", re.ASCII)
+_POS_LISTENER = re.compile(rf"POS,(\d+),([^,]+),{_N},{_N},{_N},(\d{{1,3}}),?(.*)", re.ASCII)
 # A segment boundary is the start of the next "AN<i>," or "POS," token.
-_SPLIT = re.compile(r",(?=AN\d+,|POS,)")
-_LES_GROUP = re.compile(rf"([0-9A-Fa-f]{{1,16}})\[{_N},{_N},{_N}\]={_N}")
-_LES_EST = re.compile(rf"est\[{_N},{_N},{_N},(\d{{1,3}})\]")
-_LES_LINE = re.compile(r"^[0-9A-Fa-f]{1,16}\[|^est\[|^le_us=")
+_COUNT = re.compile(r"\d{1,3}", re.ASCII)
+_SPLIT = re.compile(r",(?=AN\d+,|POS,)", re.ASCII)
+_LES_GROUP = re.compile(rf"([0-9A-Fa-f]{{1,16}})\[{_N},{_N},{_N}\]={_N}", re.ASCII)
+_LES_EST = re.compile(rf"est\[{_N},{_N},{_N},(\d{{1,3}})\]", re.ASCII)
+_LES_LINE = re.compile(r"^[0-9A-Fa-f]{1,16}\[|^est\[|^le_us=", re.ASCII)
 _ECHOES = frozenset(
     {"lec", "les", "lep", "lea", "lsm", "la", "lb", "si", "reset", "quit", "help", "?", "aurs"}
 )
@@ -80,13 +81,11 @@ class Dwm1001LecParser(LineParser):
                     ParseErrorEvent("garbage", sample(raw), f"text before DIST: {prefix[:40]!r}")
                 )
             return events + self._lec(text[start + 5 :], raw)
-        stripped = text
-        if stripped.startswith("dwm>"):
-            stripped = stripped[4:].strip()
-            if not stripped or stripped.split()[0] in _ECHOES:
-                return []
-        if stripped.split()[0] in _ECHOES:
-            return []
+        stripped = text[4:] if text.startswith("dwm>") else text
+        words = stripped.split()
+        if not words or words[0] in _ECHOES:
+            return []  # prompt, command echo, or only odd whitespace
+        stripped = stripped.strip()
         if stripped.startswith("POS,"):
             return self._lep(stripped, raw)
         if _LES_LINE.match(stripped):
@@ -96,7 +95,7 @@ class Dwm1001LecParser(LineParser):
     def _lec(self, body: str, raw: bytes) -> list[Event]:
         events: list[Event] = []
         count_text, _, rest = body.partition(",")
-        announced = int(count_text) if count_text.isdigit() else None
+        announced = int(count_text) if _COUNT.fullmatch(count_text) else None
         if announced is None:
             events.append(ParseErrorEvent("bad_group", sample(raw), "DIST count is not a number"))
         ranges: list[RawRange] = []

@@ -61,3 +61,8 @@ def test_merged_truncated_line() -> None:
 def test_unknown_line_is_bad_line() -> None:
     (e,) = _feed(b"Range: m\n")
     assert isinstance(e, ParseErrorEvent) and e.reason == "bad_line"
+
+
+def test_unicode_digits_rejected() -> None:
+    (e,) = _feed("from: 1782\t Range: ٣.٢٣ m\n".encode())
+    assert isinstance(e, ParseErrorEvent) and e.reason == "bad_line"

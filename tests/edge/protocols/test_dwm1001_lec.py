@@ -135,3 +135,14 @@ def test_other_text_is_bad_line() -> None:
 def test_dist_zero_anchors() -> None:
     (f,) = _frames(b"DIST,0\n")
     assert f.ranges == () and f.dropped_groups == 0
+
+
+def test_unicode_digits_are_not_numbers() -> None:
+    events = _feed("DIST,²,AN0,022E,٣.٠٠,8.03,0.00,3.44,AN1,9280,7.95,0.00,0.00,5.68\n".encode())
+    (f,) = [e for e in events if isinstance(e, Frame)]
+    assert f.ranges == (RawRange("9280", 5.68),) and f.dropped_groups == 1
+
+
+def test_odd_unicode_whitespace_line() -> None:
+    assert _feed("\x1c\x1d\u2028\n".encode()) == []
+    assert _feed(b"dwm>\x0b\n") == []
