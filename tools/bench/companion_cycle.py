@@ -15,6 +15,10 @@ two-layer LSTM (32 and 16 units, Gemm + sigmoid scaled to [0.3, 2]) that follows
 runtime's contract (``companion.predictor``). The builders here are also used by the
 tests to make models in-test.
 
+Wall-clock percentiles are the headline figures; on a shared machine the p99 is set by
+preemption from other processes, so the per-cycle CPU time of this thread is printed (and
+``cycle_p99_cpu_ms`` reported) beside it, with the load average.
+
 Run: ``.venv/bin/python tools/bench/companion_cycle.py [--cycles N]``. The last line is
 a JSON object with units in its key names.
 """
@@ -24,6 +28,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import statistics
 import sys
 import tempfile
@@ -324,19 +329,28 @@ def main(argv: Sequence[str] | None = None) -> int:
         inputs = _drive_inputs(site, args.cycles + 200)
         sources: dict[str, int] = {}
         lat: list[float] = []
+        cpu: list[float] = []
         perf = time.perf_counter_ns
+        thread = time.thread_time_ns
         for i, (pose, upd) in enumerate(inputs):
             fc.on_ranges(upd)
+            c_a = thread()
             t_a = perf()
             out = fc.step(pose)
             t_b = perf()
+            c_b = thread()
             if i >= 200:
                 lat.append((t_b - t_a) / 1e6)
+                cpu.append((c_b - c_a) / 1e6)
                 sources[out.status.ai_source] = sources.get(out.status.ai_source, 0) + 1
         cycle_p50 = statistics.median(lat)
         cycle_p99 = _percentile(lat, 99.0)
-        print(f"cycle (ai mode, ONNX in the loop): p50 {cycle_p50 * 1e3:.1f} us, "
+        cpu_p99 = _percentile(cpu, 99.0)
+        print(f"cycle (ai mode, ONNX in the loop): wall p50 {cycle_p50 * 1e3:.1f} us, "
               f"p99 {cycle_p99 * 1e3:.1f} us over {len(lat)} cycles; ai_source {sources}")
+        print(f"cycle CPU time (this thread only, excludes preemption by other processes): "
+              f"p50 {statistics.median(cpu) * 1e3:.1f} us, p99 {cpu_p99 * 1e3:.1f} us; "
+              f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs")
 
         # --- one ONNX step
         so = ort.SessionOptions()
@@ -395,6 +409,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         "onnx_step_p50_us": round(onnx_p50, 2),
         "torch_eager_step_p50_us": None if torch_p50 is None else round(torch_p50, 2),
         "torch_eager_over_onnx_x": None if ratio is None else round(ratio, 2),
+        "cycle_p99_cpu_ms": round(cpu_p99, 4),
+        "loadavg_1min": round(os.getloadavg()[0], 2),
     }))
     return 0
 
