@@ -5,8 +5,11 @@
 ``POS,<x>,<y>,<z>,<qf>`` (metres). Corrupted lines really happen at high rates,
 so each anchor group is matched on its own: a bad group is dropped and counted
 (``Frame.dropped_groups`` and a ``bad_group`` event) and the rest of the line
-survives. ``les`` lines (``022E[7.94,8.03,0.00]=3.38 ... est[x,y,z,qf]``) and
-``lep`` lines (``POS,x,y,z,qf`` and the listener's 8-field form) are read too.
+survives. The integer-mm variant of a custom firmware
+(``DIST,4;[AN0,C584,160,0,-1510]=[1176,100];...;POS=[502,827,803,58];...``) is
+read too (its second bracket is distance mm and quality). ``les`` lines
+(``022E[7.94,8.03,0.00]=3.38 ... est[x,y,z,qf]``) and ``lep`` lines
+(``POS,x,y,z,qf`` and the listener's 8-field form) are read too.
 Prompt and command-echo lines are skipped. The anchor coordinates a line
 carries are not kept: the site config is the authority for anchor positions.
 
@@ -47,6 +50,13 @@ _SPLIT = re.compile(r",(?=AN\d+,|POS,)", re.ASCII)
 _LES_GROUP = re.compile(rf"([0-9A-Fa-f]{{1,16}})\[{_N},{_N},{_N}\]={_N}", re.ASCII)
 _LES_EST = re.compile(rf"est\[{_N},{_N},{_N},(\d{{1,3}})\]", re.ASCII)
 _LES_LINE = re.compile(r"^[0-9A-Fa-f]{1,16}\[|^est\[|^le_us=", re.ASCII)
+# Custom-firmware variant in integer mm (Rutgers): DIST,4;[AN0,C584,160,0,-1510]=[1176,100];...
+_MM_COUNT = re.compile(r"(\d{1,3});", re.ASCII)
+_MM_GROUP = re.compile(
+    r"\[AN(\d+),([0-9A-Fa-f]{1,16}),(-?\d+),(-?\d+),(-?\d+)\]=\[(-?\d+),(\d{1,3})\]", re.ASCII
+)
+_MM_POS = re.compile(r"POS=\[(-?\d+),(-?\d+),(-?\d+),(\d{1,3})\]", re.ASCII)
+_MM_OTHER = re.compile(r"[A-Z]+(?:=\[[-\d,]*\]|,\d+)", re.ASCII)  # ACC=[..], UWBLOCALTIME,n
 _ECHOES = frozenset(
     {"lec", "les", "lep", "lea", "lsm", "la", "lb", "si", "reset", "quit", "help", "?", "aurs"}
 )
@@ -80,7 +90,10 @@ class Dwm1001LecParser(LineParser):
                 events.append(
                     ParseErrorEvent("garbage", sample(raw), f"text before DIST: {prefix[:40]!r}")
                 )
-            return events + self._lec(text[start + 5 :], raw)
+            body = text[start + 5 :]
+            if _MM_COUNT.match(body):
+                return events + self._lec_mm(body, raw)
+            return events + self._lec(body, raw)
         stripped = text[4:] if text.startswith("dwm>") else text
         words = stripped.split()
         if not words or words[0] in _ECHOES:
@@ -130,6 +143,42 @@ class Dwm1001LecParser(LineParser):
             )
         frame = Frame(self.name, tuple(ranges), position, dropped_groups=bad + missing)
         return [frame, *events]
+
+    def _lec_mm(self, body: str, raw: bytes) -> list[Event]:
+        """The integer-mm custom-firmware variant; groups split on ``;``."""
+        events: list[Event] = []
+        segments = [seg.strip() for seg in body.split(";")]
+        announced = int(segments[0])
+        ranges: list[RawRange] = []
+        position: Position | None = None
+        bad = seen = 0
+        for segment in segments[1:]:
+            if not segment:
+                continue
+            if segment.startswith("POS="):
+                m = _MM_POS.fullmatch(segment)
+                if m:
+                    x, y, z, qf = (int(v) for v in m.groups())
+                    position = Position(x / 1000.0, y / 1000.0, z / 1000.0, qf)
+                else:
+                    events.append(ParseErrorEvent("bad_group", sample(raw), f"bad POS {segment!r}"))
+                continue
+            if not segment.startswith("[") and _MM_OTHER.fullmatch(segment):
+                continue
+            seen += 1
+            g = _MM_GROUP.fullmatch(segment)
+            if g is None:
+                bad += 1
+                detail = f"bad anchor group {segment[:40]!r}"
+                events.append(ParseErrorEvent("bad_group", sample(raw), detail))
+                continue
+            anchor = normalise_anchor_id(g.group(2))
+            ranges.append(RawRange(anchor, int(g.group(6)) / 1000.0, quality=int(g.group(7))))
+        missing = max(0, announced - seen)
+        if missing:
+            detail = f"DIST announced {announced} groups, line has {seen}"
+            events.append(ParseErrorEvent("bad_group", sample(raw), detail))
+        return [Frame(self.name, tuple(ranges), position, dropped_groups=bad + missing), *events]
 
     def _lep(self, text: str, raw: bytes) -> list[Event]:
         m = _POS.fullmatch(text)

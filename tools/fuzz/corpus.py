@@ -35,6 +35,12 @@ LES = (
     b"5431[0.00,0.00,0.00]=9.01 le_us=3082 est[6.97,5.17,-1.77,53]\r\n"
 )
 LEP = b"POS,7.10,5.24,-2.03,53\r\n"
+# Custom-firmware integer-mm variant (Rutgers); groups beyond AN0 reconstructed in the same form.
+LEC_MM = (
+    b"DIST,4;[AN0,C584,160,0,-1510]=[1176,100];[AN1,9280,7950,0,0]=[5680,98];"
+    b"[AN2,DCAE,0,8030,0]=[7760,100];[AN3,5431,0,0,0]=[8730,97];POS=[502,827,803,58];"
+    b"ACC=[-512,768,9449];UWBLOCALTIME,38439537;\r\n"
+)
 LEP_LISTENER = b"POS,1,TEST1,1.23,4.56,7.89,20,86\r\n"
 LEC_PROMPT = b"dwm> lec\r\n"
 
@@ -174,7 +180,7 @@ NODE_FRAME3_2 = node_frame3(1, [(1, 0, 12345, 170, 160), (1, 7, 800, 160, 150)])
 TAG_FRAME0 = tag_frame0(3, [3440, 5680, 0, 8730, 0, 0, 0, 0], (1590, 1650, 1270))
 
 VALID: dict[str, list[bytes]] = {
-    "dwm1001-lec": [LEC_4, LEC_3, LEC_NEGATIVE, LEC_CORRUPT, LES, LEP, LEP_LISTENER],
+    "dwm1001-lec": [LEC_4, LEC_3, LEC_NEGATIVE, LEC_CORRUPT, LES, LEP, LEP_LISTENER, LEC_MM],
     "dw1000-ranging": [DW1000_RANGE, DW1000_TAG_MONITOR, DW1000_GARBAGE_RANGE],
     "csv": list(CSV_LINES),
     "dwm1001-tlv": [TLV_SPEC_VECTOR, TLV_NEGATIVE, TLV_ANCHOR, TLV_NO_ANCHORS],

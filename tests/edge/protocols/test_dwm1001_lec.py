@@ -146,3 +146,20 @@ def test_unicode_digits_are_not_numbers() -> None:
 def test_odd_unicode_whitespace_line() -> None:
     assert _feed("\x1c\x1d\u2028\n".encode()) == []
     assert _feed(b"dwm>\x0b\n") == []
+
+
+def test_integer_mm_variant() -> None:
+    (f,) = _feed(corpus.LEC_MM)
+    assert isinstance(f, Frame)
+    assert f.ranges[0] == RawRange("C584", 1.176, quality=100)
+    assert [r.anchor for r in f.ranges] == ["C584", "9280", "DCAE", "5431"]
+    assert f.position == Position(0.502, 0.827, 0.803, 58)
+    assert f.dropped_groups == 0
+
+
+def test_integer_mm_variant_bad_group() -> None:
+    events = _feed(
+        b"DIST,2;[AN0,C584,160,0,-1510]=[1176,100];[AN1,92\xff0,0,0]=[5;POS=[1,2,3,4];\n"
+    )
+    (f,) = [e for e in events if isinstance(e, Frame)]
+    assert f.ranges == (RawRange("C584", 1.176, quality=100),) and f.dropped_groups == 1
