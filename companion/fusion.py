@@ -2,7 +2,11 @@
 
 Pure and stamp-driven: no clocks, no I/O, no randomness. Two ``FusionCycle`` objects fed
 the same ``on_ranges``/``step`` calls produce identical outputs, so the live app, the
-simulator's lockstep runner, replays and training all run this code unchanged.
+simulator's lockstep runner, replays and training all run this code unchanged. Range
+stamps (edge clock) are compared with pose stamps, so both must be on one clock: the
+caller corrects a known edge-to-companion offset before ``on_ranges``. The status fields
+this cycle cannot know (``edge_alive``, ``decode_errors``, clock and rate figures) keep
+their defaults for the I/O shell to fill in (``msgspec.structs.replace``).
 
 One cycle (``step``):
 
@@ -75,6 +79,8 @@ if TYPE_CHECKING:
 
 Mode = Literal["baseline", "uwb", "ai"]
 MODES: Final[tuple[str, ...]] = get_args(Mode)
+
+_MAX_UNKNOWN_IDS: Final = 32
 
 
 class Pose2D(msgspec.Struct, frozen=True):
@@ -285,7 +291,10 @@ class FusionCycle:
         for r in update.ranges:
             cfg = self.site.anchor(r.anchor)
             if cfg is None:
+                self._unknown.pop(r.anchor, None)
                 self._unknown[r.anchor] = update.stamp_ns
+                if len(self._unknown) > _MAX_UNKNOWN_IDS:  # garbage ids must not grow memory
+                    del self._unknown[next(iter(self._unknown))]
                 continue
             held = self._latest.get(cfg.id)
             if held is None or update.stamp_ns >= held[0]:

@@ -278,3 +278,11 @@ def test_replay_twice_identical(tmp_path: object) -> None:
 def test_rangeupdate_type_is_the_wire_record() -> None:
     assert RangeUpdate.__struct_config__.tag == "r"
     assert isinstance(site().anchors[0], AnchorConfig)
+
+
+def test_unknown_ids_are_bounded() -> None:
+    fc = FusionCycle(site(), "uwb")
+    for i in range(500):
+        fc.on_ranges(update(stamp(0), {f"X{i}": 3.0}))
+    assert len(fc._unknown) <= 32
+    assert fc.step(pose(0, 10.0)).status.reason == "unknown_anchor"
