@@ -515,3 +515,151 @@ class CompanionApp:
 
 
 __all__ = ["AppConfig", "ClockOffset", "CompanionApp"]
+
+
+# --------------------------------------------------------------------- runners (CLI)
+def make_predictor(mode: Mode, site: SiteConfig, model: str | None) -> DriftPredictor | None:
+    """The drift predictor for ``ai`` mode (None otherwise).
+
+    A missing model file is not an error: the predictor then gives ai_boost 1.0 and the
+    status says ``fallback:no_model``; the caller is told through the log.
+
+    Raises:
+        ModelError: the model exists but is unusable.
+    """
+    if mode != "ai":
+        return None
+    from companion.predictor import MODEL_PATH, DriftPredictor
+
+    pred = DriftPredictor(model or MODEL_PATH, site.fusion)
+    if pred.fallback_reason is not None:
+        log.warning(
+            "ai mode without a usable model (%s): ai_boost falls back to 1.0, status "
+            "ai_source says so", pred.fallback_reason,
+        )
+    return pred
+
+
+def run_companion(
+    session: zenoh.Session,
+    site: SiteConfig,
+    config: AppConfig,
+    stop: threading.Event,
+    model: str | None = None,
+    record: str | None = None,
+    duration_s: float | None = None,
+) -> dict[str, int]:
+    """Run the app until ``stop`` is set (or ``duration_s`` passes); return its counters."""
+    recorder = None
+    if record:
+        from companion.record import BagRecorder
+
+        recorder = BagRecorder(record, get_codec(config.bridge.distro))
+    app = CompanionApp(
+        session, site, config, predictor=make_predictor(config.mode, site, model),
+        recorder=recorder,
+    )
+    app.start()
+    try:
+        stop.wait(duration_s)
+    finally:
+        app.stop()
+        if recorder is not None:
+            recorder.close()
+            log.info("recorded %s: %s", recorder.path, dict(recorder.counts))
+    return app.counters()
+
+
+def status_table(st: CompanionStatus, robot: str, age_s: float | None = None) -> Any:
+    """A rich ``Table`` of one status record (zone, anchor, drift, weights, rates...)."""
+    from rich.table import Table
+
+    def f(v: float, unit: str = "", nd: int = 2) -> str:
+        return "–" if not math.isfinite(v) else f"{v:.{nd}f}{unit}"
+
+    t = Table(title=f"uwb-carto {robot}: {st.mode}", show_header=False, expand=False)
+    t.add_column("field", style="bold")
+    t.add_column("value")
+    state = "[green]landmark[/green]" if st.landmarks else f"[yellow]{st.reason}[/yellow]"
+    t.add_row("cycle", f"#{st.seq}  {state}")
+    t.add_row("zone / anchor", f"{st.zone or '–'} / {st.anchor or '–'}"
+              + ("  (turnaround)" if st.turnaround else ""))
+    t.add_row("pose", f"x {f(st.x, ' m')}  y {f(st.y, ' m')}")
+    t.add_row("drift", f"{f(st.drift_m, ' m', 3)}  velocity {f(st.drift_velocity_mps, ' m/s', 3)}")
+    t.add_row("range", f"horizontal {f(st.horizontal_range_m, ' m')}  age {st.range_age_ms} ms")
+    t.add_row("weight", f(st.weight, "", 3))
+    if st.factors is not None:
+        fa = st.factors
+        t.add_row(
+            "factors",
+            f"base {fa.base:.2f} conf {fa.confidence:.2f} drift {fa.drift:.2f} "
+            f"dist {fa.distance:.2f} trans {fa.transition:.2f} ai {fa.ai_boost:.2f}",
+        )
+    t.add_row("ai", st.ai_source)
+    t.add_row("rates", f"ranges {st.range_rate_hz:.1f} Hz  cycles {st.pose_rate_hz:.1f} Hz")
+    edge = "[green]alive[/green]" if st.edge_alive else "[red]no token[/red]"
+    t.add_row("edge", f"{edge}  gaps {st.seq_gaps}  decode errors {st.decode_errors}")
+    clock = "ok" if st.clock_ok else "[red]OFF[/red]"
+    t.add_row("clock offset", f"{st.clock_offset_ms:.0f} ms ({clock})")
+    t.add_row("zones", f"switches {st.anchor_switches}  glitches {st.zone_glitches}  "
+              f"since switch {st.cycles_since_switch}")
+    t.add_row("bridge", st.bridge or "–")
+    if age_s is not None:
+        t.add_row("last record", f"{age_s:.1f} s ago")
+    return t
+
+
+def watch_status(
+    session: zenoh.Session,
+    robot: str,
+    stop: threading.Event,
+    once: bool = False,
+    timeout_s: float | None = None,
+) -> CompanionStatus | None:
+    """Show the companion's status records live in the terminal (rich).
+
+    Args:
+        session: Open Zenoh session.
+        robot: Robot id.
+        stop: Set to end the view.
+        once: Print the first record received and return it.
+        timeout_s: Give up after this long without a record (None: wait forever).
+
+    Returns:
+        The last status seen, or None.
+    """
+    from rich.console import Console
+    from rich.live import Live
+
+    from shared.records import decode_status
+
+    latest: list[tuple[float, CompanionStatus]] = []
+    got = threading.Event()
+    bad = [0]
+
+    def cb(sample: Any) -> None:
+        try:
+            st = decode_status(sample.payload.to_bytes())
+        except RecordError:
+            bad[0] += 1
+            return
+        latest[:] = [(time.monotonic(), st)]
+        got.set()
+
+    sub: Any = session.declare_subscriber(keys.status(robot), cb)
+    console = Console()
+    try:
+        if not got.wait(timeout_s):
+            console.print(f"no status record from robot {robot!r} on {keys.status(robot)}")
+            return None
+        if once:
+            console.print(status_table(latest[0][1], robot))
+            return latest[0][1]
+        with Live(console=console, refresh_per_second=4) as live:
+            while not stop.is_set():
+                t, st = latest[0]
+                live.update(status_table(st, robot, time.monotonic() - t))
+                stop.wait(0.25)
+        return latest[0][1]
+    finally:
+        sub.undeclare()

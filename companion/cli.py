@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 
@@ -32,6 +32,244 @@ def check_config(
 
     s = load_site(site)
     typer.echo(f"site {s.name!r}: {len(s.anchors)} anchors, {len(s.zones)} zones: ok")
+
+
+# --- run / status / record / replay (engineer E; heavy imports inside the commands) ---
+if TYPE_CHECKING:
+    import threading
+
+    import zenoh
+
+    from companion.ros.bridge import BridgeConfig
+
+_ZenohCfg = Annotated[
+    Path | None, typer.Option("--zenoh", help="Zenoh JSON5 config (default $UWBCARTO_ZENOH_CONFIG)")
+]
+_Connect = Annotated[list[str] | None, typer.Option("--connect", help="endpoint to connect to")]
+_Listen = Annotated[list[str] | None, typer.Option("--listen", help="endpoint to listen on")]
+_NoScout = Annotated[bool, typer.Option("--no-scouting", help="disable multicast/gossip scouting")]
+_ZMode = Annotated[
+    str | None, typer.Option("--zenoh-mode", help="peer|client (client for an rmw_zenohd router)")
+]
+_Robot = Annotated[str, typer.Option("--robot", help="robot id (key chunk)")]
+_Bridge = Annotated[str, typer.Option("--bridge", help="ros2dds|rmw_zenoh")]
+_Ns = Annotated[str, typer.Option("--namespace", help="ROS namespace / bridge namespace")]
+_Domain = Annotated[int, typer.Option("--domain", help="ROS domain id (rmw_zenoh keys)")]
+_Distro = Annotated[str, typer.Option("--distro", help="humble|jazzy")]
+
+
+def _session(
+    zenoh_cfg: Path | None, connect: list[str] | None, listen: list[str] | None,
+    no_scouting: bool, zmode: str | None,
+) -> zenoh.Session:
+    from shared.errors import ConfigError
+    from shared.zenoh_session import open_session, options_from_env
+
+    if zmode not in (None, "peer", "client", "router"):
+        raise ConfigError(f"--zenoh-mode must be peer, client or router, not {zmode!r}")
+    opts = options_from_env(
+        config_file=str(zenoh_cfg) if zenoh_cfg else None,
+        connect=tuple(connect or ()),
+        listen=tuple(listen or ()),
+        mode=zmode,  # type: ignore[arg-type]
+        scouting=False if no_scouting else None,
+    )
+    return open_session(opts)
+
+
+def _bridge_config(bridge: str, namespace: str, domain: int, distro: str) -> BridgeConfig:
+    import msgspec
+
+    from companion.ros.bridge import BridgeConfig
+    from shared.errors import ConfigError
+
+    try:
+        return msgspec.convert(
+            {"kind": bridge, "namespace": namespace, "domain": domain, "distro": distro},
+            BridgeConfig,
+        )
+    except msgspec.ValidationError as err:
+        raise ConfigError(f"bridge options: {err}") from err
+
+
+def _stop_event() -> threading.Event:
+    import signal
+    import threading
+
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    return stop
+
+
+def _logging(level: str) -> None:
+    import logging
+
+    logging.basicConfig(
+        level=getattr(logging, level.upper(), logging.INFO),
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+    )
+
+
+@app.command("run")
+def run(
+    site: Annotated[Path, typer.Option("--site", help="site TOML file")],
+    mode: Annotated[str, typer.Option("--mode", help="baseline|uwb|ai")] = "uwb",
+    bridge: _Bridge = "ros2dds",
+    robot: _Robot = "robot1",
+    zenoh_cfg: _ZenohCfg = None,
+    connect: _Connect = None,
+    listen: _Listen = None,
+    no_scouting: _NoScout = False,
+    zenoh_mode: _ZMode = None,
+    namespace: _Ns = "",
+    domain: _Domain = 0,
+    distro: _Distro = "jazzy",
+    pose_source: Annotated[str, typer.Option("--pose-source", help="tf|tracked_pose")] = "tf",
+    map_frame: Annotated[str, typer.Option("--map-frame")] = "map",
+    odom_frame: Annotated[str, typer.Option("--odom-frame", help="'' for map->base")] = "odom",
+    base_frame: Annotated[
+        str | None, typer.Option("--base-frame", help="default: site fusion.tracking_frame")
+    ] = None,
+    model: Annotated[str | None, typer.Option("--model", help="ONNX model for --mode ai")] = None,
+    record: Annotated[
+        Path | None, typer.Option("--record", help="also record to this rosbag2 MCAP")
+    ] = None,
+    duration: Annotated[
+        float | None, typer.Option("--duration", help="stop after this many seconds")
+    ] = None,
+    log_level: Annotated[str, typer.Option("--log-level")] = "info",
+) -> None:
+    """Run the companion: edge ranges + Cartographer pose in, LandmarkLists out."""
+    import msgspec
+
+    from companion.app import AppConfig, run_companion
+    from shared.config import load_site
+    from shared.errors import ConfigError
+
+    _logging(log_level)
+    s = load_site(site)
+    try:
+        cfg = msgspec.convert(
+            {
+                "robot": robot, "mode": mode, "pose_source": pose_source,
+                "map_frame": map_frame, "odom_frame": odom_frame, "base_frame": base_frame,
+            },
+            AppConfig,
+        )
+    except msgspec.ValidationError as err:
+        raise ConfigError(f"run options: {err}") from err
+    cfg = msgspec.structs.replace(cfg, bridge=_bridge_config(bridge, namespace, domain, distro))
+    stop = _stop_event()
+    session = _session(zenoh_cfg, connect, listen, no_scouting, zenoh_mode)
+    try:
+        counters = run_companion(
+            session, s, cfg, stop, model=model, record=str(record) if record else None,
+            duration_s=duration,
+        )
+    finally:
+        session.close()  # type: ignore[no-untyped-call]
+    typer.echo("uwb-carto run: " + " ".join(f"{k}={v}" for k, v in counters.items()))
+
+
+@app.command("status")
+def status(
+    robot: _Robot = "robot1",
+    zenoh_cfg: _ZenohCfg = None,
+    connect: _Connect = None,
+    listen: _Listen = None,
+    no_scouting: _NoScout = False,
+    zenoh_mode: _ZMode = None,
+    once: Annotated[bool, typer.Option("--once", help="print one record and exit")] = False,
+    timeout: Annotated[
+        float | None, typer.Option("--timeout", help="give up after N s without a record")
+    ] = None,
+) -> None:
+    """Live terminal view of the companion's status (zone, anchor, drift, weights, rates)."""
+    from companion.app import watch_status
+
+    stop = _stop_event()
+    session = _session(zenoh_cfg, connect, listen, no_scouting, zenoh_mode)
+    try:
+        st = watch_status(session, robot, stop, once=once, timeout_s=timeout)
+    finally:
+        session.close()  # type: ignore[no-untyped-call]
+    if st is None:
+        raise typer.Exit(1)
+
+
+@app.command("record")
+def record_cmd(
+    out: Annotated[Path, typer.Argument(help="OUT.mcap (a rosbag2 directory OUT/ is created)")],
+    robot: _Robot = "robot1",
+    bridge: _Bridge = "ros2dds",
+    namespace: _Ns = "",
+    domain: _Domain = 0,
+    distro: _Distro = "jazzy",
+    zenoh_cfg: _ZenohCfg = None,
+    connect: _Connect = None,
+    listen: _Listen = None,
+    no_scouting: _NoScout = False,
+    zenoh_mode: _ZMode = None,
+    duration: Annotated[
+        float | None, typer.Option("--duration", help="stop after this many seconds")
+    ] = None,
+) -> None:
+    """Record ranges, poses, landmarks and status to a rosbag2 MCAP (Foxglove/RViz)."""
+    from companion.record import record_live
+    from companion.ros.messages import get_codec
+
+    bcfg = _bridge_config(bridge, namespace, domain, distro)
+    stop = _stop_event()
+    session = _session(zenoh_cfg, connect, listen, no_scouting, zenoh_mode)
+    try:
+        rec = record_live(session, robot, bcfg, out, get_codec(bcfg.distro), stop, duration)
+    finally:
+        session.close()  # type: ignore[no-untyped-call]
+    typer.echo(f"recorded {rec.path}: " + " ".join(f"{k}={v}" for k, v in rec.counts.items()))
+
+
+@app.command("replay")
+def replay_cmd(
+    bag: Annotated[Path, typer.Argument(help="a bag written by record / run --record")],
+    site: Annotated[Path, typer.Option("--site", help="site TOML file")],
+    mode: Annotated[str, typer.Option("--mode", help="baseline|uwb|ai")] = "uwb",
+    model: Annotated[str | None, typer.Option("--model", help="ONNX model for --mode ai")] = None,
+    pose_source: Annotated[
+        str, typer.Option("--pose-source", help="auto|tf|tracked_pose")
+    ] = "auto",
+    map_frame: Annotated[str, typer.Option("--map-frame")] = "map",
+    odom_frame: Annotated[str, typer.Option("--odom-frame")] = "odom",
+    distro: _Distro = "jazzy",
+) -> None:
+    """Feed a recorded bag back through the fusion offline and print a summary."""
+    import msgspec
+
+    from companion.app import make_predictor
+    from companion.record import replay_bag
+    from companion.ros.messages import get_codec
+    from shared.config import load_site
+    from shared.errors import ConfigError
+
+    if mode not in ("baseline", "uwb", "ai"):
+        raise ConfigError(f"--mode must be baseline, uwb or ai, not {mode!r}")
+    if pose_source not in ("auto", "tf", "tracked_pose"):
+        raise ConfigError(f"--pose-source must be auto, tf or tracked_pose, not {pose_source!r}")
+    if distro not in ("humble", "jazzy"):
+        raise ConfigError(f"--distro must be humble or jazzy, not {distro!r}")
+    s = load_site(site)
+    summary = replay_bag(
+        bag, s, mode, get_codec(distro), predictor=make_predictor(mode, s, model),  # type: ignore[arg-type]
+        pose_source=pose_source, map_frame=map_frame, odom_frame=odom_frame,  # type: ignore[arg-type]
+    )
+    typer.echo(
+        f"replay {bag}: {summary.cycles} cycles, {summary.nonempty} with a landmark "
+        f"(mean weight {summary.mean_weight:.2f}); anchors {summary.anchors}; "
+        f"no landmark: {summary.reasons}; {summary.range_records} range records, "
+        f"{summary.bad_records} bad, {summary.pose_errors} pose errors; the bag holds "
+        f"{summary.recorded_lists} lists ({summary.recorded_nonempty} non-empty)"
+    )
+    typer.echo(msgspec.json.encode(summary).decode())
 
 
 def main() -> None:

@@ -372,3 +372,91 @@ def replay_bag(
         recorded_lists=rec_lists,
         recorded_nonempty=rec_nonempty,
     )
+
+
+def record_live(
+    session: Any,
+    robot: str,
+    bridge: Any,
+    path: Path | str,
+    codec: RosCodec,
+    stop: Any,
+    duration_s: float | None = None,
+) -> BagRecorder:
+    """Record the live traffic of one robot to a bag until ``stop`` is set.
+
+    Subscribes to the edge's range records, the companion's status records, and (through
+    the bridge mapping) ``/tf``, ``tracked_pose`` and ``/landmark``. Zenoh callbacks only
+    enqueue; one thread writes, because the bag writer is not thread-safe. Undecodable
+    range/status records are counted in ``counts["bad"]`` and skipped.
+
+    Args:
+        session: Open Zenoh session.
+        robot: Robot id.
+        bridge: A ``companion.ros.bridge.BridgeConfig``.
+        path: ``OUT.mcap`` (see ``bag_dir_for``).
+        codec: CDR codec.
+        stop: A ``threading.Event``; set it to finish.
+        duration_s: Stop by itself after this long.
+
+    Returns:
+        The closed recorder (``counts`` per topic).
+    """
+    import queue
+    import threading
+    import time
+
+    from companion.ros.bridge import plan
+    from shared import keys
+
+    p = plan(bridge, codec)
+    rec = BagRecorder(path, codec)
+    q: queue.Queue[tuple[str, bytes, int] | None] = queue.Queue(maxsize=10_000)
+
+    def enq(kind: str) -> Any:
+        def cb(sample: Any) -> None:
+            try:
+                q.put_nowait((kind, sample.payload.to_bytes(), time.time_ns()))
+            except queue.Full:
+                rec.counts["dropped"] += 1
+
+        return cb
+
+    def writer() -> None:
+        while (item := q.get()) is not None:
+            kind, data, t = item
+            try:
+                if kind == "ranges":
+                    rec.write_ranges(t, decode_range_update(data))
+                elif kind == "status":
+                    rec.write_status(t, decode_status(data))
+                elif kind == "tf":
+                    rec.write_tf(t, data)
+                elif kind == "pose":
+                    rec.write_tracked_pose(t, data)
+                else:
+                    rec.write_landmarks(t, data)
+            except RecordError:
+                rec.counts["bad"] += 1
+
+    th = threading.Thread(target=writer, name="uwb-carto-recorder", daemon=True)
+    th.start()
+    subs = [
+        session.declare_subscriber(keys.ranges(robot), enq("ranges")),
+        session.declare_subscriber(keys.status(robot), enq("status")),
+        session.declare_subscriber(p.tf_key, enq("tf")),
+        session.declare_subscriber(p.tracked_pose_key, enq("pose")),
+        session.declare_subscriber(
+            p.landmark_key if p.kind == "ros2dds" else p.landmark_key.rsplit("/", 1)[0] + "/*",
+            enq("landmark"),
+        ),
+    ]
+    try:
+        stop.wait(duration_s)
+    finally:
+        for s in subs:
+            s.undeclare()
+        q.put(None)
+        th.join()
+        rec.close()
+    return rec

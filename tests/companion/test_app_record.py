@@ -1,0 +1,155 @@
+"""Recording to rosbag2 MCAP (every topic, readable by rosbags), JSON records, replay."""
+
+from __future__ import annotations
+
+import math
+import threading
+from pathlib import Path
+
+import pytest
+
+from companion.app import AppConfig, CompanionApp
+from companion.record import (
+    TOPICS,
+    BagRecorder,
+    bag_dir_for,
+    range_update_from_json,
+    record_live,
+    record_to_json,
+    replay_bag,
+    status_from_json,
+)
+from companion.ros.bridge import BridgeConfig
+from companion.ros.messages import PoseStamped, Transform, get_codec
+from shared.config import load_site
+from shared.errors import RecordError
+from shared.records import (
+    SCHEMA_VERSION,
+    AnchorRange,
+    CompanionStatus,
+    RangeUpdate,
+    WeightFactors,
+)
+from tests.companion.test_app import ROBOT, World
+from tests.conftest import SITE_EXAMPLE
+
+CODEC = get_codec("jazzy")
+S = 1_700_000_000_000_000_000
+
+
+def _update(seq: int, stamp: int, mm: int = 2420) -> RangeUpdate:
+    return RangeUpdate(SCHEMA_VERSION, stamp, seq, (AnchorRange("B", mm, mm, 950, 0, -7900),))
+
+
+def _status() -> CompanionStatus:
+    return CompanionStatus(
+        SCHEMA_VERSION, S, 3, "uwb", "B", "B", None, 10.0, 1.0, math.nan, 0.01, 4.2,
+        WeightFactors(10.0, 0.95, 1.0, 0.9, 0.5, 1.0), "off", 1, horizontal_range_m=1.72,
+    )
+
+
+def test_records_as_json_round_trip_with_field_names_and_nan() -> None:
+    u = _update(7, S)
+    text = record_to_json(u)
+    assert '"anchor":"B"' in text and '"k":"r"' in text
+    assert range_update_from_json(text) == u
+    st = _status()
+    back = status_from_json(record_to_json(st))
+    assert math.isnan(back.drift_m)
+    assert back == CompanionStatus(**{**{f: getattr(st, f) for f in st.__struct_fields__},
+                                     "drift_m": back.drift_m})
+    with pytest.raises(RecordError):
+        range_update_from_json('{"v": 1}')
+    with pytest.raises(RecordError):
+        status_from_json("not json")
+
+
+def test_bag_dir_naming(tmp_path: Path) -> None:
+    assert bag_dir_for(tmp_path / "run1.mcap") == tmp_path / "run1"
+    assert bag_dir_for(tmp_path / "run1") == tmp_path / "run1"
+
+
+def _synthetic_bag(path: Path) -> Path:
+    with BagRecorder(path, CODEC) as rec:
+        for k in range(40):
+            t = S + k * 50_000_000
+            if k % 2 == 0:
+                rec.write_ranges(t, _update(k // 2 + 1, t))
+            rec.write_tf(t, CODEC.encode_tf([
+                Transform(t, "map", "odom", 0.0, 0.0, 0.0, 0, 0, 0, 1),
+                Transform(t, "odom", "base_link", 10.0, 1.0, 0.0, 0, 0, 0, 1),
+            ]))
+            rec.write_tracked_pose(t, CODEC.encode_pose_stamped(
+                PoseStamped(t, "map", 10.0, 1.0, 0.0, 0, 0, 0, 1)))
+            rec.write_landmarks(t, CODEC.encode_landmark_list(t, "base_link", []))
+            rec.write_status(t, _status())
+    return rec.path
+
+
+def test_recorded_mcap_opens_with_rosbags_and_holds_every_topic(tmp_path: Path) -> None:
+    from rosbags.highlevel import AnyReader
+
+    bag = _synthetic_bag(tmp_path / "out.mcap")
+    assert bag == tmp_path / "out"
+    assert (bag / "metadata.yaml").is_file() and list(bag.glob("*.mcap"))
+    with AnyReader([bag]) as reader:
+        counts = {c.topic: c.msgcount for c in reader.connections}
+        types = {c.topic: c.msgtype for c in reader.connections}
+        assert types == TOPICS
+        assert counts == {"/tf": 40, "/tracked_pose": 40, "/landmark": 40,
+                          "/uwbcarto/ranges": 20, "/uwbcarto/status": 40}
+        # the embedded definitions are enough to decode everything, incl. Cartographer's type
+        for conn, _t, raw in reader.messages():
+            msg = reader.deserialize(raw, conn.msgtype)
+            if conn.topic == "/landmark":
+                assert msg.landmarks == [] and msg.header.frame_id == "base_link"
+            if conn.topic == "/uwbcarto/ranges":
+                assert range_update_from_json(msg.data).ranges[0].anchor == "B"
+
+
+def test_replay_runs_the_fusion_over_a_bag(tmp_path: Path) -> None:
+    bag = _synthetic_bag(tmp_path / "r.mcap")
+    site = load_site(SITE_EXAMPLE)
+    for src in ("tf", "tracked_pose"):
+        s = replay_bag(bag, site, "uwb", CODEC, pose_source=src)  # type: ignore[arg-type]
+        assert s.cycles == 40
+        assert s.nonempty > 30 and set(s.anchors) == {"B"}
+        assert s.range_records == 20 and s.bad_records == 0
+        assert s.recorded_lists == 40 and s.recorded_nonempty == 0
+        assert s.mean_weight > 0
+    base = replay_bag(bag, site, "baseline", CODEC)
+    assert base.nonempty == 0 and base.reasons == {"baseline": 40}
+
+
+def test_live_record_next_to_the_running_app_and_app_record_option(tmp_path: Path) -> None:
+    w = World()
+    app_rec = BagRecorder(tmp_path / "app.mcap", CODEC)
+    app = CompanionApp(w.comp, load_site(SITE_EXAMPLE),
+                       AppConfig(robot=ROBOT, discover_timeout_s=0.2), recorder=app_rec)
+    try:
+        app.start()
+        w.edge_token(True)
+        w.start_ranges()
+        w.start_poses("tf")
+        w.start_poses("tracked_pose", kind="pose")
+        stop = threading.Event()
+        threading.Timer(1.5, stop.set).start()
+        # peers do not route for each other: record on the session that sees everyone
+        rec = record_live(w.comp, ROBOT, BridgeConfig(), tmp_path / "live.mcap", CODEC, stop)
+        assert all(rec.counts[t] > 0 for t in TOPICS), rec.counts
+        assert rec.counts["bad"] == 0
+    finally:
+        app.stop()
+        app_rec.close()
+        w.close()
+    from rosbags.highlevel import AnyReader
+
+    for bag in (rec.path, app_rec.path):
+        with AnyReader([bag]) as reader:
+            assert {c.topic for c in reader.connections} == set(TOPICS)
+            n = sum(1 for _ in reader.messages())
+            assert n > 20
+    assert app_rec.counts["/landmark"] == app_rec.counts["/uwbcarto/status"] > 10
+    assert app_rec.counts["/tf"] > 10 and app_rec.counts["/uwbcarto/ranges"] > 10
+    s = replay_bag(rec.path, load_site(SITE_EXAMPLE), "uwb", CODEC)
+    assert s.nonempty > 0 and s.recorded_nonempty > 0
