@@ -345,21 +345,24 @@ def test_companion_certificate_cannot_publish_edge_keys(
     listener.liveliness().declare_subscriber(keys.edge_alive(ROBOT), alive)
     rogue = _open(sessions, _conf(site.configs["companion"], router))
     pub = rogue.declare_publisher(keys.ranges(ROBOT))
-    rogue.liveliness().declare_token(keys.edge_alive(ROBOT))
+    forged_token = rogue.liveliness().declare_token(keys.edge_alive(ROBOT))  # kept alive
 
     def forge() -> None:
         pub.put(b"forged-range")
         rogue.put(keys.health(ROBOT), b"forged-health")
 
     _publish_for(1.0, forge)
+    # The forged token was declared a second ago and is still held: nobody sees it.
+    assert alive.items == []
     edge = _open(sessions, _conf(site.configs["edge"], router))
-    edge.liveliness().declare_token(keys.edge_alive(ROBOT))
+    edge_token = edge.liveliness().declare_token(keys.edge_alive(ROBOT))
     _put_until_received(lambda: edge.put(keys.ranges(ROBOT), b"edge"), inbox, b"edge")
     assert alive.wait_for(lambda items: len(items) >= 1), "the edge's token never arrived"
     time.sleep(0.3)
     assert not {b"forged-range", b"forged-health"} & set(inbox.payloads())
-    # Exactly one live token: the edge's; the companion's forged one was denied.
-    assert len([i for i in alive.items if i[1] == "SampleKind.PUT"]) == 1
+    assert [kind for _, kind, _ in alive.items] == ["SampleKind.PUT"]
+    for token in (forged_token, edge_token):
+        token.undeclare()
 
 
 def test_edge_certificate_cannot_publish_landmarks_or_status(
@@ -467,3 +470,40 @@ def test_legitimate_edge_and_companion_work(site: Site, router: int, sessions: l
     # The edge going away is seen at once through its liveliness token.
     token.undeclare()
     assert alive_in.wait_for(lambda items: any(kind == "SampleKind.DELETE" for _, kind, _ in items))
+
+
+@pytest.mark.parametrize(
+    ("kind", "namespace"),
+    [("ros2dds", ""), ("ros2dds", "bot1"), ("rmw_zenoh", ""), ("rmw_zenoh", "bot1")],
+)
+def test_acl_admits_the_companion_bridge_keys(
+    site: Site, router: int, sessions: list[Any], kind: str, namespace: str
+) -> None:
+    # The keys companion/ros/bridge.py really uses must pass the shipped ACL: pose in
+    # from the ROS side, landmarks out to it, and (rmw_zenoh) the graph tokens.
+    from companion.ros.bridge import BridgeConfig, plan
+    from companion.ros.messages import get_codec
+
+    p = plan(BridgeConfig(kind=kind, namespace=namespace), get_codec("jazzy"))  # type: ignore[arg-type]
+    concrete = "tf2_msgs::msg::dds_::TFMessage_/RIHS01_" + "1" * 64
+    tf_key = p.tf_key.replace("*/*", concrete)
+    tp_key = p.tracked_pose_key.replace("*/*", concrete)
+    pose_in, lm_in = Inbox(), Inbox()
+    companion = _open(sessions, _conf(site.configs["companion"], router))
+    companion.declare_subscriber(p.tf_key, pose_in)
+    companion.declare_subscriber(p.tracked_pose_key, pose_in)
+    ros = _open(sessions, _conf(site.configs["edge"], router, tls=_as(site, "ros")))
+    ros.declare_subscriber(p.landmark_key, lm_in)
+    _put_until_received(lambda: ros.put(tf_key, b"tf"), pose_in, b"tf")
+    _put_until_received(lambda: ros.put(tp_key, b"pose"), pose_in, b"pose")
+    _put_until_received(lambda: companion.put(p.landmark_key, b"lm"), lm_in, b"lm")
+    if kind == "rmw_zenoh":
+        token_key = "@ros2_lv/0/abcdef/0/10/MS/%/%/cartographer_node/%landmark/x/y/z"
+        token = ros.liveliness().declare_token(token_key)  # keep it: dropping undeclares
+        end = time.monotonic() + 5.0
+        found: list[str] = []
+        while not found and time.monotonic() < end:
+            replies = companion.liveliness().get("@ros2_lv/0/**", timeout=1.0)
+            found = [str(r.ok.key_expr) for r in replies if r.ok is not None]
+        assert found == [token_key]
+        token.undeclare()
