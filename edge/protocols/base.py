@@ -124,6 +124,9 @@ Stricter than ``float()``, which would also take ``1_0`` or ``infinity``.
 """
 _NUMBER_FULL = re.compile(f"(?i:{NUMBER_RE})", re.ASCII)
 _HEX_ID = re.compile(r"(?:0[xX])?([0-9A-Fa-f]+)", re.ASCII)
+# CR alone ends a line too (some firmware prints only CR); CRLF gives an empty
+# line in between, which is skipped.
+_EOL = re.compile(rb"[\r\n]")
 
 
 def parse_number(text: str) -> float | None:
@@ -157,11 +160,11 @@ def sample(data: bytes | bytearray) -> bytes:
 
 
 class LineParser(Parser):
-    """Base of the text protocols: splits on LF, strips CR, bounds the line length.
+    """Base of the text protocols: splits on LF, CR or CRLF, bounds the line length.
 
-    A line longer than ``max_buffer`` bytes (without its newline) is discarded
-    whole with one ``overflow`` event, whatever the split of the input, and the
-    bytes up to its newline are dropped without being buffered. Subclasses
+    Empty lines are skipped. A line longer than ``max_buffer`` bytes (without its
+    end of line) is discarded whole with one ``overflow`` event, whatever the
+    split of the input, and the bytes up to its end are dropped unbuffered. Subclasses
     implement ``parse_line`` on the decoded line (undecodable bytes become
     U+FFFD, so they fail the subclass's patterns instead of raising).
     """
@@ -184,7 +187,8 @@ class LineParser(Parser):
     def _feed(self, data: bytes, events: list[Event]) -> None:
         start, n = 0, len(data)
         while start < n:
-            nl = data.find(b"\n", start)
+            m = _EOL.search(data, start)
+            nl = m.start() if m else -1
             if nl < 0:
                 if not self._discarding:
                     if len(self._buf) + n - start > self.max_buffer:

@@ -84,3 +84,9 @@ def test_line_parser_flush_parses_unterminated_line() -> None:
     assert p.buffered() == 4
     assert [e.detail for e in p.flush()] == ["tail"]  # type: ignore[union-attr]
     assert p.buffered() == 0
+
+
+def test_line_parser_cr_only_and_crlf_and_lf() -> None:
+    for stream in (b"a\rb\r", b"a\r\nb\r\n", b"a\nb\n", b"a\n\r\nb\r"):
+        p = _Echo()
+        assert [e.detail for e in p.feed(stream)] == ["a", "b"]  # type: ignore[union-attr]
