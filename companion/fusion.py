@@ -13,7 +13,8 @@ One cycle (``step``):
 1. zone from the pose's along-corridor coordinate (``companion.zones``);
 2. the zone's anchor, if its latest range is fresh (``|pose stamp − range stamp|`` within
    ``max_range_age_s``; a range far *ahead* of the pose is as unusable as an old one),
-   not flagged unknown by the edge, usable (no rejecting flag) and confident
+   not flagged unknown by the edge, usable (no rejecting flag, a positive filtered
+   range) and confident
    (``min_confidence``); otherwise no landmark and the reason in the status: ``stale``,
    ``unknown_anchor``, ``invalid``, ``low_confidence``, ``no_range`` (``unknown_anchor``
    also when the zone's anchor never reported but ids the site does not know did: an
@@ -318,7 +319,7 @@ class FusionCycle:
             reason = "stale"
         elif r.flags & RangeFlag.UNKNOWN_ANCHOR:
             reason = "unknown_anchor"
-        elif not r.usable:
+        elif not r.usable or not r.filtered_m > 0.0:
             reason = "invalid"
         elif not r.confidence >= self._cfg.min_confidence:
             reason = "low_confidence"

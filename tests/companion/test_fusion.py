@@ -48,6 +48,7 @@ def test_fresh_range_gives_one_landmark() -> None:
         ({"age_ms": -600}, "stale"),  # far ahead of the pose: not time-aligned either
         ({"flags": int(RangeFlag.GATED)}, "invalid"),
         ({"r": None}, "invalid"),
+        ({"r": -1.0}, "invalid"),  # an unflagged negative range is still no range
         ({"confidence_pm": 500}, "low_confidence"),
         ({"flags": int(RangeFlag.UNKNOWN_ANCHOR)}, "unknown_anchor"),
     ],
@@ -286,3 +287,39 @@ def test_unknown_ids_are_bounded() -> None:
         fc.on_ranges(update(stamp(0), {f"X{i}": 3.0}))
     assert len(fc._unknown) <= 32
     assert fc.step(pose(0, 10.0)).status.reason == "unknown_anchor"
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.lists(
+        st.tuples(
+            st.floats(-10, 90),  # x
+            st.floats(-2, 5),  # y
+            st.floats(-7, 7),  # yaw
+            st.one_of(st.none(), st.floats(-5, 200)),
+            st.integers(0, 1000),  # confidence per-mille
+            st.sampled_from([0, int(RangeFlag.UNSTABLE), int(RangeFlag.GATED)]),
+            st.integers(1, 30_000_000_000),  # gap to the next pose (ns)
+            st.integers(-800, 800),  # range age (ms)
+        ),
+        min_size=1,
+        max_size=40,
+    ),
+    st.sampled_from(["uwb", "ai"]),
+)
+def test_cycle_outputs_stay_bounded_for_any_inputs(steps: list[tuple], mode: str) -> None:  # type: ignore[type-arg]
+    s = site()
+    fc = FusionCycle(s, mode)  # type: ignore[arg-type]
+    t = stamp(0)
+    for x, y, yaw, r, conf, flags, gap, age in steps:
+        t += gap
+        zone = fc._zones.map.locate(x).anchor
+        fc.on_ranges(update(t - age * 1_000_000, {zone: r}, confidence_pm=conf, flags=flags))
+        out = fc.step(Pose2D(t, x, y, yaw))
+        w = out.status.weight
+        assert math.isfinite(w) and 0.0 <= w <= s.fusion.max_weight
+        assert len(out.landmarks) == out.status.landmarks <= 1
+        for lm in out.landmarks:
+            assert lm.translation_weight == w and lm.rotation_weight == 0.0
+            assert all(math.isfinite(v) for v in (lm.x, lm.y, lm.z))
+        assert out.features is not None and all(math.isfinite(v) for v in out.features)
