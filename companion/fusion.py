@@ -14,13 +14,13 @@ One cycle (``step``):
 2. the zone's anchor, if its latest range is fresh (``|pose stamp − range stamp|`` within
    ``max_range_age_s``; a range far *ahead* of the pose is as unusable as an old one),
    not flagged unknown by the edge, usable (no rejecting flag, a positive filtered
-   range) and confident
-   (``min_confidence``); otherwise no landmark and the reason in the status: ``stale``,
-   ``unknown_anchor``, ``invalid``, ``low_confidence``, ``no_range`` (``unknown_anchor``
-   also when the zone's anchor never reported but ids the site does not know did: an
-   edge/companion site mismatch). Other reasons: ``baseline`` (mode), ``pose_glitch``
-   (a non-adjacent zone jump is being rejected), ``degenerate_geometry`` (the pose is
-   within ``min_bearing_distance_m`` of the anchor horizontally, bearing undefined),
+   range) and confident (``min_confidence``); otherwise no landmark and the reason in the
+   status: ``stale``, ``unknown_anchor``, ``invalid``, ``low_confidence``, ``no_range``
+   (``unknown_anchor`` also when the zone's anchor never reported but ids the site does
+   not know did: an edge/companion site mismatch). Other reasons: ``baseline`` (mode),
+   ``pose_glitch`` (a non-adjacent zone jump is being rejected), ``degenerate_geometry``
+   (the pose is within ``min_bearing_distance_m`` of the anchor horizontally, bearing
+   undefined),
    ``bad_pose`` (non-finite pose) and ``pose_out_of_order`` (stamp not after the previous
    pose; the cycle's state is left untouched and ``features`` is None);
 3. drift (eq. 2) and drift velocity (eq. 3) with the horizontal range (``companion.drift``),
