@@ -1,0 +1,462 @@
+"""Lockstep runner: sim → real edge pipeline → real fusion → virtual Cartographer, one process.
+
+Every 20 Hz cycle on simulated time:
+
+1. the tag lines that have arrived by the cycle's stamp go through the real
+   ``dwm1001-lec`` parser and the real ``edge.pipeline.RangePipeline``; each
+   ``RangeUpdate`` goes to the real ``companion.fusion.FusionCycle.on_ranges``;
+2. the local-SLAM pose of this cycle goes to the virtual Cartographer (motion
+   filter, nodes, global optimization every ``optimize_every_n_nodes`` nodes);
+3. the pose it publishes (map→odom ⊕ local) goes to ``FusionCycle.step``;
+   in ``ai`` mode an optional ``boost_policy`` (training's expert) sees the
+   cycle's ground truth first and may override ai_boost;
+4. the landmark list goes back to the virtual Cartographer.
+
+Python API (training and evaluation call this)::
+
+    from tools.sim.lockstep import run_episode
+    ep = run_episode("paper-corridor", mode="uwb", seed=3)
+    ep.records        # list[CycleRecord]: truth, estimate, status, features, range truth
+    ep.arrays()       # dict of numpy arrays, one row per cycle
+    ep.summary()      # Summary: drift (eq. 2) and true-error stats, smoother, timing
+    ep.write(out_dir) # estimate.tum, truth.tum, status.jsonl, summary.json (+ smoother.tum)
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Literal
+
+import msgspec
+import numpy as np
+
+from companion.fusion import FusionCycle, LandmarkObservation, Pose2D
+from edge.pipeline import RangePipeline
+from edge.protocols import get_parser
+from edge.protocols.base import Frame
+from shared.records import CompanionStatus
+from tools.sim.cartographer import Observation, OptimizationRecord, VirtualCartographer
+from tools.sim.metrics import Stats, position_errors, stats, write_tum
+from tools.sim.radio import RadioTrace, simulate_radio, tag_positions, true_ranges
+from tools.sim.scenario import LoadedScenario, load_scenario, with_overrides
+from tools.sim.smoother import SmootherResult, smooth
+from tools.sim.world import EPOCH_NS, PHASE_TURN, Odometry, Truth, make_odometry, make_truth
+
+if TYPE_CHECKING:
+    from companion.predictor import DriftPredictor
+
+Mode = Literal["baseline", "uwb", "ai"]
+
+
+class CycleTruth(msgspec.Struct, frozen=True):
+    """Privileged information about one cycle (what an expert with ground truth knows).
+
+    Per-anchor tuples follow the site's anchor order (``Episode.anchors``).
+
+    Attributes:
+        t: Sim time (s).
+        stamp_ns: Pose stamp (ns).
+        x: True x (m).
+        y: True y (m).
+        yaw: True heading (rad).
+        est_x: Cartographer's published x this cycle (what the fusion sees).
+        est_y: Cartographer's published y.
+        est_yaw: Cartographer's published heading.
+        speed_mps: True speed.
+        turning: Inside a turnaround manoeuvre.
+        slip: Odometry slip fraction acting now.
+        true_range_m: True 3D range to each anchor now.
+        raw_error_m: Raw range error (printed − true) of each anchor's latest update,
+            NaN if it never reported.
+        filtered_error_m: The edge's filtered range minus the true range at that
+            update, NaN when there is no filtered value.
+        nlos: Whether each anchor's latest update was in an NLOS episode.
+        range_age_s: Age of each anchor's latest update (s), NaN if none.
+    """
+
+    t: float
+    stamp_ns: int
+    x: float
+    y: float
+    yaw: float
+    est_x: float
+    est_y: float
+    est_yaw: float
+    speed_mps: float
+    turning: bool
+    slip: float
+    true_range_m: tuple[float, ...]
+    raw_error_m: tuple[float, ...]
+    filtered_error_m: tuple[float, ...]
+    nlos: tuple[bool, ...]
+    range_age_s: tuple[float, ...]
+
+
+class CycleRecord(msgspec.Struct, frozen=True):
+    """Everything about one cycle: ground truth, the fusion's status and output.
+
+    Attributes:
+        truth: The cycle's ground truth (also given to a boost policy).
+        status: The fusion cycle's status record.
+        features: The fusion's feature vector (``companion.features.FEATURE_NAMES``).
+        landmarks: Landmark entries sent to the virtual Cartographer.
+        boost_override: ai_boost injected by the boost policy, None if none.
+        map_to_odom: The virtual Cartographer's map→odom when the pose was published.
+    """
+
+    truth: CycleTruth
+    status: CompanionStatus
+    features: tuple[float, ...] | None
+    landmarks: tuple[LandmarkObservation, ...]
+    boost_override: float | None
+    map_to_odom: tuple[float, float, float]
+
+
+BoostPolicy = Callable[[CycleTruth], "float | None"]
+"""Given a cycle's ground truth, the ai_boost to inject (None = let the fusion decide)."""
+
+
+class Summary(msgspec.Struct, frozen=True):
+    """The JSON summary of one run.
+
+    Attributes:
+        scenario: Scenario name.
+        mode: Fusion mode.
+        seed: Seed.
+        frozen_landmarks: Landmarks frozen at the surveyed positions.
+        optimize_every_n_nodes: Global optimization cadence.
+        cycles: Fusion cycles run.
+        sim_duration_s: Simulated time.
+        distance_m: Distance driven.
+        drift: The paper's drift (eq. 2) as the fusion computed it, over cycles where it
+            was computable.
+        error: True horizontal position error of the published pose.
+        error_along: |along-corridor (x) error|.
+        error_across: |across-corridor (y) error|.
+        final_error_m: True error at the end of the run.
+        smoother: True error of the reference smoother (None when not run).
+        landmarks_sent: Cycles that sent a landmark.
+        reasons: Count of each no-landmark reason.
+        optimizations: Global optimizations run.
+        nodes: Trajectory nodes.
+        landmark_factors: Landmark observations in the final graph.
+        wall_time_s: Wall time of the lockstep loop (without the smoother).
+        smoother_wall_time_s: Wall time of the reference smoother.
+        realtime_factor: Simulated time / lockstep wall time.
+        odometry_scale_error: The run's odometry scale error.
+        along_gain: The run's scan-matcher along-corridor gain.
+    """
+
+    scenario: str
+    mode: str
+    seed: int
+    frozen_landmarks: bool
+    optimize_every_n_nodes: int
+    cycles: int
+    sim_duration_s: float
+    distance_m: float
+    drift: Stats
+    error: Stats
+    error_along: Stats
+    error_across: Stats
+    final_error_m: float
+    smoother: Stats | None
+    landmarks_sent: int
+    reasons: dict[str, int]
+    optimizations: int
+    nodes: int
+    landmark_factors: int
+    wall_time_s: float
+    smoother_wall_time_s: float
+    realtime_factor: float
+    odometry_scale_error: float
+    along_gain: float
+
+
+@dataclass
+class World:
+    """The open-loop part of a run: truth, odometry/local SLAM and radio.
+
+    Attributes:
+        scenario: The scenario (with the run's seed).
+        truth: True trajectory.
+        odometry: Wheel odometry and local-SLAM poses.
+        radio: Tag updates with their ground truth.
+    """
+
+    scenario: LoadedScenario
+    truth: Truth
+    odometry: Odometry
+    radio: RadioTrace
+
+
+def make_world(loaded: LoadedScenario) -> World:
+    """Generate truth, odometry and radio for a scenario with its seed."""
+    rng = np.random.default_rng(loaded.scenario.seed)
+    # Independent streams so changing one model does not reshuffle the others.
+    r_odo, r_radio = (np.random.default_rng(s) for s in rng.integers(0, 2**63, size=2))
+    truth = make_truth(loaded)
+    return World(loaded, truth, make_odometry(loaded, truth, r_odo), simulate_radio(
+        loaded, truth, r_radio
+    ))
+
+
+@dataclass
+class Episode:
+    """One lockstep run and everything needed to score or learn from it.
+
+    Attributes:
+        world: Truth, odometry and radio.
+        mode: Fusion mode.
+        records: One record per cycle.
+        cartographer: The virtual Cartographer after the run.
+        smoother: The reference smoother, None when not run.
+        wall_time_s: Wall time of the lockstep loop.
+        smoother_wall_time_s: Wall time of the smoother.
+    """
+
+    world: World
+    mode: Mode
+    records: list[CycleRecord]
+    cartographer: VirtualCartographer
+    smoother: SmootherResult | None
+    wall_time_s: float
+    smoother_wall_time_s: float
+
+    @property
+    def anchors(self) -> tuple[str, ...]:
+        """Site anchor ids, the order of every per-anchor tuple."""
+        return self.world.radio.anchors
+
+    @property
+    def optimizations(self) -> list[OptimizationRecord]:
+        """The virtual Cartographer's global optimizations."""
+        return self.cartographer.optimizations
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """Per-cycle numpy arrays, one row per cycle.
+
+        Keys: ``t``, ``true_xy``, ``true_yaw``, ``est_xy``, ``est_yaw``, ``error``,
+        ``drift``, ``weight``, ``landmark`` (bool), ``boost``, ``features`` (NaN rows
+        where None), ``true_range``, ``raw_error``, ``filtered_error``, ``nlos``,
+        ``turning``, ``slip``, ``speed``.
+        """
+        rec = self.records
+        tr = [r.truth for r in rec]
+        n_feat = next((len(r.features) for r in rec if r.features is not None), 0)
+        feats = np.full((len(rec), n_feat), np.nan)
+        for i, r in enumerate(rec):
+            if r.features is not None:
+                feats[i] = r.features
+        true_xy = np.array([[c.x, c.y] for c in tr])
+        est_xy = np.array([[c.est_x, c.est_y] for c in tr])
+        return {
+            "t": np.array([c.t for c in tr]),
+            "true_xy": true_xy,
+            "true_yaw": np.array([c.yaw for c in tr]),
+            "est_xy": est_xy,
+            "est_yaw": np.array([c.est_yaw for c in tr]),
+            "error": position_errors(est_xy, true_xy),
+            "drift": np.array([r.status.drift_m for r in rec]),
+            "weight": np.array([r.status.weight for r in rec]),
+            "landmark": np.array([bool(r.landmarks) for r in rec]),
+            "boost": np.array([
+                r.status.factors.ai_boost if r.status.factors is not None else math.nan
+                for r in rec
+            ]),
+            "features": feats,
+            "true_range": np.array([c.true_range_m for c in tr]),
+            "raw_error": np.array([c.raw_error_m for c in tr]),
+            "filtered_error": np.array([c.filtered_error_m for c in tr]),
+            "nlos": np.array([c.nlos for c in tr]),
+            "turning": np.array([c.turning for c in tr]),
+            "slip": np.array([c.slip for c in tr]),
+            "speed": np.array([c.speed_mps for c in tr]),
+        }
+
+    def summary(self) -> Summary:
+        """The run's figures (see ``Summary``)."""
+        sc = self.world.scenario.scenario
+        a = self.arrays()
+        err = a["error"]
+        reasons: dict[str, int] = {}
+        for r in self.records:
+            key = r.status.reason or "landmark"
+            reasons[key] = reasons.get(key, 0) + 1
+        sm_stats = None
+        if self.smoother is not None:
+            sm_stats = stats(position_errors(self.smoother.at(a["t"]), a["true_xy"]))
+        sim = float(a["t"][-1] - a["t"][0]) if len(a["t"]) else 0.0
+        return Summary(
+            scenario=sc.name,
+            mode=self.mode,
+            seed=sc.seed,
+            frozen_landmarks=sc.cartographer.frozen_landmarks,
+            optimize_every_n_nodes=sc.cartographer.optimize_every_n_nodes,
+            cycles=len(self.records),
+            sim_duration_s=sim,
+            distance_m=float(self.world.truth.s[-1]),
+            drift=stats(a["drift"]),
+            error=stats(err),
+            error_along=stats(np.abs(a["est_xy"][:, 0] - a["true_xy"][:, 0])),
+            error_across=stats(np.abs(a["est_xy"][:, 1] - a["true_xy"][:, 1])),
+            final_error_m=float(err[-1]) if err.size else math.nan,
+            smoother=sm_stats,
+            landmarks_sent=int(a["landmark"].sum()),
+            reasons=reasons,
+            optimizations=len(self.cartographer.optimizations),
+            nodes=len(self.cartographer.nodes),
+            landmark_factors=self.cartographer.landmark_factors,
+            wall_time_s=self.wall_time_s,
+            smoother_wall_time_s=self.smoother_wall_time_s,
+            realtime_factor=sim / self.wall_time_s if self.wall_time_s > 0 else math.inf,
+            odometry_scale_error=self.world.odometry.scale_error,
+            along_gain=self.world.odometry.along_gain,
+        )
+
+    def write(self, out: Path) -> Summary:
+        """Write the run's files into ``out`` and return its summary.
+
+        Files: ``estimate.tum``, ``truth.tum``, ``status.jsonl`` (one ``CycleRecord``
+        per cycle), ``summary.json`` and, when the smoother ran, ``smoother.tum``.
+        """
+        out.mkdir(parents=True, exist_ok=True)
+        a = self.arrays()
+        t = a["t"]
+        write_tum(out / "estimate.tum", t, a["est_xy"][:, 0], a["est_xy"][:, 1], a["est_yaw"])
+        write_tum(out / "truth.tum", t, a["true_xy"][:, 0], a["true_xy"][:, 1], a["true_yaw"])
+        if self.smoother is not None:
+            s = self.smoother
+            write_tum(out / "smoother.tum", s.t, s.x, s.y, s.yaw)
+        enc = msgspec.json.Encoder()
+        with (out / "status.jsonl").open("wb") as f:
+            for r in self.records:
+                f.write(enc.encode(r))
+                f.write(b"\n")
+        summary = self.summary()
+        (out / "summary.json").write_bytes(msgspec.json.format(msgspec.json.encode(summary)))
+        return summary
+
+
+def run_episode(
+    scenario: LoadedScenario | str | Path,
+    mode: Mode = "uwb",
+    *,
+    seed: int | None = None,
+    frozen: bool | None = None,
+    optimize_every: int | None = None,
+    predictor: DriftPredictor | None = None,
+    boost_policy: BoostPolicy | None = None,
+    with_smoother: bool | None = None,
+    world: World | None = None,
+) -> Episode:
+    """Run one lockstep episode.
+
+    Args:
+        scenario: A loaded scenario, a scenario file, or a shipped scenario's name.
+        mode: ``baseline``, ``uwb`` or ``ai``.
+        seed: Overrides the scenario's seed.
+        frozen: Overrides ``cartographer.frozen_landmarks``.
+        optimize_every: Overrides ``cartographer.optimize_every_n_nodes``.
+        predictor: The drift predictor for ``ai`` mode (None: the fusion falls back to
+            ai_boost = 1 unless ``boost_policy`` gives one).
+        boost_policy: ``ai`` mode only: called every cycle with the cycle's ground truth
+            before the fusion step; a float it returns is passed as ``boost_override``.
+        with_smoother: Run the reference smoother (default: the scenario's setting).
+        world: A world made earlier by ``make_world`` for the same scenario and seed
+            (lets several modes share one generated world).
+
+    Returns:
+        The episode.
+    """
+    if boost_policy is not None and mode != "ai":
+        raise ValueError("boost_policy needs mode 'ai'")
+    loaded = scenario if isinstance(scenario, LoadedScenario) else load_scenario(scenario)
+    loaded = with_overrides(loaded, seed=seed, frozen=frozen, optimize_every=optimize_every)
+    if world is None:
+        world = make_world(loaded)
+    else:
+        world = World(loaded, world.truth, world.odometry, world.radio)
+    sc, site = loaded.scenario, loaded.site
+    truth, odo, radio = world.truth, world.odometry, world.radio
+    anchors = radio.anchors
+    index = {a: j for j, a in enumerate(anchors)}
+    n_anchor = len(anchors)
+
+    wall0 = time.perf_counter()
+    parser = get_parser("dwm1001-lec")
+    pipeline = RangePipeline(site)
+    fusion = FusionCycle(site, mode, predictor)
+    carto = VirtualCartographer(
+        sc.cartographer, {a.id: (a.x, a.y, a.z) for a in site.anchors}
+    )
+    # True ranges at the pose times, for the per-cycle truth.
+    tag = tag_positions(truth, truth.t, site.robot.tag_height_m)
+    rng_true = true_ranges(site, tag)
+    raw_err = [math.nan] * n_anchor
+    filt_err = [math.nan] * n_anchor
+    nlos = [False] * n_anchor
+    last_t = [math.nan] * n_anchor
+    u = 0
+    n_upd = radio.t.size
+    records: list[CycleRecord] = []
+    for k in range(truth.t.size):
+        t = float(truth.t[k])
+        stamp = EPOCH_NS + round(t * 1e9)
+        while u < n_upd and radio.stamp_ns[u] <= stamp:
+            line = radio.lines[u]
+            if line:
+                for ev in parser.feed(line):
+                    if not isinstance(ev, Frame):
+                        continue
+                    upd = pipeline.process(int(radio.stamp_ns[u]), ev)
+                    fusion.on_ranges(upd)
+                    for ar in upd.ranges:
+                        j = index.get(ar.anchor)
+                        if j is None:
+                            continue
+                        tr = radio.true_range[u, j]
+                        raw_err[j] = ar.raw_m - tr
+                        filt_err[j] = ar.filtered_m - tr
+                        nlos[j] = bool(radio.nlos[u, j])
+                        last_t[j] = float(radio.t[u])
+            u += 1
+        carto.add_local_pose(t, float(odo.local_x[k]), float(odo.local_y[k]),
+                             float(odo.local_yaw[k]))
+        ex, ey, eyaw = carto.published_pose()
+        ctx = CycleTruth(
+            t=t, stamp_ns=stamp,
+            x=float(truth.x[k]), y=float(truth.y[k]), yaw=float(truth.yaw[k]),
+            est_x=ex, est_y=ey, est_yaw=eyaw,
+            speed_mps=float(truth.speed[k]),
+            turning=bool(truth.phase[k] == PHASE_TURN),
+            slip=float(odo.slip[k]),
+            true_range_m=tuple(float(v) for v in rng_true[k]),
+            raw_error_m=tuple(raw_err),
+            filtered_error_m=tuple(filt_err),
+            nlos=tuple(nlos),
+            range_age_s=tuple(t - lt for lt in last_t),
+        )
+        boost = boost_policy(ctx) if boost_policy is not None else None
+        out = fusion.step(Pose2D(stamp, ex, ey, eyaw), boost_override=boost)
+        if out.landmarks:
+            carto.add_landmarks(t, [
+                Observation(t, lm.id, (lm.x, lm.y, lm.z), lm.translation_weight)
+                for lm in out.landmarks
+            ])
+        records.append(CycleRecord(ctx, out.status, out.features, out.landmarks, boost,
+                                   carto.map_to_odom))
+    wall = time.perf_counter() - wall0
+
+    sm: SmootherResult | None = None
+    sm_wall = 0.0
+    run_sm = sc.smoother.enabled if with_smoother is None else with_smoother
+    if run_sm:
+        w0 = time.perf_counter()
+        sm = smooth(loaded, truth, odo, radio)
+        sm_wall = time.perf_counter() - w0
+    return Episode(world, mode, records, carto, sm, wall, sm_wall)

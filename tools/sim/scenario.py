@@ -1,0 +1,457 @@
+"""Simulator scenarios: TOML files decoded into msgspec Structs (unknown keys are errors).
+
+A scenario names the site (a ``site_file`` relative to the scenario, usually
+``deploy/site.example.toml``, or an inline ``[site]`` table with the same fields as
+``shared.config.SiteConfig``) and adds what only a simulation needs: the robot's
+speed profile, the wheel-odometry and scan-matching error models, the UWB radio
+model and the virtual Cartographer's settings. Every table forbids unknown
+fields, so a typo is an error naming the field and the file.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Literal
+
+import msgspec
+
+from shared.config import SiteConfig, load_site, parse_site
+from shared.errors import ConfigError
+
+SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
+"""Where the shipped scenarios live."""
+
+
+class Stop(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """A planned stop on one leg.
+
+    Attributes:
+        x_m: Along-corridor position of the stop (map x).
+        duration_s: How long the robot stands still.
+        leg: ``out`` (away from the start) or ``back``.
+    """
+
+    x_m: float
+    duration_s: float
+    leg: Literal["out", "back"] = "out"
+
+
+class MotionConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """The robot's speed profile: out along the corridor, turn around, back.
+
+    Attributes:
+        start_x_m: Start (and end) position along the corridor.
+        far_x_m: Position of the far turnaround.
+        lane_y_m: Lateral position of the path (map y); None = corridor centre.
+        weave_amplitude_m: Amplitude of a slow lateral weave (a real robot is never
+            perfectly straight).
+        weave_period_m: Along-track period of the weave.
+        cruise_speed_mps: Cruise speed.
+        accel_mps2: Peak acceleration of the (cosine-shaped) speed ramps.
+        turn_rate_radps: Peak yaw rate of the in-place turnaround.
+        start_pause_s: Standing still before driving off.
+        end_pause_s: Standing still after arriving back.
+        turnaround_pause_s: Standing still before and after the rotation.
+        laps: Number of out-and-back laps.
+        stops: Planned stops.
+    """
+
+    start_x_m: float = 0.0
+    far_x_m: float = 72.0
+    lane_y_m: float | None = None
+    weave_amplitude_m: float = 0.05
+    weave_period_m: float = 20.0
+    cruise_speed_mps: float = 1.0
+    accel_mps2: float = 0.5
+    turn_rate_radps: float = 0.6
+    start_pause_s: float = 1.0
+    end_pause_s: float = 1.0
+    turnaround_pause_s: float = 0.5
+    laps: int = 1
+    stops: list[Stop] = msgspec.field(default_factory=list)
+
+
+class OdometryConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """Wheel odometry error model.
+
+    Distance increments are ``ds * (1 + scale + slip) + noise``; yaw increments
+    ``dyaw * (1 + yaw_scale) + noise``.
+
+    Attributes:
+        scale_error: Fixed distance scale error (0.01 = odometry reports 1 % more).
+        scale_error_sd: σ of an additional per-run random scale error.
+        noise_m_per_sqrt_m: Distance noise, σ per √m travelled.
+        yaw_scale_error_sd: σ of the per-run yaw scale error.
+        yaw_noise_rad_per_sqrt_m: Yaw noise per √m travelled.
+        yaw_noise_rad_per_sqrt_rad: Yaw noise per √rad turned.
+        slip_rate_per_100m: Random slip events per 100 m travelled.
+        slip_duration_s: Mean duration of a random slip event (exponential).
+        slip_fraction_mean: Mean extra distance fraction during a slip (wheel spin > 0).
+        slip_fraction_sd: σ of the slip fraction, drawn per event.
+        turnaround_slip_probability: Chance of slip at each turnaround.
+        turnaround_brake_fraction_mean: Mean slip fraction while braking into a
+            turnaround (negative: the wheels lock and the robot slides further than
+            the odometry says).
+        turnaround_brake_fraction_sd: Its σ, drawn per turnaround.
+        turnaround_launch_fraction_mean: Mean slip fraction while accelerating out
+            of a turnaround (positive: wheel spin).
+        turnaround_launch_fraction_sd: Its σ, drawn per turnaround.
+        turnaround_slip_window_m: Distance before (braking) and after (launch) the
+            turnaround point over which that slip acts.
+    """
+
+    scale_error: float = 0.0
+    scale_error_sd: float = 0.01
+    noise_m_per_sqrt_m: float = 0.01
+    yaw_scale_error_sd: float = 0.01
+    yaw_noise_rad_per_sqrt_m: float = 0.002
+    yaw_noise_rad_per_sqrt_rad: float = 0.01
+    slip_rate_per_100m: float = 0.0
+    slip_duration_s: float = 1.5
+    slip_fraction_mean: float = 0.2
+    slip_fraction_sd: float = 0.1
+    turnaround_slip_probability: float = 0.0
+    turnaround_brake_fraction_mean: float = 0.0
+    turnaround_brake_fraction_sd: float = 0.0
+    turnaround_launch_fraction_mean: float = 0.0
+    turnaround_launch_fraction_sd: float = 0.0
+    turnaround_slip_window_m: float = 3.0
+
+
+class ScanMatchingConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """The corridor-degenerate scan matcher of Cartographer's local SLAM.
+
+    Lateral position and heading are seen against the parallel walls and stay
+    bounded; the along-corridor increment is the odometry's, of which only the
+    fraction ``along_quality`` of the error is removed (0 = featureless), and of
+    which the matcher keeps only the fraction ``along_gain`` away from the end
+    walls: scans of parallel walls match best where the submap already has them,
+    so the matcher resists along-corridor motion (corridor shortening).
+
+    Attributes:
+        along_gain_mean: Mean fraction of along-corridor motion kept in the
+            featureless stretch (1 = no shortening).
+        along_gain_sd: σ of that fraction, drawn per run.
+        across_sigma_m: σ of the lateral error (AR(1) process).
+        yaw_sigma_rad: σ of the heading error (AR(1) process).
+        correlation_s: Correlation time of the lateral and heading errors.
+        along_quality: Fraction of the odometry's along-corridor error the scan
+            matcher removes in the featureless stretch.
+        along_quality_near_ends: The same within ``end_wall_range_m`` of a corridor
+            end, where the end wall is in view.
+        end_wall_range_m: Distance from an end wall within which it helps.
+        along_noise_m_per_sqrt_m: The scan matcher's own along-corridor noise.
+    """
+
+    along_gain_mean: float = 1.0
+    along_gain_sd: float = 0.0
+    across_sigma_m: float = 0.03
+    yaw_sigma_rad: float = 0.005
+    correlation_s: float = 2.0
+    along_quality: float = 0.0
+    along_quality_near_ends: float = 0.5
+    end_wall_range_m: float = 6.0
+    along_noise_m_per_sqrt_m: float = 0.003
+
+
+class Outage(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """An anchor that is silent for a while.
+
+    Attributes:
+        anchor: Site anchor id.
+        start_s: Start, seconds from the episode start.
+        end_s: End, seconds from the episode start.
+    """
+
+    anchor: str
+    start_s: float
+    end_s: float
+
+
+class RadioConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """UWB two-way-ranging error model (one tag, all anchors in radio range).
+
+    Attributes:
+        update_rate_hz: Tag update rate (one ``lec`` line per update).
+        los_sigma_m: Line-of-sight noise σ.
+        offset_sd_m: σ of the constant per-anchor offset drawn per run.
+        offsets_m: Fixed per-anchor offsets (added to the random one).
+        nlos_fraction: Long-run fraction of samples in NLOS, per anchor.
+        nlos_mean_duration_s: Mean NLOS episode duration (exponential).
+        nlos_bias_median_m: Median of the positive per-episode NLOS bias (log-normal).
+        nlos_bias_shape: Log-normal shape σ of that bias (heavy tail).
+        nlos_sigma_m: Extra noise σ during NLOS.
+        dropout_probability: Chance that an anchor is missing from an update.
+        spike_probability: Chance that a reported range is a spike.
+        spike_min_m: Smallest spike magnitude.
+        spike_max_m: Largest spike magnitude (sign random).
+        max_range_m: Anchors farther than this are not heard.
+        quantum_m: Printed resolution (the ``lec`` shell prints centimetres).
+        latency_s: Delay between the measurement and the line's arrival stamp.
+        device_ids: Id the tag prints per site anchor (default: the site's
+            ``device_id`` or ``id``). DWM1001 ids are 1-16 hex digits.
+        outages: Anchor outage windows.
+    """
+
+    update_rate_hz: float = 10.0
+    los_sigma_m: float = 0.05
+    offset_sd_m: float = 0.03
+    offsets_m: dict[str, float] = msgspec.field(default_factory=dict)
+    nlos_fraction: float = 0.05
+    nlos_mean_duration_s: float = 2.0
+    nlos_bias_median_m: float = 0.3
+    nlos_bias_shape: float = 0.6
+    nlos_sigma_m: float = 0.15
+    dropout_probability: float = 0.02
+    spike_probability: float = 0.003
+    spike_min_m: float = 1.0
+    spike_max_m: float = 8.0
+    max_range_m: float = 60.0
+    quantum_m: float = 0.01
+    latency_s: float = 0.0
+    device_ids: dict[str, str] = msgspec.field(default_factory=dict)
+    outages: list[Outage] = msgspec.field(default_factory=list)
+
+
+class CartographerConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """The virtual Cartographer's pose graph.
+
+    Attributes:
+        node_distance_m: Motion filter: a node after this much travel.
+        node_angle_rad: Motion filter: a node after this much rotation.
+        node_time_s: Motion filter: a node after this much time.
+        optimize_every_n_nodes: Global optimization cadence (Cartographer default 90).
+        huber_scale: Huber loss scale of landmark residuals (Cartographer default 10).
+        frozen_landmarks: Landmarks fixed at the surveyed anchor positions instead of
+            free variables initialised from their first observation.
+        between_sigma_along_m: σ per node of the consecutive-node constraint along
+            the robot's heading (the degenerate direction).
+        between_sigma_across_m: Its σ across the heading.
+        between_sigma_yaw_rad: Its σ in heading.
+        extra_iterations: Additional ISAM2 iterations after each optimization's update.
+        optimization_delay_s: Sim time between the node that triggers an
+            optimization and the moment its map→odom is published.
+    """
+
+    node_distance_m: float = 0.2
+    node_angle_rad: float = math.radians(1.0)
+    node_time_s: float = 5.0
+    optimize_every_n_nodes: int = 90
+    huber_scale: float = 10.0
+    frozen_landmarks: bool = False
+    between_sigma_along_m: float = 0.05
+    between_sigma_across_m: float = 0.001
+    between_sigma_yaw_rad: float = 0.0003
+    extra_iterations: int = 2
+    optimization_delay_s: float = 0.0
+
+
+class SmootherConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """The non-causal reference smoother.
+
+    Attributes:
+        enabled: Run it (and report it in the summary).
+        range_kernel: Robust kernel of the range factors.
+        kernel_k: Its scale, in σ of the LOS noise.
+        known_offsets: Subtract the true per-anchor offsets (part of the true model).
+    """
+
+    enabled: bool = True
+    range_kernel: Literal["huber", "cauchy", "tukey"] = "cauchy"
+    kernel_k: float = 2.0
+    known_offsets: bool = True
+
+
+class Scenario(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """One simulated run: the site plus every error model.
+
+    Attributes:
+        name: Scenario name.
+        description: What this scenario stresses.
+        seed: Default random seed (the CLI can override it).
+        duration_s: Stop after this much sim time; 0 = when the profile ends.
+        pose_rate_hz: Cartographer pose rate (the fusion cycle rate).
+        site_file: Site TOML, relative to the scenario file.
+        site: Inline site (same fields as ``shared.config.SiteConfig``).
+        motion: Speed profile.
+        odometry: Wheel-odometry error model.
+        scan_matching: Local-SLAM scan-matching model.
+        radio: UWB radio model.
+        cartographer: Virtual Cartographer settings.
+        smoother: Reference smoother settings.
+    """
+
+    name: str
+    description: str
+    seed: int = 0
+    duration_s: float = 0.0
+    pose_rate_hz: float = 20.0
+    site_file: str | None = None
+    site: SiteConfig | None = None
+    motion: MotionConfig = msgspec.field(default_factory=MotionConfig)
+    odometry: OdometryConfig = msgspec.field(default_factory=OdometryConfig)
+    scan_matching: ScanMatchingConfig = msgspec.field(default_factory=ScanMatchingConfig)
+    radio: RadioConfig = msgspec.field(default_factory=RadioConfig)
+    cartographer: CartographerConfig = msgspec.field(default_factory=CartographerConfig)
+    smoother: SmootherConfig = msgspec.field(default_factory=SmootherConfig)
+
+
+class LoadedScenario(msgspec.Struct, frozen=True):
+    """A scenario with its site resolved.
+
+    Attributes:
+        scenario: The decoded scenario.
+        site: The site it runs on (with the device ids the virtual tag prints).
+        source: Where it came from (for messages).
+    """
+
+    scenario: Scenario
+    site: SiteConfig
+    source: str
+
+
+def _check(s: Scenario, site: SiteConfig) -> None:
+    ids = {a.id for a in site.anchors}
+    m, o, r, c = s.motion, s.odometry, s.radio, s.cartographer
+    positive = {
+        "pose_rate_hz": s.pose_rate_hz,
+        "motion.cruise_speed_mps": m.cruise_speed_mps,
+        "motion.accel_mps2": m.accel_mps2,
+        "motion.turn_rate_radps": m.turn_rate_radps,
+        "motion.weave_period_m": m.weave_period_m,
+        "radio.update_rate_hz": r.update_rate_hz,
+        "radio.los_sigma_m": r.los_sigma_m,
+        "radio.nlos_mean_duration_s": r.nlos_mean_duration_s,
+        "radio.max_range_m": r.max_range_m,
+        "radio.quantum_m": r.quantum_m,
+        "odometry.slip_duration_s": o.slip_duration_s,
+        "cartographer.node_distance_m": c.node_distance_m,
+        "cartographer.huber_scale": c.huber_scale,
+        "cartographer.between_sigma_along_m": c.between_sigma_along_m,
+        "cartographer.between_sigma_across_m": c.between_sigma_across_m,
+        "cartographer.between_sigma_yaw_rad": c.between_sigma_yaw_rad,
+    }
+    for name, value in positive.items():
+        if not (math.isfinite(value) and value > 0):
+            raise ConfigError(f"{name} must be > 0, got {value}")
+    probabilities = {
+        "radio.nlos_fraction": r.nlos_fraction,
+        "radio.dropout_probability": r.dropout_probability,
+        "radio.spike_probability": r.spike_probability,
+        "odometry.turnaround_slip_probability": o.turnaround_slip_probability,
+        "scan_matching.along_quality": s.scan_matching.along_quality,
+        "scan_matching.along_quality_near_ends": s.scan_matching.along_quality_near_ends,
+    }
+    for name, value in probabilities.items():
+        if not 0.0 <= value <= 1.0:
+            raise ConfigError(f"{name} must be in [0, 1], got {value}")
+    if r.nlos_fraction >= 1.0:
+        raise ConfigError("radio.nlos_fraction must be < 1")
+    if site.corridor.axis != "x":
+        raise ConfigError("the simulator drives along map x: the site's corridor.axis must be 'x'")
+    if m.far_x_m <= m.start_x_m:
+        raise ConfigError("motion.far_x_m must be > motion.start_x_m")
+    if m.laps < 1:
+        raise ConfigError("motion.laps must be >= 1")
+    if c.optimize_every_n_nodes < 1:
+        raise ConfigError("cartographer.optimize_every_n_nodes must be >= 1")
+    if r.spike_max_m < r.spike_min_m:
+        raise ConfigError("radio.spike_max_m must be >= radio.spike_min_m")
+    for i, st in enumerate(m.stops):
+        if not m.start_x_m < st.x_m < m.far_x_m:
+            raise ConfigError(f"motion.stops[{i}].x_m must lie between start_x_m and far_x_m")
+        if st.duration_s < 0:
+            raise ConfigError(f"motion.stops[{i}].duration_s must be >= 0")
+    for table, keys in (("radio.offsets_m", r.offsets_m), ("radio.device_ids", r.device_ids)):
+        for k in keys:
+            if k not in ids:
+                raise ConfigError(f"{table} names unknown anchor {k!r}")
+    for i, out in enumerate(r.outages):
+        if out.anchor not in ids:
+            raise ConfigError(f"radio.outages[{i}].anchor names unknown anchor {out.anchor!r}")
+        if not out.start_s < out.end_s:
+            raise ConfigError(f"radio.outages[{i}]: start_s must be < end_s")
+
+
+def _resolve_site(s: Scenario, base: Path | None, source: str) -> SiteConfig:
+    if (s.site is None) == (s.site_file is None):
+        raise ConfigError(f"{source}: give exactly one of site_file and [site]")
+    if s.site is not None:
+        # Round-trip through the site loader so the inline table gets its checks.
+        site = parse_site(msgspec.toml.encode(s.site), f"{source} [site]")
+    else:
+        assert s.site_file is not None
+        path = Path(s.site_file)
+        if not path.is_absolute():
+            path = (base or Path.cwd()) / path
+        site = load_site(path)
+    # The virtual tag prints each anchor's device id; make the site map it back.
+    anchors = []
+    for a in site.anchors:
+        dev = s.radio.device_ids.get(a.id)
+        anchors.append(msgspec.structs.replace(a, device_id=dev) if dev else a)
+    return msgspec.structs.replace(site, anchors=anchors)
+
+
+def parse_scenario(text: str | bytes, source: str = "<scenario>", base: Path | None = None) -> (
+    LoadedScenario
+):
+    """Decode and validate a scenario from TOML text.
+
+    Args:
+        text: TOML document.
+        source: Name used in error messages (usually the file path).
+        base: Directory ``site_file`` is relative to.
+
+    Raises:
+        ConfigError: naming the file and the offending field.
+    """
+    try:
+        s = msgspec.toml.decode(text, type=Scenario)
+    except msgspec.ValidationError as err:
+        raise ConfigError(f"{source}: {err}") from err
+    except msgspec.DecodeError as err:
+        raise ConfigError(f"{source}: not valid TOML: {err}") from err
+    site = _resolve_site(s, base, source)
+    try:
+        _check(s, site)
+    except ConfigError as err:
+        raise ConfigError(f"{source}: {err}") from err
+    return LoadedScenario(s, site, source)
+
+
+def load_scenario(path: str | Path) -> LoadedScenario:
+    """Read a scenario file; a bare name (``paper-corridor``) means a shipped scenario.
+
+    Raises:
+        ConfigError: missing file, bad TOML, unknown field or failed validation.
+    """
+    p = Path(path)
+    if not p.exists() and not p.suffix:
+        p = SCENARIO_DIR / f"{p.name}.toml"
+    try:
+        data = p.read_bytes()
+    except OSError as err:
+        raise ConfigError(f"{p}: cannot read scenario: {err.strerror}") from err
+    return parse_scenario(data, str(p), p.resolve().parent)
+
+
+def with_overrides(
+    loaded: LoadedScenario,
+    *,
+    seed: int | None = None,
+    frozen: bool | None = None,
+    optimize_every: int | None = None,
+) -> LoadedScenario:
+    """A copy with the seed, landmark freezing or optimization cadence replaced."""
+    s = loaded.scenario
+    carto = s.cartographer
+    if frozen is not None:
+        carto = msgspec.structs.replace(carto, frozen_landmarks=frozen)
+    if optimize_every is not None:
+        if optimize_every < 1:
+            raise ConfigError("optimize_every must be >= 1")
+        carto = msgspec.structs.replace(carto, optimize_every_n_nodes=optimize_every)
+    s = msgspec.structs.replace(s, cartographer=carto, seed=s.seed if seed is None else seed)
+    return msgspec.structs.replace(loaded, scenario=s)
