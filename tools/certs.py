@@ -18,6 +18,7 @@ Usage::
 
     python -m tools.certs --site plant-a --robot robot1 --out ./site-certs \
         --router-san robot1.local --router-san 192.168.1.20
+    python -m tools.certs --check /etc/uwb-carto/tls      # on a machine, after copying
 
 It uses the ``openssl`` command-line tool (OpenSSL 1.1.1 or 3.x): the ``cryptography``
 package is not a project dependency, and every machine that deploys already has
@@ -426,14 +427,54 @@ def render_configs(
     return written
 
 
+def check_machine(directory: Path, warn_days: int = 30) -> list[str]:
+    """Check one machine folder (``ca.pem``, ``cert.pem``, ``key.pem``) as deployed.
+
+    Checks: the certificate chains to ``ca.pem`` and is valid now, it does not expire
+    within ``warn_days``, the key belongs to the certificate, and the key is not
+    readable by group or others.
+
+    Args:
+        directory: The folder, e.g. ``/etc/uwb-carto/tls``.
+        warn_days: Report certificates expiring within this many days.
+
+    Returns:
+        Problems found, one sentence each; empty when all is well.
+    """
+    directory = Path(directory)
+    ca, cert, key = directory / "ca.pem", directory / "cert.pem", directory / "key.pem"
+    missing = [str(f) for f in (ca, cert, key) if not f.is_file()]
+    if missing:
+        return [f"missing: {', '.join(missing)}"]
+    problems: list[str] = []
+    try:
+        _openssl(["verify", "-CAfile", str(ca), str(cert)])
+    except CertError as err:
+        problems.append(f"{cert} does not verify against {ca}: {err}")
+    try:
+        _openssl(["x509", "-in", str(cert), "-noout", "-checkend", str(warn_days * 86400)])
+    except CertError:
+        problems.append(f"{cert} expires within {warn_days} days (or has expired)")
+    try:
+        pub_cert = _openssl(["x509", "-in", str(cert), "-noout", "-pubkey"])
+        pub_key = _openssl(["pkey", "-in", str(key), "-pubout"])
+        if pub_cert != pub_key:
+            problems.append(f"{key} is not the key of {cert}")
+    except CertError as err:
+        problems.append(f"cannot read {key} or {cert}: {err}")
+    if key.stat().st_mode & 0o077:
+        problems.append(f"{key} is readable by group/others: chmod 600 {key}")
+    return problems
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="python -m tools.certs",
         description="Generate a site CA and mutual-TLS certificates for the robot's Zenoh "
         "network (router, edge, companion, plus extras).",
     )
-    p.add_argument("--site", required=True, help="site name (in the certificates' subject)")
-    p.add_argument("--out", required=True, type=Path, help="output folder")
+    p.add_argument("--site", help="site name (in the certificates' subject)")
+    p.add_argument("--out", type=Path, help="output folder")
     p.add_argument(
         "--robot",
         default=DEFAULT_ROBOT,
@@ -461,12 +502,35 @@ def _parser() -> argparse.ArgumentParser:
         action="store_true",
         help="also write <out>/<role>/zenoh.json5 from the deploy/ templates",
     )
+    p.add_argument(
+        "--check",
+        type=Path,
+        action="append",
+        default=[],
+        metavar="DIR",
+        help="instead of generating: check a machine folder (e.g. /etc/uwb-carto/tls)",
+    )
     return p
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Command-line entry point; returns the process exit code."""
-    args = _parser().parse_args(argv)
+    parser = _parser()
+    args = parser.parse_args(argv)
+    if args.check:
+        bad = 0
+        for directory in args.check:
+            problems = check_machine(directory)
+            bad += bool(problems)
+            for problem in problems:
+                print(f"{directory}: {problem}", file=sys.stderr)
+            if not problems:
+                print(f"{directory}: OK")
+        return 1 if bad else 0
+    if args.site is None or args.out is None:
+        parser.print_usage(sys.stderr)
+        print("error: --site and --out are required (or use --check DIR)", file=sys.stderr)
+        return 2
     if (args.ca_cert is None) != (args.ca_key is None):
         print("error: --ca-cert and --ca-key go together", file=sys.stderr)
         return 2

@@ -37,7 +37,7 @@ def site(tmp_path_factory: pytest.TempPathFactory) -> certs.SiteCerts:
         "plant-a",
         out,
         robot="r2",
-        days=30,
+        days=90,
         extra_roles=["ros"],
         router_sans=["192.168.1.20", "robot.plant.example"],
     )
@@ -211,3 +211,31 @@ def test_shipped_acl_names_the_certificate_common_names() -> None:
         text = (DEPLOY / name).read_text()
         assert certs.INSTALL_DIR + "key.pem" in text
         assert "enable_mtls: true" in text
+
+
+def test_check_machine(site: certs.SiteCerts, other_site: certs.SiteCerts, tmp_path: Path) -> None:
+    assert certs.check_machine(site.machines["edge"].directory) == []
+    assert any(
+        "expires within" in p
+        for p in certs.check_machine(site.machines["edge"].directory, warn_days=100)
+    )
+    broken = tmp_path / "broken"
+    shutil.copytree(site.machines["edge"].directory, broken)
+    shutil.copyfile(other_site.machines["edge"].key, broken / "key.pem")
+    (broken / "key.pem").chmod(0o644)
+    shutil.copyfile(other_site.ca_cert, broken / "ca.pem")
+    problems = " | ".join(certs.check_machine(broken))
+    assert "does not verify" in problems
+    assert "is not the key of" in problems
+    assert "readable by group/others" in problems
+    assert certs.check_machine(tmp_path / "nowhere")[0].startswith("missing")
+
+
+def test_cli_check(
+    site: certs.SiteCerts, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert certs.main(["--check", str(site.machines["router"].directory)]) == 0
+    assert "OK" in capsys.readouterr().out
+    assert certs.main(["--check", str(tmp_path)]) == 1
+    assert "missing" in capsys.readouterr().err
+    assert certs.main([]) == 2
