@@ -1,0 +1,357 @@
+"""Regenerate the shipped drift predictor from scratch: expert search, data, training, export.
+
+``python -m tools.train`` (or ``uwb-carto train``) runs, on simulated time:
+
+1. **expert search**: every member of ``tools.train.expert.CANDIDATES`` drives the fusion
+   in closed loop (``ai`` mode, its label injected each cycle through
+   ``FusionCycle.step(boost_override=...)``) on the *search* seeds (the first training
+   seeds) of every scenario, next to ``uwb`` mode on the same seeds. The candidate with the
+   lowest mean true-error ratio to ``uwb`` becomes the teacher;
+2. **check on held-out seeds**: the teacher and ``uwb`` on the validation seeds; the report
+   says whether the expert beats ``uwb`` there (it must, or the labels teach nothing useful);
+3. **data**: the teacher's own runs and ``uwb`` runs (relabelled by the teacher) on the
+   training and validation seeds, windows of the runtime's features (``tools.train.dataset``);
+4. **training** (``tools.train.fit``), seeded and deterministic;
+5. **export** to ONNX with the runtime's metadata, checked against PyTorch on the test split
+   through onnxruntime and through the real ``DriftPredictor`` (both within 1e-5);
+6. **closed-loop figures** on the test seeds of every scenario: ``uwb``, ``ai`` (the exported
+   model through the runtime) and the expert; mean/max/RMSE true error;
+7. the model, the model card (``companion/models/drift_predictor.md``) and a JSON report.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import platform
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[2]
+MODEL_OUT = REPO / "companion" / "models" / "drift_predictor.onnx"
+CARD_OUT = REPO / "companion" / "models" / "drift_predictor.md"
+WORK = REPO / "build" / "train"
+SCENARIO_DIR = REPO / "tools" / "sim" / "scenarios"
+EQUIVALENCE_TOL = 1e-5
+
+
+@dataclass
+class PipelineConfig:
+    """What one regeneration does.
+
+    Attributes:
+        scenarios: Scenario files (default: every ``tools/sim/scenarios/*.toml``).
+        search_seeds: Training seeds per scenario used for the expert search.
+        train_seeds: Training seeds per scenario.
+        val_seeds: Validation seeds per scenario.
+        test_seeds: Test (held-out) seeds per scenario.
+        expert: Teacher name, or ``auto`` for the closed-loop search.
+        seed: Training seed.
+        epochs: Maximum epochs.
+        max_steps: Cap on optimiser steps (0 = none).
+        stride: Keep every n-th training window.
+        processes: Simulation worker processes (≤ 2).
+        cache: Reuse simulated episodes from the work directory.
+        out: Where the model goes.
+        card: Where the model card goes.
+        work: Work directory (episodes, report).
+        runtime_check_windows: Test windows pushed through ``DriftPredictor`` one by one.
+    """
+
+    scenarios: list[str] = field(default_factory=list)
+    search_seeds: int = 2
+    train_seeds: int = 6
+    val_seeds: int = 2
+    test_seeds: int = 3
+    expert: str = "auto"
+    seed: int = 7
+    epochs: int = 25
+    max_steps: int = 0
+    stride: int = 2
+    processes: int = 2
+    cache: bool = False
+    out: str = str(MODEL_OUT)
+    card: str = str(CARD_OUT)
+    work: str = str(WORK)
+    runtime_check_windows: int = 300
+
+
+def default_scenarios() -> list[str]:
+    """Every shipped scenario file, sorted."""
+    return sorted(str(p) for p in SCENARIO_DIR.glob("*.toml"))
+
+
+def _name(path: str) -> str:
+    return Path(path).stem
+
+
+def summarise(episodes: Sequence[object]) -> dict[str, dict[str, float]]:
+    """Mean over episodes of each episode's mean/max/RMSE true error, per scenario."""
+    from tools.train.dataset import Episode
+
+    per: dict[str, list[dict[str, float]]] = {}
+    for ep in episodes:
+        assert isinstance(ep, Episode)
+        per.setdefault(ep.scenario, []).append(ep.metrics())
+    out: dict[str, dict[str, float]] = {}
+    for sc, ms in sorted(per.items()):
+        out[sc] = {k: float(np.mean([m[k] for m in ms])) for k in ms[0]}
+        out[sc]["episodes"] = float(len(ms))
+    return out
+
+
+def overall(table: dict[str, dict[str, float]]) -> dict[str, float]:
+    """Unweighted mean over scenarios of a ``summarise`` table."""
+    keys = ("mean_m", "max_m", "rmse_m")
+    return {k: float(np.mean([row[k] for row in table.values()])) for k in keys}
+
+
+def ratio_score(cand: Sequence[object], ref: Sequence[object]) -> float:
+    """Mean over paired episodes of mean-error(candidate) / mean-error(reference)."""
+    from tools.train.dataset import Episode
+
+    pairs = {(e.scenario, e.seed): e for e in ref if isinstance(e, Episode)}
+    ratios = []
+    for e in cand:
+        assert isinstance(e, Episode)
+        r = pairs[(e.scenario, e.seed)].metrics()["mean_m"]
+        ratios.append(e.metrics()["mean_m"] / r if r > 0 else math.nan)
+    return float(np.nanmean(ratios)) if ratios else math.nan
+
+
+def run(cfg: PipelineConfig) -> dict[str, object]:
+    """Run the whole regeneration (see the module docstring) and return the report."""
+    import torch
+
+    from tools.train.dataset import Job, build_windows, generate, norm_stats, split_seeds
+    from tools.train.expert import CANDIDATES, by_name
+    from tools.train.export import (
+        export_onnx,
+        normalise,
+        onnx_vs_torch,
+        runtime_vs_torch,
+        write_model,
+    )
+    from tools.train.fit import FitConfig, fit
+    from tools.train.model import n_parameters
+
+    t0 = time.monotonic()
+    scen = cfg.scenarios or default_scenarios()
+    if not scen:
+        raise SystemExit("no scenarios found")
+    work = Path(cfg.work)
+    work.mkdir(parents=True, exist_ok=True)
+    cache = work / "episodes" if cfg.cache else None
+    tr_seeds = split_seeds("train", cfg.train_seeds)
+    va_seeds = split_seeds("val", cfg.val_seeds)
+    te_seeds = split_seeds("test", cfg.test_seeds)
+    search = tr_seeds[: max(1, min(cfg.search_seeds, len(tr_seeds)))]
+    report: dict[str, object] = {
+        "config": asdict(cfg) | {"scenarios": [_name(s) for s in scen]},
+        "seeds": {"search": search, "train": tr_seeds, "val": va_seeds, "test": te_seeds},
+    }
+    gen = {"processes": cfg.processes, "cache": cache}
+
+    def jobs(mode: str, seeds: Sequence[int], expert: object = None, model: bytes | None = None):
+        return [Job(s, seed, mode, expert, model) for s in scen for seed in seeds]  # type: ignore[arg-type]
+
+    # 1. expert search on training seeds.
+    uwb_search = generate(jobs("uwb", search), desc="search: uwb", **gen)
+    cands = list(CANDIDATES) if cfg.expert == "auto" else [by_name(cfg.expert)]
+    search_rows: dict[str, dict[str, object]] = {}
+    cand_eps: dict[str, list[object]] = {}
+    for c in cands:
+        eps = generate(jobs("expert", search, c), desc=f"search: {c.name}", **gen)
+        cand_eps[c.name] = eps
+        search_rows[c.name] = {
+            "ratio_to_uwb": ratio_score(eps, uwb_search),
+            **overall(summarise(eps)),
+        }
+    search_rows["uwb"] = {"ratio_to_uwb": 1.0, **overall(summarise(uwb_search))}
+    teacher = min(cands, key=lambda c: float(search_rows[c.name]["ratio_to_uwb"]))  # type: ignore[arg-type]
+    report["expert_search"] = search_rows
+    report["expert"] = teacher.describe()
+    print(f"teacher: {teacher.name} (ratio to uwb on search seeds "
+          f"{search_rows[teacher.name]['ratio_to_uwb']:.3f})", file=sys.stderr)
+
+    # 2-3. data: the teacher's runs and uwb runs on train and validation seeds.
+    rest = [s for s in tr_seeds if s not in search]
+    exp_train = cand_eps[teacher.name] + generate(
+        jobs("expert", rest, teacher), desc="train: expert", **gen
+    )
+    uwb_train = uwb_search + generate(jobs("uwb", rest), desc="train: uwb", **gen)
+    exp_val = generate(jobs("expert", va_seeds, teacher), desc="val: expert", **gen)
+    uwb_val = generate(jobs("uwb", va_seeds), desc="val: uwb", **gen)
+    report["expert_check_val"] = {
+        "uwb": overall(summarise(uwb_val)),
+        "expert": overall(summarise(exp_val)),
+        "ratio_to_uwb": ratio_score(exp_val, uwb_val),
+    }
+    window = 10
+    train_w = build_windows(exp_train + uwb_train, teacher, window, stride=cfg.stride)
+    val_w = build_windows(exp_val + uwb_val, teacher, window, stride=cfg.stride)
+    mean, std = norm_stats(train_w.x)
+
+    # 4. training.
+    fc = FitConfig(seed=cfg.seed, epochs=cfg.epochs, max_steps=cfg.max_steps)
+    t_fit = time.monotonic()
+    res = fit(train_w, val_w, mean, std, fc)
+    fit_s = time.monotonic() - t_fit
+
+    # 6a. test episodes of uwb and expert (also the test split for the equivalence check).
+    uwb_test = generate(jobs("uwb", te_seeds), desc="test: uwb", **gen)
+    exp_test = generate(jobs("expert", te_seeds, teacher), desc="test: expert", **gen)
+    test_w = build_windows(exp_test + uwb_test, teacher, window)
+
+    # 5. export + equivalence.
+    data_desc = (
+        f"{len(scen)} scenarios ({', '.join(_name(s) for s in scen)}); train seeds "
+        f"{tr_seeds[0]}..{tr_seeds[-1]}, val {va_seeds[0] if va_seeds else '-'}.., test "
+        f"{te_seeds[0] if te_seeds else '-'}..; episodes: expert-driven + uwb-mode, "
+        f"labels by expert '{teacher.name}'"
+    )
+    meta = {
+        "uwbcarto.training_seed": str(cfg.seed),
+        "uwbcarto.data": data_desc,
+        "uwbcarto.expert": json.dumps(teacher.describe()),
+        "uwbcarto.train_windows": str(len(train_w)),
+        "uwbcarto.generator": "tools.train (python -m tools.train)",
+    }
+    onnx_bytes = export_onnx(res.model, window=window, mean=mean, std=std, extra_metadata=meta)
+    eq_onnx = onnx_vs_torch(res.model, onnx_bytes, normalise(test_w.x, mean, std))
+    sel = np.linspace(0, len(test_w) - 1, min(cfg.runtime_check_windows, len(test_w))).astype(int)
+    eq_rt = runtime_vs_torch(res.model, onnx_bytes, test_w.x[sel], mean, std)
+    if not (eq_onnx <= EQUIVALENCE_TOL and eq_rt <= EQUIVALENCE_TOL):
+        raise SystemExit(f"ONNX/PyTorch mismatch: onnx {eq_onnx:.2e}, runtime {eq_rt:.2e}")
+    write_model(onnx_bytes, Path(cfg.out))
+    from tools.train.fit import evaluate_loss
+
+    test_loss = evaluate_loss(res.model, normalise(test_w.x, mean, std), test_w.y, test_w.w)
+    report["training"] = {
+        "parameters": n_parameters(res.model),
+        "train_windows": len(train_w),
+        "val_windows": len(val_w),
+        "test_windows": len(test_w),
+        "epochs_run": len(res.train_loss),
+        "best_epoch": res.best_epoch,
+        "steps": res.steps,
+        "train_loss": res.train_loss,
+        "val_loss": res.val_loss,
+        "test_loss": test_loss,
+        "label_mean_train": float(np.mean(train_w.y)),
+        "label_std_train": float(np.std(train_w.y)),
+        "fit_s": fit_s,
+        "norm_mean": mean,
+        "norm_std": std,
+    }
+    report["equivalence"] = {
+        "onnx_vs_torch_max_abs": eq_onnx,
+        "runtime_vs_torch_max_abs": eq_rt,
+        "test_windows": len(test_w),
+        "runtime_windows": len(sel),
+        "tolerance": EQUIVALENCE_TOL,
+    }
+    report["model"] = {"bytes": len(onnx_bytes), "path": str(Path(cfg.out).relative_to(REPO))
+                       if Path(cfg.out).is_relative_to(REPO) else Path(cfg.out).name}
+
+    # 6b. the shipped model in closed loop.
+    ai_test = generate(jobs("ai", te_seeds, None, onnx_bytes), desc="test: ai", **gen)
+    figs: dict[str, object] = {}
+    for mode, eps in (("uwb", uwb_test), ("ai", ai_test), ("expert", exp_test)):
+        figs[mode] = summarise(eps)
+    ov = {m: overall(figs[m]) for m in ("uwb", "ai", "expert")}  # type: ignore[arg-type]
+    figs["overall"] = ov
+    figs["ai_vs_uwb_mean_reduction_pct"] = 100.0 * (1 - ov["ai"]["mean_m"] / ov["uwb"]["mean_m"])
+    figs["expert_vs_uwb_mean_reduction_pct"] = 100.0 * (
+        1 - ov["expert"]["mean_m"] / ov["uwb"]["mean_m"]
+    )
+    ai_boost = np.concatenate([e.boost[e.landmark] for e in ai_test]) if ai_test else np.zeros(0)
+    figs["ai_boost_on_landmarks"] = (
+        {
+            "mean": float(ai_boost.mean()),
+            "p5": float(np.percentile(ai_boost, 5)),
+            "p95": float(np.percentile(ai_boost, 95)),
+        }
+        if len(ai_boost)
+        else {}
+    )
+    report["closed_loop_test"] = figs
+    report["env"] = {
+        "torch": torch.__version__,
+        "python": platform.python_version(),
+        "wall_s": time.monotonic() - t0,
+        "sim_wall_s_total": float(
+            sum(e.wall_s for group in (uwb_search, exp_train, uwb_train, exp_val, uwb_val,
+                                       uwb_test, exp_test, ai_test) for e in group)
+        ),
+    }
+    (work / "report.json").write_text(json.dumps(report, indent=2, default=str) + "\n")
+    from tools.train.card import write_card
+
+    write_card(report, Path(cfg.card))
+    return report
+
+
+def parse_args(argv: Sequence[str] | None = None) -> PipelineConfig:
+    """Command-line options of ``python -m tools.train``."""
+    d = PipelineConfig()
+    p = argparse.ArgumentParser(
+        prog="python -m tools.train",
+        description="Regenerate companion/models/drift_predictor.onnx and its model card.",
+    )
+    p.add_argument("--scenario", action="append", default=[], help="scenario file (repeat)")
+    p.add_argument("--search-seeds", type=int, default=d.search_seeds)
+    p.add_argument("--train-seeds", type=int, default=d.train_seeds)
+    p.add_argument("--val-seeds", type=int, default=d.val_seeds)
+    p.add_argument("--test-seeds", type=int, default=d.test_seeds)
+    p.add_argument("--expert", default=d.expert, help="teacher name or 'auto' (search)")
+    p.add_argument("--seed", type=int, default=d.seed, help="training seed")
+    p.add_argument("--epochs", type=int, default=d.epochs)
+    p.add_argument("--max-steps", type=int, default=d.max_steps)
+    p.add_argument("--stride", type=int, default=d.stride)
+    p.add_argument("--processes", type=int, default=d.processes)
+    p.add_argument("--cache", action="store_true", help="reuse episodes from --work")
+    p.add_argument("--out", default=d.out)
+    p.add_argument("--card", default=d.card)
+    p.add_argument("--work", default=d.work)
+    a = p.parse_args(argv)
+    if a.processes > 2:
+        p.error("--processes is at most 2 (shared machine)")
+    return PipelineConfig(
+        scenarios=[str(Path(s).resolve()) for s in a.scenario],
+        search_seeds=a.search_seeds,
+        train_seeds=a.train_seeds,
+        val_seeds=a.val_seeds,
+        test_seeds=a.test_seeds,
+        expert=a.expert,
+        seed=a.seed,
+        epochs=a.epochs,
+        max_steps=a.max_steps,
+        stride=a.stride,
+        processes=a.processes,
+        cache=a.cache,
+        out=a.out,
+        card=a.card,
+        work=a.work,
+    )
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point: run the pipeline, print the headline figures."""
+    rep = run(parse_args(argv))
+    cl = rep["closed_loop_test"]
+    assert isinstance(cl, dict)
+    print(json.dumps({
+        "uwb_mean_m": cl["overall"]["uwb"]["mean_m"],
+        "ai_mean_m": cl["overall"]["ai"]["mean_m"],
+        "expert_mean_m": cl["overall"]["expert"]["mean_m"],
+        "ai_vs_uwb_mean_reduction_pct": cl["ai_vs_uwb_mean_reduction_pct"],
+        "wall_s": rep["env"]["wall_s"],  # type: ignore[index]
+    }))
+    return 0
