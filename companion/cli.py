@@ -272,6 +272,12 @@ def replay_cmd(
     typer.echo(msgspec.json.encode(summary).decode())
 
 
+# --- sim (engineer F): the simulator's sub-app. tools/sim/cli.py imports only typer at
+# module level (gtsam & co. load inside its commands); __import__ keeps mypy --strict on
+# companion/ from following into tools/ (ruff-checked, not mypy'd).
+app.add_typer(__import__("tools.sim.cli", fromlist=["app"]).app, name="sim")
+
+
 def main() -> None:
     """Entry point of ``uwb-carto``; project errors become exit code 2 and a message."""
     try:

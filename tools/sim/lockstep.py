@@ -116,6 +116,22 @@ class CycleRecord(msgspec.Struct, frozen=True):
     map_to_odom: tuple[float, float, float]
 
 
+def _plain(value: object) -> object:
+    # Wire records are array_like (MessagePack arrays); the JSON lines name every field.
+    if isinstance(value, msgspec.Struct):
+        return {f: _plain(getattr(value, f)) for f in value.__struct_fields__}
+    if isinstance(value, tuple | list):
+        return [_plain(v) for v in value]
+    return value
+
+
+def record_to_dict(record: CycleRecord) -> dict[str, object]:
+    """A cycle record as plain JSON-able data with every field named (NaN → null)."""
+    out = _plain(record)
+    assert isinstance(out, dict)
+    return out
+
+
 BoostPolicy = Callable[[CycleTruth], "float | None"]
 """Given a cycle's ground truth, the ai_boost to inject (None = let the fusion decide)."""
 
@@ -335,7 +351,7 @@ class Episode:
         enc = msgspec.json.Encoder()
         with (out / "status.jsonl").open("wb") as f:
             for r in self.records:
-                f.write(enc.encode(r))
+                f.write(enc.encode(record_to_dict(r)))
                 f.write(b"\n")
         summary = self.summary()
         (out / "summary.json").write_bytes(msgspec.json.format(msgspec.json.encode(summary)))
@@ -420,8 +436,8 @@ def run_episode(
                         if j is None:
                             continue
                         tr = radio.true_range[u, j]
-                        raw_err[j] = ar.raw_m - tr
-                        filt_err[j] = ar.filtered_m - tr
+                        raw_err[j] = float(ar.raw_m - tr)
+                        filt_err[j] = float(ar.filtered_m - tr)
                         nlos[j] = bool(radio.nlos[u, j])
                         last_t[j] = float(radio.t[u])
             u += 1

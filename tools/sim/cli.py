@@ -1,0 +1,115 @@
+"""``uwb-carto sim ...``: the simulator's typer sub-app (heavy imports inside the commands)."""
+
+from __future__ import annotations
+
+import json
+from enum import StrEnum
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+app = typer.Typer(
+    name="sim",
+    help="Simulated corridor: lockstep runs of the real pipeline and fusion on a virtual robot.",
+    no_args_is_help=True,
+    add_completion=False,
+)
+
+
+class SimMode(StrEnum):
+    """Fusion modes."""
+
+    baseline = "baseline"
+    uwb = "uwb"
+    ai = "ai"
+
+
+@app.command("run")
+def run(
+    scenario: Annotated[
+        Path, typer.Option("--scenario", help="scenario TOML file, or a shipped scenario's name")
+    ] = Path("paper-corridor"),
+    mode: Annotated[SimMode, typer.Option("--mode", help="fusion mode")] = SimMode.uwb,
+    seed: Annotated[int | None, typer.Option("--seed", help="override the scenario's seed")] = None,
+    out: Annotated[Path, typer.Option("--out", help="output directory")] = Path("sim-out"),
+    frozen: Annotated[
+        bool, typer.Option("--frozen", help="landmarks frozen at the surveyed anchor positions")
+    ] = False,
+    optimize_every: Annotated[
+        int | None,
+        typer.Option("--optimize-every", help="Cartographer's optimize_every_n_nodes"),
+    ] = None,
+    model: Annotated[
+        Path | None, typer.Option("--model", help="drift predictor ONNX for --mode ai")
+    ] = None,
+    smoother: Annotated[
+        bool, typer.Option("--smoother/--no-smoother", help="run the reference smoother")
+    ] = True,
+) -> None:
+    """Run one lockstep episode and write estimate.tum, truth.tum, status.jsonl, summary.json."""
+    from tools.sim.lockstep import run_episode
+
+    predictor = None
+    if mode is SimMode.ai:
+        from companion.predictor import MODEL_PATH, DriftPredictor
+        from tools.sim.scenario import load_scenario
+
+        site = load_scenario(scenario).site
+        predictor = DriftPredictor(model or MODEL_PATH, site.fusion)
+    ep = run_episode(
+        scenario,
+        mode.value,  # type: ignore[arg-type]
+        seed=seed,
+        frozen=frozen or None,
+        optimize_every=optimize_every,
+        predictor=predictor,
+        with_smoother=smoother,
+    )
+    s = ep.write(out)
+    typer.echo(
+        f"{s.scenario} mode={s.mode} seed={s.seed} frozen={s.frozen_landmarks} "
+        f"optimize_every={s.optimize_every_n_nodes}: {s.cycles} cycles, "
+        f"{s.sim_duration_s:.1f} s simulated in {s.wall_time_s:.2f} s "
+        f"({s.realtime_factor:.0f}x real time)"
+    )
+    typer.echo(
+        f"drift (eq. 2) mean {s.drift.mean:.2f} std {s.drift.std:.2f} max {s.drift.max:.2f} "
+        f"rmse {s.drift.rmse:.2f} m | true error mean {s.error.mean:.2f} max {s.error.max:.2f} "
+        f"rmse {s.error.rmse:.2f} m"
+    )
+    if s.smoother is not None:
+        typer.echo(
+            f"reference smoother: true error mean {s.smoother.mean:.2f} max {s.smoother.max:.2f} "
+            f"rmse {s.smoother.rmse:.2f} m"
+        )
+    typer.echo(f"wrote {out}/estimate.tum truth.tum status.jsonl summary.json")
+
+
+@app.command("scenarios")
+def scenarios() -> None:
+    """List the shipped scenarios and what each stresses."""
+    from tools.sim.scenario import SCENARIO_DIR, load_scenario
+
+    for p in sorted(SCENARIO_DIR.glob("*.toml")):
+        s = load_scenario(p).scenario
+        typer.echo(f"{p.stem:20s} {s.description}")
+
+
+@app.command("check")
+def check(
+    scenario: Annotated[Path, typer.Argument(help="scenario TOML file")],
+) -> None:
+    """Validate a scenario file and print its resolved site."""
+    from tools.sim.scenario import load_scenario
+
+    loaded = load_scenario(scenario)
+    typer.echo(
+        json.dumps(
+            {
+                "scenario": loaded.scenario.name,
+                "site": loaded.site.name,
+                "anchors": [a.id for a in loaded.site.anchors],
+            }
+        )
+    )
