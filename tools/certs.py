@@ -365,6 +365,7 @@ def render_config(
     template: Path,
     machine_dir: Path,
     robot: str = DEFAULT_ROBOT,
+    tls_dir: str | None = None,
 ) -> str:
     """Return the text of a shipped Zenoh config with its paths and robot id filled in.
 
@@ -376,6 +377,8 @@ def render_config(
         template: One of ``deploy/zenoh-*.json5``.
         machine_dir: Folder holding this machine's ``ca.pem``, ``cert.pem``, ``key.pem``.
         robot: Robot id to put in key expressions, CNs and hostnames.
+        tls_dir: Where the credentials will be on the target machine; None means
+            ``machine_dir`` itself (to run on this machine, e.g. loopback trials).
 
     Raises:
         CertError: the template or a credential file is missing, or the robot id is invalid.
@@ -392,7 +395,8 @@ def render_config(
             raise CertError(f"{machine_dir / name}: missing (run python -m tools.certs first)")
     text = template.read_text()
     # JSON strings: escape what JSON5 would interpret in a path (Windows backslashes).
-    prefix = machine_dir.as_posix().replace("\\", "\\\\") + "/"
+    target = machine_dir.as_posix() if tls_dir is None else tls_dir.rstrip("/")
+    prefix = target.replace("\\", "\\\\") + "/"
     text = text.replace(INSTALL_DIR, prefix)
     return re.sub(rf"\b{re.escape(DEFAULT_ROBOT)}\b", robot, text)
 
@@ -401,6 +405,7 @@ def render_configs(
     site_dir: Path,
     robot: str = DEFAULT_ROBOT,
     deploy_dir: Path = DEPLOY_DIR,
+    tls_dir: str | None = None,
 ) -> dict[str, Path]:
     """Write ``<site_dir>/<role>/zenoh.json5`` for router, edge and companion.
 
@@ -408,6 +413,8 @@ def render_configs(
         site_dir: The ``--out`` folder of ``generate_site``.
         robot: Robot id the certificates were made for.
         deploy_dir: Folder of the shipped templates (the repository's ``deploy/``).
+        tls_dir: Credential folder on the target machines (e.g. ``/etc/uwb-carto/tls``);
+            None points each config at its folder under ``site_dir``.
 
     Returns:
         The rendered config path per role.
@@ -418,7 +425,7 @@ def render_configs(
     written: dict[str, Path] = {}
     for role, name in CONFIG_FOR_ROLE.items():
         mdir = Path(site_dir) / role
-        text = render_config(deploy_dir / name, mdir, robot)
+        text = render_config(deploy_dir / name, mdir, robot, tls_dir)
         path = mdir / "zenoh.json5"
         path.write_text(
             f"// Rendered by tools/certs.py from deploy/{name}; edit that file.\n" + text
@@ -500,7 +507,13 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--render",
         action="store_true",
-        help="also write <out>/<role>/zenoh.json5 from the deploy/ templates",
+        help=f"also write <out>/<role>/zenoh.json5 from deploy/ for this robot id, with the "
+        f"credentials at {INSTALL_DIR} (copy it to /etc/uwb-carto/ on that machine)",
+    )
+    p.add_argument(
+        "--render-local",
+        action="store_true",
+        help="like --render, but pointing at the credentials in <out> (trials on this machine)",
     )
     p.add_argument(
         "--check",
@@ -544,7 +557,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             router_sans=args.router_san,
             ca=(args.ca_cert, args.ca_key) if args.ca_cert else None,
         )
-        rendered = render_configs(args.out, args.robot) if args.render else {}
+        rendered = {}
+        if args.render or args.render_local:
+            tls_dir = None if args.render_local else INSTALL_DIR
+            rendered = render_configs(args.out, args.robot, tls_dir=tls_dir)
     except CertError as err:
         print(f"error: {err}", file=sys.stderr)
         return 1

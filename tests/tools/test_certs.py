@@ -166,7 +166,15 @@ def test_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert rc == 0
     text = capsys.readouterr().out
     assert "CN=edge.bot7" in text and "keep it off the robot" in text
-    assert (out / "edge" / "zenoh.json5").is_file()
+    edge_cfg = (out / "edge" / "zenoh.json5").read_text()
+    assert certs.INSTALL_DIR + "cert.pem" in edge_cfg and "tls/bot7.local:7447" in edge_cfg
+    assert "robot1" not in edge_cfg
+    assert (
+        certs.main(["--site", "demo", "--out", str(out), "--robot", "bot7", "--render-local"]) == 0
+    )
+    local_cfg = (out / "edge" / "zenoh.json5").read_text()
+    assert str((out / "edge" / "cert.pem").resolve()) in local_cfg
+    assert "/etc/uwb-carto" not in local_cfg
     assert certs.main(["--site", "demo", "--out", str(out), "--ca-cert", "x"]) == 2
     assert certs.main(["--site", "de/mo", "--out", str(tmp_path / "bad")]) == 1
     assert "site name" in capsys.readouterr().err
