@@ -507,3 +507,44 @@ def test_acl_admits_the_companion_bridge_keys(
             found = [str(r.ok.key_expr) for r in replies if r.ok is not None]
         assert found == [token_key]
         token.undeclare()
+
+
+# ------------------------------------------------------------------- shipped defaults
+def _get(conf: Any, key: str) -> Any:
+    return json.loads(conf.get_json(key))
+
+
+@pytest.mark.parametrize(
+    "name", ["zenoh-router.json5", "zenoh-edge.json5", "zenoh-companion.json5"]
+)
+def test_shipped_configs_are_secure_by_default(name: str) -> None:
+    conf = zenoh.Config.from_file(str(REPO / "deploy" / name))
+    assert _get(conf, "transport/link/protocols") == ["tls"]
+    assert _get(conf, "transport/link/tls/enable_mtls") is True
+    assert _get(conf, "transport/link/tls/verify_name_on_connect") is True
+    assert _get(conf, "scouting/multicast/enabled") is False
+    assert _get(conf, "scouting/gossip/enabled") is False
+    endpoints = _get(conf, "listen/endpoints") if name == "zenoh-router.json5" else None
+    endpoints = endpoints or _get(conf, "connect/endpoints")
+    flat = json.dumps(endpoints)
+    assert "tls/" in flat and "tcp/" not in flat
+    if name == "zenoh-router.json5":
+        assert _get(conf, "access_control/enabled") is True
+        assert _get(conf, "access_control/default_permission") == "deny"
+
+
+def test_loopback_config_is_plain_tcp_on_loopback_only(sessions: list[Any]) -> None:
+    path = REPO / "deploy" / "zenoh-loopback.json5"
+    assert "LOOPBACK DEMO ONLY" in path.read_text()
+    conf = zenoh.Config.from_file(str(path))
+    for key in ("listen/endpoints", "connect/endpoints"):
+        eps = _get(conf, key)
+        eps = eps if isinstance(eps, list) else [e for v in eps.values() for e in v]
+        assert eps and all(e.startswith("tcp/127.0.0.1:") for e in eps), eps
+    # Two processes using the same file find each other (port moved off 7447 for the test).
+    ep = f"tcp/127.0.0.1:{_free_port()}"
+    opts = ZenohOptions(config_file=str(path), connect=(ep,), listen=(ep,))
+    a, b = _open(sessions, build_config(opts)), _open(sessions, build_config(opts))
+    inbox = Inbox()
+    a.declare_subscriber(keys.ranges(ROBOT), inbox)
+    _put_until_received(lambda: b.put(keys.ranges(ROBOT), b"demo"), inbox, b"demo")
