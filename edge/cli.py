@@ -35,6 +35,72 @@ def _check_config(args: argparse.Namespace) -> int:
     return 0
 
 
+def _run(args: argparse.Namespace) -> int:
+    import logging
+
+    from edge.daemon import run_daemon
+    from shared.config import load_site
+    from shared.zenoh_session import options_from_env
+
+    logging.basicConfig(
+        level=getattr(logging, args.log_level.upper()),
+        format="%(levelname)s %(name)s: %(message)s",
+    )
+    site = load_site(args.site)
+    opts = options_from_env(
+        config_file=args.zenoh,
+        connect=tuple(args.connect),
+        listen=tuple(args.listen),
+        mode=args.mode,
+        scouting=False if args.no_scouting else None,
+    )
+    return run_daemon(
+        site, args.source, args.robot, opts, health_period_s=args.health_period
+    )
+
+
+def _sniff(args: argparse.Namespace) -> int:
+    from edge.sniff import sniff
+
+    return sniff(args.source, args.site, raw=args.raw, count=args.count)
+
+
+def _add_daemon_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    import os
+
+    p = sub.add_parser("run", help="run the edge daemon (source -> pipeline -> Zenoh)")
+    p.add_argument("--site", required=True, help="site TOML file")
+    p.add_argument(
+        "--source",
+        required=True,
+        help="source URL, e.g. serial:///dev/uwb0?baud=115200&protocol=dwm1001-lec "
+        "or replay://capture.log?speed=1.0",
+    )
+    p.add_argument(
+        "--robot",
+        default=os.environ.get("UWBCARTO_ROBOT", "robot"),
+        help="robot id in the Zenoh keys (default $UWBCARTO_ROBOT or 'robot')",
+    )
+    p.add_argument("--zenoh", help="Zenoh JSON5 config file (default $UWBCARTO_ZENOH_CONFIG)")
+    p.add_argument("--connect", action="append", default=[], help="Zenoh endpoint to connect to")
+    p.add_argument("--listen", action="append", default=[], help="Zenoh endpoint to listen on")
+    p.add_argument("--mode", choices=("peer", "client", "router"), help="Zenoh mode")
+    p.add_argument(
+        "--no-scouting", action="store_true", help="disable multicast and gossip scouting"
+    )
+    p.add_argument("--health-period", type=float, default=1.0, help="health period (s)")
+    p.add_argument(
+        "--log-level", default="info", choices=("debug", "info", "warning", "error")
+    )
+    p.set_defaults(handler=_run)
+    p = sub.add_parser("sniff", help="print live parsed (and, with --site, processed) ranges")
+    p.add_argument("--source", required=True, help="source URL (as for run)")
+    p.add_argument("--site", help="site TOML: also run the pipeline and show filtered ranges")
+    p.add_argument("--raw", action="store_true", help="also print the raw bytes received")
+    p.add_argument("--count", type=int, default=0, help="stop after this many frames (0: never)")
+    p.set_defaults(handler=_sniff)
+
+
 def _capture_events(args: argparse.Namespace) -> Iterator[tuple[int, Event]]:
     from pathlib import Path
 
@@ -184,6 +250,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("check-config", help="validate a site config and print a summary")
     p.add_argument("site", help="site TOML file")
     p.set_defaults(handler=_check_config)
+    _add_daemon_commands(sub)
     _add_capture_commands(sub)
     for register in _EXTRA_COMMANDS:
         register(sub)

@@ -105,7 +105,9 @@ class SerialSource(Source):
                 port=self.port, baudrate=self.baud, timeout=0, write_timeout=0, exclusive=True
             )
         except (serial.SerialException, OSError, ValueError) as err:
-            raise SourceError(f"cannot open serial port {self.port}: {err}") from err
+            code = getattr(err, "errno", None)
+            why = os.strerror(code) if isinstance(code, int) else str(err)
+            raise SourceError(f"cannot open serial port {self.port}: {why}") from err
 
     def _on_readable(self) -> None:
         fd = self._fd

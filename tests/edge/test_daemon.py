@@ -1,0 +1,93 @@
+"""The daemon in-process: replay source, a list publisher, queue accounting."""
+
+import asyncio
+from pathlib import Path
+
+from edge.daemon import EdgeDaemon
+from edge.protocols import Frame, RawRange
+from edge.sources import create_source
+from shared.config import parse_site
+from shared.records import decode_health, decode_range_update
+from tools.virtual_tag import DEFAULT_ANCHORS, format_lec, site_toml
+
+SITE = parse_site(site_toml())
+
+
+class ListPublisher:
+    def __init__(self) -> None:
+        self.ranges: list[bytes] = []
+        self.health: list[bytes] = []
+        self.closed = False
+
+    def put_range(self, data: bytes) -> None:
+        self.ranges.append(data)
+
+    def put_health(self, data: bytes) -> None:
+        self.health.append(data)
+
+    def close(self) -> None:
+        self.closed = True
+
+
+def _capture(path: Path, n: int, garbage_every: int = 0) -> Path:
+    t0 = 1_718_000_000.0
+    lines = []
+    for i in range(n):
+        line = format_lec([(a, 5.0 + 0.01 * i + k) for k, a in enumerate(DEFAULT_ANCHORS)])
+        lines.append(f"{t0 + 0.1 * i:.3f} ".encode() + line)
+        if garbage_every and i % garbage_every == 0:
+            lines.append(f"{t0 + 0.1 * i + 0.05:.3f} ".encode() + b"DIST,4,AN0,zz\xff\r\n")
+    path.write_bytes(b"".join(lines))
+    return path
+
+
+def test_replay_end_to_end_exits_zero(tmp_path: Path) -> None:
+    cap = _capture(tmp_path / "cap.log", 30, garbage_every=10)
+    pub = ListPublisher()
+    src = create_source(f"replay://{cap}?speed=0&stamp=capture")
+    daemon = EdgeDaemon(SITE, src, lambda: pub, health_period_s=0.05)
+    assert asyncio.run(daemon.run()) == 0
+    assert pub.closed
+    assert "source finished" in daemon.stop_reason
+    updates = [decode_range_update(b) for b in pub.ranges]
+    assert [u.seq for u in updates] == list(range(30))
+    assert [r.anchor for r in updates[0].ranges] == ["B", "A", "C", "D"]
+    # stamp=capture keeps the recorded time base
+    assert updates[1].stamp_ns - updates[0].stamp_ns == 100_000_000
+    assert daemon.parse_errors >= 3
+    assert pub.health, "at least one health record"
+    h = decode_health(pub.health[-1])
+    assert h.frames == 33 and h.parse_errors == daemon.parse_errors  # 3 all-bad frames
+    assert h.source_state == "closed" and h.last_range_seq == 29
+    assert [a.anchor for a in h.anchors] == ["B", "A", "C", "D"]
+
+
+def test_record_queue_drops_oldest_and_counts(tmp_path: Path) -> None:
+    src = create_source(f"replay://{tmp_path / 'none.log'}")
+    daemon = EdgeDaemon(SITE, src, ListPublisher, queue_size=2)
+    frames = [
+        Frame("dwm1001-lec", (RawRange("022E", 5.0 + 0.01 * i),)) for i in range(5)
+    ]
+    daemon._handle(1_000_000_000, frames)
+    assert daemon.queue.drops == 3
+    assert len(daemon.queue) == 2
+    # the newest survive
+    assert [daemon.queue.get_nowait().seq for _ in range(2)] == [3, 4]  # type: ignore[union-attr]
+    assert daemon.health().queue_drops == 3
+
+
+def test_missing_replay_file_stops_cleanly(tmp_path: Path) -> None:
+    pub = ListPublisher()
+    src = create_source(f"replay://{tmp_path / 'missing.log'}")
+    daemon = EdgeDaemon(SITE, src, lambda: pub, backoff_max_s=0.05)
+
+    async def main() -> int:
+        task = asyncio.create_task(daemon.run())
+        await asyncio.sleep(0.3)
+        assert daemon.source_state == "reopening"
+        assert "not found" in daemon.last_error
+        daemon.request_stop("test")
+        return await task
+
+    assert asyncio.run(main()) == 0
+    assert pub.closed and pub.ranges == []
