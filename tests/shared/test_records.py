@@ -88,7 +88,10 @@ def test_status_round_trip() -> None:
         r.SCHEMA_VERSION, 5, 1, "ai", "A", "A", None, 20.0, 1.2, 0.3, 0.01, 4.2,
         r.WeightFactors(10.0, 0.9, 0.94, 0.6, 1.0, 1.2), "model", 1,
     )
-    assert r.decode_status(r.encode(s)) == s
+    # Compare bytes: appended defaults may be NaN, and NaN != NaN.
+    data = r.encode(s)
+    assert r.encode(r.decode_status(data)) == data
+    assert r.decode_status(data).zone == "A"
 
 
 def test_flags_rejecting() -> None:
