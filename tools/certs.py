@@ -157,10 +157,14 @@ def _san_entry(name: str) -> str:
 def _sans(role: str, robot: str, extra: Iterable[str]) -> list[str]:
     # localhost/127.0.0.1/::1 make every certificate usable on loopback (tests, a router
     # and a client on the same host); the CN is also a DNS SAN so name checks can use it.
-    names = ["localhost", "127.0.0.1", "::1", common_name(role, robot)]
+    derived = [common_name(role, robot)]
     if role == "router":
-        names.append(f"{robot}.local")
-    names.extend(extra)
+        derived.append(f"{robot}.local")
+    # A robot id may contain '_', which a host name may not: such derived names are
+    # left out (the CN still identifies the machine); names given explicitly must be valid.
+    names = ["localhost", "127.0.0.1", "::1"]
+    names += [n for n in derived if _DNS_RE.fullmatch(n)]
+    names += list(extra)
     out: list[str] = []
     for name in names:
         entry = _san_entry(name)

@@ -247,3 +247,12 @@ def test_cli_check(
     assert certs.main(["--check", str(tmp_path)]) == 1
     assert "missing" in capsys.readouterr().err
     assert certs.main([]) == 2
+
+
+def test_robot_id_with_underscore(tmp_path: Path) -> None:
+    # '_' is valid in a robot id (a key chunk) but not in a host name: CN kept, SAN left out.
+    made = generate_site("s", tmp_path, robot="robot_1", days=2)
+    cert = made.machines["router"].cert
+    assert "CN=router.robot_1" in _x509(cert, "-subject", "-nameopt", "RFC2253")
+    sans = _x509(cert, "-ext", "subjectAltName")
+    assert "DNS:localhost" in sans and "robot_1" not in sans
