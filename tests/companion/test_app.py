@@ -316,3 +316,25 @@ def test_clock_offset_estimator() -> None:
     c.add(5_500_000_000, 5_000_000_000)
     c.add(6_500_000_000, 6_000_000_000)
     assert c.offset_ms == pytest.approx(500.0) and not c.ok
+
+
+def test_ai_mode_without_a_model_falls_back_and_says_so(world: World, tmp_path: Any) -> None:
+    from companion.app import make_predictor
+
+    site = load_site(SITE_EXAMPLE)
+    pred = make_predictor("ai", site, str(tmp_path / "missing.onnx"))
+    assert pred is not None and pred.fallback_reason == "no_model"
+    world.listen_landmarks("landmark")
+    app = CompanionApp(world.comp, site, AppConfig(robot=ROBOT, mode="ai", discover_timeout_s=0.2),
+                       predictor=pred)
+    app.start()
+    try:
+        world.edge_token(True)
+        world.start_ranges()
+        world.start_poses("tf")
+        assert nonempty_after(world, 0.0)
+        assert app.last_status is not None
+        assert app.last_status.ai_source == "fallback:no_model"
+        assert app.last_status.mode == "ai"
+    finally:
+        app.stop()

@@ -9,6 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from companion.errors import RosMessageError
+from companion.fusion import LandmarkObservation as Obs
 from companion.ros.messages import (
     LANDMARK_LIST,
     POSE_STAMPED,
@@ -22,19 +23,6 @@ from companion.ros.messages import (
     encode_landmark_list,
     get_codec,
 )
-
-try:
-    from companion.fusion import LandmarkObservation as Obs
-except ImportError:  # fusion core not landed yet: same attributes
-    import msgspec
-
-    class Obs(msgspec.Struct, frozen=True):  # type: ignore[no-redef]
-        id: str
-        x: float
-        y: float
-        z: float
-        translation_weight: float
-        rotation_weight: float = 0.0
 
 
 def _bag(datasets: Path) -> Path:
