@@ -236,6 +236,11 @@ class VirtualCartographer:
                 continue  # zero weight carries no information
             self._pending.append(ob)
 
+    def optimize(self) -> None:
+        """Run a global optimization now (as ``RunFinalOptimization`` does at the end)."""
+        if self.nodes:
+            self._optimize(self.nodes[-1].t)
+
     # --- outputs --------------------------------------------------------------------
 
     @property

@@ -160,7 +160,8 @@ class Summary(msgspec.Struct, frozen=True):
         optimizations: Global optimizations run.
         nodes: Trajectory nodes.
         landmark_factors: Landmark observations in the final graph.
-        wall_time_s: Wall time of the lockstep loop (without the smoother).
+        wall_time_s: Wall time of the run: world generation and the lockstep loop
+            (without the smoother).
         smoother_wall_time_s: Wall time of the reference smoother.
         realtime_factor: Simulated time / lockstep wall time.
         odometry_scale_error: The run's odometry scale error.
@@ -393,6 +394,7 @@ def run_episode(
         raise ValueError("boost_policy needs mode 'ai'")
     loaded = scenario if isinstance(scenario, LoadedScenario) else load_scenario(scenario)
     loaded = with_overrides(loaded, seed=seed, frozen=frozen, optimize_every=optimize_every)
+    wall0 = time.perf_counter()
     if world is None:
         world = make_world(loaded)
     else:
@@ -403,7 +405,6 @@ def run_episode(
     index = {a: j for j, a in enumerate(anchors)}
     n_anchor = len(anchors)
 
-    wall0 = time.perf_counter()
     parser = get_parser("dwm1001-lec")
     pipeline = RangePipeline(site)
     fusion = FusionCycle(site, mode, predictor)
