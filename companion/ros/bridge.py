@@ -45,6 +45,7 @@ from companion.ros.messages import (
     TF_MESSAGE,
     Distro,
     RosCodec,
+    legacy_landmark_list_hash,
 )
 
 if TYPE_CHECKING:
@@ -503,7 +504,12 @@ class ZenohBridge:
             return
         if found == self.plan.landmark_hash and self.hash_source == "liveliness":
             return
-        if found != self.plan.landmark_hash:
+        if found == legacy_landmark_list_hash():
+            log.warning(
+                "bridge: Cartographer's LandmarkList has the pre-2018 array name "
+                "'landmark' (hash %s); the bytes are identical, publishing on its key", found,
+            )
+        elif found != self.plan.landmark_hash:
             log.warning(
                 "bridge: Cartographer's landmark subscription has type hash %s, the "
                 "computed one is %s (different LandmarkList definition?); using Cartographer's",

@@ -15,6 +15,8 @@ Public API (the virtual Cartographer of the simulator uses the same names):
   ``decode_string(data)`` (``std_msgs/msg/String``), the generic ``serialize(msg, typename)``
   / ``deserialize(data, typename)``, and ``type_hash(typename)`` (RIHS01 string).
 * ``get_codec(distro)`` – a cached ``RosCodec`` per distro.
+* ``legacy_landmark_list_hash()`` – the RIHS01 hash of the pre-2018 definition (array
+  named ``landmark``): same bytes, different hash.
 * Module-level shortcuts on the cached codec: ``encode_tf``, ``decode_tf``,
   ``encode_pose_stamped``, ``decode_pose_stamped``, ``encode_landmark_list``,
   ``decode_landmark_list`` (each takes ``distro=`` as a keyword, default ``"jazzy"``).
@@ -501,6 +503,29 @@ def landmark_list_from_ros(msg: Any) -> LandmarkList:
 
 
 @functools.cache
+def legacy_landmark_list_hash() -> str:
+    """RIHS01 hash of LandmarkList with the pre-2018 array name ``landmark``.
+
+    Old ROS 2 ports of cartographer_ros use that name. Their CDR bytes are identical
+    (CDR is positional), only the hash differs, so a publisher that knows this hash
+    can still feed them over rmw_zenoh.
+    """
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    types: dict[str, Any] = {}
+    types.update(get_types_from_msg(_read_msg("LandmarkEntry"), LANDMARK_ENTRY))
+    types.update(
+        get_types_from_msg(
+            "std_msgs/Header header\ncartographer_ros_msgs/LandmarkEntry[] landmark\n",
+            LANDMARK_LIST,
+        )
+    )
+    ts.register(types)
+    return str(ts.hash_rihs01(LANDMARK_LIST))
+
+
+@functools.cache
 def get_codec(distro: Distro = "jazzy") -> RosCodec:
     """The shared ``RosCodec`` of a distro (built once; rosbags codegen is slow-ish)."""
     return RosCodec(distro)
@@ -563,6 +588,7 @@ __all__ = [
     "encode_tf",
     "get_codec",
     "landmark_list_from_ros",
+    "legacy_landmark_list_hash",
     "pose_stamped_from_ros",
     "stamp_from_ros",
     "stamp_to_ros",

@@ -173,3 +173,26 @@ def test_bad_values_raise_ros_message_error() -> None:
         encode_landmark_list(2**31 * 10**9, "base_link", [])
     with pytest.raises(RosMessageError, match="distro"):
         RosCodec("rolling")  # type: ignore[arg-type]
+
+
+def test_old_landmark_field_name_same_bytes_different_hash() -> None:
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    from companion.ros.messages import MSG_DIR, legacy_landmark_list_hash
+
+    old = get_typestore(Stores.ROS2_JAZZY)
+    types = get_types_from_msg(
+        (MSG_DIR / "LandmarkEntry.msg").read_text(), "cartographer_ros_msgs/msg/LandmarkEntry"
+    )
+    types.update(get_types_from_msg(
+        "std_msgs/Header header\ncartographer_ros_msgs/LandmarkEntry[] landmark\n", LANDMARK_LIST
+    ))
+    old.register(types)
+    obs = [Obs(id="A", x=1.5, y=-2.25, z=1.7, translation_weight=10.0)]
+    new_bytes = encode_landmark_list(1_700_000_000_123_456_789, "base_link", obs)
+    msg = old.deserialize_cdr(new_bytes, LANDMARK_LIST)
+    assert msg.landmark[0].id == "A"
+    assert bytes(old.serialize_cdr(msg, LANDMARK_LIST)) == new_bytes  # CDR is positional
+    legacy = "RIHS01_a800ee2bd9dd4ddbfafcddc1d77b18e3423dc1f74cd850ae18cdd36d03336424"
+    assert old.hash_rihs01(LANDMARK_LIST) == legacy == legacy_landmark_list_hash()
+    assert legacy != get_codec("jazzy").type_hash(LANDMARK_LIST)
