@@ -51,3 +51,19 @@ def test_bad_options_are_clear_errors() -> None:
         res = runner.invoke(app, args)
         assert res.exit_code != 0
         assert needle in str(res.exception) + res.output, (args, res.output, res.exception)
+
+
+def test_record_command_writes_a_bag(tmp_path: Path) -> None:
+    port = free_port()
+    res = runner.invoke(app, [
+        "record", str(tmp_path / "live.mcap"), "--robot", "cli2", "--listen",
+        f"tcp/127.0.0.1:{port}", "--no-scouting", "--duration", "0.3",
+    ])  # fmt: skip
+    assert res.exit_code == 0, res.output
+    assert f"recorded {tmp_path / 'live'}" in res.output
+    from rosbags.highlevel import AnyReader
+
+    from companion.record import TOPICS
+
+    with AnyReader([tmp_path / "live"]) as reader:
+        assert {c.topic for c in reader.connections} == set(TOPICS)
