@@ -338,3 +338,28 @@ def test_ai_mode_without_a_model_falls_back_and_says_so(world: World, tmp_path: 
         assert app.last_status.mode == "ai"
     finally:
         app.stop()
+
+
+def test_pose_to_landmark_latency_on_loopback(world: World) -> None:
+    """/tf put → LandmarkList received (header stamp = the TF stamp), median over ~2 s."""
+    import statistics
+
+    lat: list[float] = []
+
+    def cb(s: Any) -> None:
+        lst = CODEC.decode_landmark_list(s.payload.to_bytes())
+        lat.append((time.time_ns() - lst.stamp_ns) / 1e6)
+
+    world.handles.append(world.carto.declare_subscriber("landmark", cb))
+    app = make_app(world)
+    try:
+        world.edge_token(True)
+        world.start_ranges()
+        world.start_poses("tf")
+        assert wait_for(lambda: len(lat) >= 40, timeout=5.0)
+        med = statistics.median(lat)
+        print(f"pose->landmark latency on loopback: median {med:.2f} ms, max {max(lat):.2f} ms "
+              f"over {len(lat)} cycles")
+        assert med < 50.0
+    finally:
+        app.stop()
