@@ -1,0 +1,231 @@
+"""Benchmark: DWM1001 line written to the pty -> RangeUpdate delivered to a Zenoh subscriber.
+
+Runs the real ``uwb-edge run`` process against the pty virtual tag (driven
+line by line from here) and a Zenoh subscriber in this process on loopback
+(scouting off; the subscriber listens, the daemon connects). Each line carries
+a unique range for anchor B, which identifies its record; latency is measured
+with this process's monotonic clock from just before ``os.write`` on the pty
+master to the subscriber callback. Phases: nominal (4 anchors x 10 Hz) and
+10x (4 anchors x 100 Hz = 400 ranges/s); the daemon's CPU share
+(utime+stime from /proc/<pid>/stat over the phase) and RSS (VmRSS) are read
+during the 10x phase.
+
+    python tools/bench/edge_latency.py [--nominal-s 20] [--fast-s 10]
+
+Targets: p50 <= 1 ms, p99 <= 5 ms, RSS <= 120 MB, CPU <= 5 % of one core.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+REPO = Path(__file__).resolve().parents[2]
+if str(REPO) not in sys.path:
+    sys.path.insert(0, str(REPO))
+
+import zenoh  # noqa: E402
+
+from shared import keys  # noqa: E402
+from shared.records import decode_range_update  # noqa: E402
+from tools.virtual_tag import DEFAULT_ANCHORS, VirtualTag, site_toml  # noqa: E402
+
+ROBOT = "bench"
+CLK_TCK = os.sysconf("SC_CLK_TCK")
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def cpu_seconds(pid: int) -> float:
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / CLK_TCK  # utime + stime
+
+
+def rss_mb(pid: int) -> float:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024.0
+    return float("nan")
+
+
+def percentile(values: list[float], q: float) -> float:
+    s = sorted(values)
+    if not s:
+        return float("nan")
+    k = min(len(s) - 1, max(0, round(q / 100.0 * (len(s) - 1))))
+    return s[k]
+
+
+class Bench:
+    def __init__(self, tmp: Path) -> None:
+        self.port = free_port()
+        conf = zenoh.Config()
+        conf.insert_json5("mode", '"peer"')
+        conf.insert_json5("listen/endpoints", json.dumps([f"tcp/127.0.0.1:{self.port}"]))
+        conf.insert_json5("scouting/multicast/enabled", "false")
+        conf.insert_json5("scouting/gossip/enabled", "false")
+        self.session = zenoh.open(conf)
+        self.lock = threading.Lock()
+        self.delivered: dict[int, int] = {}  # raw_mm of anchor B -> perf_counter_ns
+        self.arrived: dict[int, int] = {}  # raw_mm of anchor B -> record stamp_ns (wall)
+        self.wall_written: dict[int, int] = {}  # raw_mm of anchor B -> wall ns at write
+        self.records = 0
+        self.sub = self.session.declare_subscriber(keys.ranges(ROBOT), self._on_sample)
+        self.tag = VirtualTag(tmp / "uwb0", rate_hz=0, mode="streaming", max_range_m=100.0)
+        self.tag.start()
+        site = tmp / "site.toml"
+        site.write_text(site_toml())
+        cmd = [
+            sys.executable, "-m", "edge.cli", "run", "--site", str(site),
+            "--source", f"serial://{self.tag.link}?listen_s=0.3&idle_s=0",
+            "--robot", ROBOT, "--connect", f"tcp/127.0.0.1:{self.port}",
+            "--mode", "peer", "--no-scouting", "--log-level", "warning",
+        ]  # fmt: skip
+        env = {**os.environ, "PYTHONPATH": str(REPO)}
+        env.pop("NOTIFY_SOCKET", None)
+        self.log = (tmp / "daemon.log").open("w")
+        self.proc = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=self.log, stderr=self.log)
+        self.i = 0
+
+    def _on_sample(self, sample: Any) -> None:
+        t = time.perf_counter_ns()
+        rec = decode_range_update(sample.payload.to_bytes())
+        with self.lock:
+            self.records += 1
+            for r in rec.ranges:
+                if r.anchor == "B" and r.raw_mm is not None:
+                    self.delivered.setdefault(r.raw_mm, t)
+                    self.arrived.setdefault(r.raw_mm, rec.stamp_ns)
+
+    def write_line(self) -> tuple[int, int]:
+        """Write one 4-anchor line; return (key raw_mm, write time ns)."""
+        i = self.i
+        self.i += 1
+        b = 5.0 + 0.01 * (i % 3000)  # 1 cm per line: smooth, unique per run
+        ranges = {
+            DEFAULT_ANCHORS[0].id: b,
+            DEFAULT_ANCHORS[1].id: 20.0 + 0.005 * (i % 3000),
+            DEFAULT_ANCHORS[2].id: 40.0 - 0.005 * (i % 3000),
+            DEFAULT_ANCHORS[3].id: 55.0,
+        }
+        key = round(b * 100) * 10
+        self.wall_written[key] = time.time_ns()
+        t = time.perf_counter_ns()
+        self.tag.write_frame(ranges, (4.0, 1.27, 0.3))
+        return key, t
+
+    def wait_ready(self, timeout: float = 30.0) -> None:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            self.write_line()
+            time.sleep(0.1)
+            with self.lock:
+                if self.records >= 5:
+                    return
+        raise SystemExit(f"daemon did not deliver records within {timeout} s; see its log")
+
+    def phase(self, rate_hz: float, seconds: float) -> tuple[list[float], float, float]:
+        """Write at ``rate_hz`` for ``seconds``; return latencies (ms), CPU %, RSS MB.
+
+        Also prints the split at the daemon's arrival stamp (wall clock, same
+        machine): write -> host stamp (pty + loop wake-up) and host stamp ->
+        delivery (parser, pipeline, Zenoh, subscriber).
+        """
+        sent: list[tuple[int, int]] = []
+        n = int(rate_hz * seconds)
+        period = 1.0 / rate_hz
+        cpu0, wall0 = cpu_seconds(self.proc.pid), time.monotonic()
+        next_t = time.monotonic()
+        for _ in range(n):
+            sent.append(self.write_line())
+            next_t += period
+            delay = next_t - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+        time.sleep(0.3)  # let the last records arrive
+        cpu = 100.0 * (cpu_seconds(self.proc.pid) - cpu0) / (time.monotonic() - wall0)
+        rss = rss_mb(self.proc.pid)
+        with self.lock:
+            lat = [(self.delivered[k] - t) / 1e6 for k, t in sent if k in self.delivered]
+            to_stamp = [
+                (self.arrived[k] - self.wall_written[k]) / 1e6 for k, _ in sent if k in self.arrived
+            ]
+        if to_stamp:
+            print(
+                f"  write->host stamp p50 {percentile(to_stamp, 50):.3f} ms "
+                f"p99 {percentile(to_stamp, 99):.3f} ms (rest is parse+pipeline+Zenoh)",
+                flush=True,
+            )
+        lost = n - len(lat)
+        if lost:
+            print(f"  {lost} of {n} lines not delivered", flush=True)
+        return lat, cpu, rss
+
+    def close(self) -> None:
+        self.proc.terminate()
+        try:
+            self.proc.wait(10)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+        self.log.close()
+        self.tag.stop()
+        self.session.close()
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--nominal-s", type=float, default=20.0, help="seconds at 10 Hz")
+    p.add_argument("--fast-s", type=float, default=10.0, help="seconds at 100 Hz (10x)")
+    args = p.parse_args(argv)
+    with tempfile.TemporaryDirectory(prefix="edge-bench-") as tmp:
+        bench = Bench(Path(tmp))
+        try:
+            bench.wait_ready()
+            bench.phase(10.0, 1.0)  # warm-up: filters initialised, caches hot
+            lat1, cpu1, rss1 = bench.phase(10.0, args.nominal_s)
+            print(
+                f"nominal 4 anchors x 10 Hz: n={len(lat1)} p50 {percentile(lat1, 50):.3f} ms "
+                f"p99 {percentile(lat1, 99):.3f} ms max {max(lat1):.3f} ms; "
+                f"daemon CPU {cpu1:.2f} % RSS {rss1:.1f} MB",
+                flush=True,
+            )
+            lat10, cpu10, rss10 = bench.phase(100.0, args.fast_s)
+            print(
+                f"10x 4 anchors x 100 Hz (400 ranges/s): n={len(lat10)} "
+                f"p50 {percentile(lat10, 50):.3f} ms p99 {percentile(lat10, 99):.3f} ms "
+                f"max {max(lat10):.3f} ms; daemon CPU {cpu10:.2f} % of one core, "
+                f"RSS {rss10:.1f} MB",
+                flush=True,
+            )
+        finally:
+            bench.close()
+    result = {
+        "latency_p50_ms": round(percentile(lat1, 50), 3),
+        "latency_p99_ms": round(percentile(lat1, 99), 3),
+        "latency_p50_10x_ms": round(percentile(lat10, 50), 3),
+        "latency_p99_10x_ms": round(percentile(lat10, 99), 3),
+        "rss_mb": round(rss10, 1),
+        "cpu_percent": round(cpu10, 2),
+        "cpu_percent_nominal": round(cpu1, 2),
+        "samples_nominal": len(lat1),
+        "samples_10x": len(lat10),
+    }
+    print(json.dumps(result))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
