@@ -336,14 +336,23 @@ def test_edge_refuses_a_router_of_another_ca(site: Site, sessions: list[Any]) ->
 
 
 # ------------------------------------------------------- (b) valid certificate, wrong role
+@pytest.mark.parametrize("mode", ["client", "peer", "router"])
 def test_companion_certificate_cannot_publish_edge_keys(
-    site: Site, router: int, sessions: list[Any]
+    site: Site, router: int, sessions: list[Any], mode: str
 ) -> None:
+    # Whatever mode the rogue session claims, the router's ACL applies on its link.
     inbox, alive = Inbox(), Inbox()
     listener = _open(sessions, _conf(site.configs["companion"], router))
     listener.declare_subscriber(f"uwbcarto/{ROBOT}/edge/**", inbox)
     listener.liveliness().declare_subscriber(keys.edge_alive(ROBOT), alive)
-    rogue = _open(sessions, _conf(site.configs["companion"], router))
+    rogue_conf = _conf(site.configs["companion"], router, mode=mode)
+    if mode == "router":
+        rogue_conf.insert_json5("listen/endpoints", "[]")
+    rogue = _open(sessions, rogue_conf)
+    end = time.monotonic() + 5.0
+    while not list(rogue.info.routers_zid()) and time.monotonic() < end:
+        time.sleep(0.05)
+    assert len(list(rogue.info.routers_zid())) == 1, "the rogue is connected (TLS is valid)"
     pub = rogue.declare_publisher(keys.ranges(ROBOT))
     forged_token = rogue.liveliness().declare_token(keys.edge_alive(ROBOT))  # kept alive
 
