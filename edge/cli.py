@@ -78,8 +78,9 @@ def _add_daemon_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser
     )
     p.add_argument(
         "--robot",
-        default=os.environ.get("UWBCARTO_ROBOT", "robot"),
-        help="robot id in the Zenoh keys (default $UWBCARTO_ROBOT or 'robot')",
+        default=os.environ.get("UWBCARTO_ROBOT", "robot1"),
+        help="robot id in the Zenoh keys (default $UWBCARTO_ROBOT or 'robot1', as in "
+        "deploy/zenoh-*.json5)",
     )
     p.add_argument("--zenoh", help="Zenoh JSON5 config file (default $UWBCARTO_ZENOH_CONFIG)")
     p.add_argument("--connect", action="append", default=[], help="Zenoh endpoint to connect to")
