@@ -113,6 +113,9 @@ class EdgeFilterConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             is UNSTABLE.
         kalman_impl: ``inline`` (float algebra, fast) or ``filterpy`` (filterpy's own
             predict/update; the reference, several times slower).
+        step_spread_sigma: A run of gated samples re-initialises the filter only if
+            its spread (max - min) is within this many range_sigma_m (a persistent
+            new level, not scattered outliers).
     """
 
     range_sigma_m: float = 0.10
@@ -131,6 +134,7 @@ class EdgeFilterConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     stable_std_x: float = 1.5
     unstable_std_x: float = 3.0
     kalman_impl: Literal["inline", "filterpy"] = "inline"
+    step_spread_sigma: float = 8.0
 
 
 class FusionConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):

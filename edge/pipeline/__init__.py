@@ -60,6 +60,7 @@ def check_edge_config(cfg: EdgeFilterConfig) -> None:
         "reset_gap_s",
         "stuck_s",
         "dead_s",
+        "step_spread_sigma",
     )
     for name in positive:
         value = getattr(cfg, name)

@@ -13,11 +13,14 @@ Per sample, in order (see ``AnchorChain.step``):
    ``stuck_s`` → ``STUCK`` (rejected; the filter is not fed a frozen value).
 4. **Kalman** (``RangeRateKalman``): the first sample, or one after more than
    ``reset_gap_s`` without a filter update, (re-)initialises the filter
-   (``FILTER_RESET``). Otherwise predict to the stamp and gate on the
-   Mahalanobis distance ``|y| / sqrt(S) > gate_sigma`` → ``GATED`` (rejected;
-   the filter keeps the prediction). The ``max_gated_in_row + 1``-th gated sample
-   in a row re-initialises the filter at the new level (``FILTER_RESET``): a
-   level that persists is a step, not a spike.
+   (``FILTER_RESET``); so does a run of gated samples longer than
+   ``reset_gap_s``. Otherwise predict to the stamp and gate on the Mahalanobis
+   distance ``|y| / sqrt(S) > gate_sigma`` → ``GATED`` (rejected; the filter
+   keeps the prediction). The ``max_gated_in_row + 1``-th gated sample in a row
+   re-initialises the filter at the new level (``FILTER_RESET``) if that run of
+   gated samples is consistent (spread within ``step_spread_sigma`` ·
+   ``range_sigma_m``): a level that persists is a step, not a spike. Scattered
+   outliers (a burst of wild readings) keep being gated.
 5. **exponential smoothing** of the filter's range (``smoothing_alpha``).
 6. **Smart Anomaly Detector** (``AnomalyDetector``): confidence in
    ``[min_confidence, 1]`` and the ``INCONSISTENT`` / ``RATE`` / ``UNSTABLE`` flags.
@@ -90,6 +93,8 @@ class AnchorChain:
         self._alpha = cfg.smoothing_alpha
         self._gate2 = cfg.gate_sigma * cfg.gate_sigma
         self._max_gated = cfg.max_gated_in_row
+        self._step_spread = cfg.step_spread_sigma * cfg.range_sigma_m
+        self._gated: deque[float] = deque(maxlen=max(1, cfg.max_gated_in_row))
         self._reset_gap_ns = round(cfg.reset_gap_s * 1e9)
         self._stuck_ns = round(cfg.stuck_s * 1e9)
         self._dead_ns = round(cfg.dead_s * 1e9)
@@ -97,6 +102,8 @@ class AnchorChain:
         """Stamp of the last sample that was not ``TIME_BACKWARDS``."""
         self.kf_ns: int | None = None
         """Stamp of the filter state; None while the filter is uninitialised."""
+        self._update_ns = 0
+        """Stamp of the last sample the filter was (re-)initialised on or updated with."""
         self.smoothed: float | None = None
         self.gated_in_row = 0
         self._stuck_value = math.nan
@@ -122,7 +129,9 @@ class AnchorChain:
                rx: int | None, fp: int | None) -> AnchorRange:
         self.kf.reset(z)
         self.kf_ns = t
+        self._update_ns = t
         self.gated_in_row = 0
+        self._gated.clear()
         self.smoothed = z
         conf_pm = round(self.detector.score_reset() * 1000.0)
         self.last_accepted_ns = t
@@ -176,7 +185,7 @@ class AnchorChain:
 
         kf = self.kf
         kf_ns = self.kf_ns
-        if kf_ns is None or t - kf_ns > self._reset_gap_ns:
+        if kf_ns is None or t - self._update_ns > self._reset_gap_ns:
             return self._reset(t, z, raw_mm, 0, rx, fp)
         kf.predict((t - kf_ns) * 1e-9)
         self.kf_ns = t
@@ -185,14 +194,22 @@ class AnchorChain:
         prev = self.smoothed
         assert prev is not None  # set by every reset
         if y * y > self._gate2 * s:
+            gated = self._gated
             if self.gated_in_row >= self._max_gated:
-                return self._reset(t, z, raw_mm, 0, rx, fp)
+                lo = min(min(gated, default=z), z)
+                hi = max(max(gated, default=z), z)
+                if hi - lo <= self._step_spread:
+                    return self._reset(t, z, raw_mm, 0, rx, fp)
             self.gated_in_row += 1
+            gated.append(z)
             # The filter output at this stamp is the prediction; smoothing follows it
             # so the estimate keeps moving with the robot through a run of spikes.
             self.smoothed = alpha * kf.r + (1.0 - alpha) * prev
             return self._reject(raw_mm, _GATED, rx, fp)
-        self.gated_in_row = 0
+        if self.gated_in_row:
+            self.gated_in_row = 0
+            self._gated.clear()
+        self._update_ns = t
         kf.update(z, y, s)
         sm = alpha * kf.r + (1.0 - alpha) * prev
         self.smoothed = sm

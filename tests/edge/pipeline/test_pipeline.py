@@ -283,3 +283,23 @@ def test_every_input_appears_and_confidence_is_bounded(
         assert msgspec.msgpack.decode(encode(u)) is not None
     for h in p.anchor_health(t):
         assert h.state in {"ok", "stuck", "dead", "never", "rejecting"}
+
+
+def test_scattered_burst_is_not_taken_for_a_step() -> None:
+    p = make_pipeline(max_gated_in_row=5)
+    feed(p, noisy(10.0, 30))
+    burst = feed(p, [15.0, 18.0, 13.0, 16.5, 14.0, 17.0, 15.5, 13.5], t0=30 * DT_NS)
+    assert all(r.flags == RangeFlag.GATED for r in burst)
+    back = feed(p, noisy(10.0, 5, seed=9), t0=38 * DT_NS)
+    assert all(r.usable and not r.flags & RangeFlag.FILTER_RESET for r in back)
+
+
+def test_gating_longer_than_reset_gap_reinitialises() -> None:
+    p = make_pipeline(max_gated_in_row=5, reset_gap_s=2.0)
+    feed(p, noisy(10.0, 30))
+    wild = [15.0 + 3.0 * (i % 2) for i in range(30)]  # never a consistent level
+    out = feed(p, wild, t0=30 * DT_NS)
+    first_reset = next(i for i, r in enumerate(out) if r.flags & RangeFlag.FILTER_RESET)
+    # 0.1 s steps: the first sample more than 2 s after the last update (t = 2.9 s).
+    assert first_reset == 20
+    assert all(r.flags == RangeFlag.GATED for r in out[:20])
