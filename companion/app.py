@@ -205,6 +205,8 @@ class CompanionApp:
         self._status_seq = 0
         self._clock = ClockOffset(config.clock_window, config.clock_tolerance_ms)
         self._clock_flagged = False
+        self._pose_clock = ClockOffset(config.clock_window, config.clock_tolerance_ms)
+        self._pose_clock_flagged = False
         self._range_rate = _Rate()
         self._pose_rate = _Rate()
         self._degraded: str | None = "edge_stale"
@@ -331,9 +333,9 @@ class CompanionApp:
                 elif kind == "alive":
                     self._on_alive(bool(payload))
                 elif kind == "tf":
-                    self._on_tf(payload, mono)
+                    self._on_tf(payload, wall, mono)
                 elif kind == "pose":
-                    self._on_tracked_pose(payload, mono)
+                    self._on_tracked_pose(payload, wall, mono)
             except Exception:  # the daemon must survive anything one message does
                 self._count("cycle_errors")
                 log.exception("companion: error handling a %s message", kind)
@@ -377,7 +379,18 @@ class CompanionApp:
         if self._recorder is not None:
             self._recorder.write_ranges(wall, update)
 
-    def _on_tf(self, data: bytes, mono: float) -> None:
+    def _pose_arrival(self, wall: int, stamp: int) -> None:
+        self._pose_clock.add(wall, stamp)
+        if self._pose_clock.ok == self._pose_clock_flagged:
+            self._pose_clock_flagged = not self._pose_clock.ok
+            if self._pose_clock_flagged:
+                log.warning(
+                    "Cartographer's stamps are %.0f ms off the companion clock (tolerance "
+                    "%.0f ms): use_sim_time, or clocks not synchronised?",
+                    self._pose_clock.offset_ms, self._pose_clock.tolerance_ms,
+                )
+
+    def _on_tf(self, data: bytes, wall: int, mono: float) -> None:
         try:
             transforms = self._codec.decode_tf(data)
         except CompanionError as err:
@@ -395,7 +408,10 @@ class CompanionApp:
         if not updated:
             return
         stamp = self.tf.latest_stamp()
-        if stamp is None or not self._due(stamp):
+        if stamp is None:
+            return
+        self._pose_arrival(wall, stamp)
+        if not self._due(stamp):
             return
         try:
             pose = self.tf.lookup(stamp)
@@ -404,7 +420,7 @@ class CompanionApp:
             return
         self._cycle(pose, mono)
 
-    def _on_tracked_pose(self, data: bytes, mono: float) -> None:
+    def _on_tracked_pose(self, data: bytes, wall: int, mono: float) -> None:
         try:
             ps = self._codec.decode_pose_stamped(data)
         except CompanionError as err:
@@ -413,6 +429,7 @@ class CompanionApp:
             return
         if self._recorder is not None:
             self._recorder.write_tracked_pose(self._wall_ns(), data)
+        self._pose_arrival(wall, ps.stamp_ns)
         if not self._due(ps.stamp_ns):
             return
         try:
@@ -489,6 +506,7 @@ class CompanionApp:
             clock_ok=self._clock.ok,
             range_rate_hz=self._range_rate.hz(mono),
             pose_rate_hz=self._pose_rate.hz(mono),
+            pose_clock_offset_ms=self._pose_clock.offset_ms,
             bridge="" if bridge is None else (
                 bridge.config.kind if bridge.config.kind == "ros2dds"
                 else f"rmw_zenoh hash={bridge.hash_source}"
@@ -600,7 +618,8 @@ def status_table(st: CompanionStatus, robot: str, age_s: float | None = None) ->
     edge = "[green]alive[/green]" if st.edge_alive else "[red]no token[/red]"
     t.add_row("edge", f"{edge}  gaps {st.seq_gaps}  decode errors {st.decode_errors}")
     clock = "ok" if st.clock_ok else "[red]OFF[/red]"
-    t.add_row("clock offset", f"{st.clock_offset_ms:.0f} ms ({clock})")
+    t.add_row("clock offset", f"edge {st.clock_offset_ms:.0f} ms ({clock}), "
+              f"Cartographer {st.pose_clock_offset_ms:.0f} ms")
     t.add_row("zones", f"switches {st.anchor_switches}  glitches {st.zone_glitches}  "
               f"since switch {st.cycles_since_switch}")
     t.add_row("bridge", st.bridge or "–")

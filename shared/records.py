@@ -239,6 +239,9 @@ class CompanionStatus(msgspec.Struct, array_like=True, frozen=True, tag="s", tag
         range_rate_hz: Range records received per second (recent window).
         pose_rate_hz: Poses (fusion cycles) per second (recent window).
         bridge: ROS bridge summary, e.g. ``rmw_zenoh hash=liveliness`` or ``ros2dds``.
+        pose_clock_offset_ms: Estimated companion-minus-Cartographer clock offset (ms),
+            from pose arrivals; with ``clock_offset_ms`` it shows whether range and pose
+            stamps share a clock (e.g. Cartographer on ``use_sim_time``).
     """
 
     v: int
@@ -270,6 +273,7 @@ class CompanionStatus(msgspec.Struct, array_like=True, frozen=True, tag="s", tag
     range_rate_hz: float = 0.0
     pose_rate_hz: float = 0.0
     bridge: str = ""
+    pose_clock_offset_ms: float = 0.0
 
 
 Record = RangeUpdate | EdgeHealth | CompanionStatus

@@ -259,6 +259,7 @@ def test_clock_offset_is_estimated_and_flagged(world: World) -> None:
         st = app.last_status
         assert st is not None
         assert st.clock_offset_ms == pytest.approx(3000.0, abs=150.0)
+        assert abs(st.pose_clock_offset_ms) < 150.0  # Cartographer's clock is fine
         # ranges 3 s old by the pose clock: no landmark
         assert all(not x.landmarks for x in world.lists_since(0.0))
     finally:
@@ -363,3 +364,22 @@ def test_pose_to_landmark_latency_on_loopback(world: World) -> None:
         assert med < 50.0
     finally:
         app.stop()
+
+
+def test_status_table_renders_every_field() -> None:
+    from rich.console import Console
+
+    from companion.app import status_table
+    from shared.records import WeightFactors
+
+    st = CompanionStatus(
+        SCHEMA_VERSION, 1, 7, "ai", "A", "A", None, 30.0, 1.27, 0.12, -0.01, 8.5,
+        WeightFactors(10.0, 0.95, 0.97, 0.9, 1.0, 1.1), "model", 1, clock_offset_ms=4.0,
+        range_rate_hz=10.0, pose_rate_hz=20.0, bridge="ros2dds", pose_clock_offset_ms=2.0,
+    )
+    con = Console(width=120, record=True)
+    con.print(status_table(st, "bot1", 0.2))
+    text = con.export_text()
+    for needle in ("A / A", "0.120 m", "8.500", "conf 0.95", "ai 1.10", "model", "10.0 Hz",
+                   "20.0 Hz", "edge 4 ms (ok), Cartographer 2 ms", "ros2dds", "0.2 s ago"):
+        assert needle in text, (needle, text)
