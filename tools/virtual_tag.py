@@ -313,6 +313,10 @@ class VirtualTag:
             self.lines_written += 1
         return line
 
+    def write_raw(self, data: bytes) -> bool:
+        """Write arbitrary bytes now (fault injection: corrupt lines, noise), if plugged in."""
+        return self._write(data)
+
     def geometry_frame(self, t_s: float) -> tuple[dict[str, float], tuple[float, float, float]]:
         """Ranges and position of the default geometry at time ``t_s``."""
         pos = corridor_position(t_s)

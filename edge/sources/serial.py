@@ -78,13 +78,16 @@ class SerialSource(Source):
         await self.close()
         self.state = "opening"
         self._serial = await asyncio.to_thread(self._open_port)
-        fd: int = self._serial.fileno()
-        os.set_blocking(fd, False)
-        self._fd = fd
         self._dropped_before += self._queue.drops
         self._queue = DropOldestQueue(self.queue_size)
-        loop = asyncio.get_running_loop()
-        loop.add_reader(fd, self._on_readable)
+        try:
+            fd: int = self._serial.fileno()
+            os.set_blocking(fd, False)
+            self._fd = fd
+            asyncio.get_running_loop().add_reader(fd, self._on_readable)
+        except (OSError, ValueError) as err:
+            await self.close()
+            raise SourceError(f"cannot watch serial port {self.port}: {err}") from err
         try:
             if self.init == "auto" and self.protocol == "dwm1001-lec":
                 result = await bring_up_lec(_PortIO(self), listen_s=self.listen_s)

@@ -91,3 +91,30 @@ def test_missing_replay_file_stops_cleanly(tmp_path: Path) -> None:
 
     assert asyncio.run(main()) == 0
     assert pub.closed and pub.ranges == []
+
+
+def test_garbage_on_the_wire_is_counted_not_fatal(tmp_path: Path) -> None:
+    from tools.virtual_tag import VirtualTag
+
+    pub = ListPublisher()
+
+    async def main(tag: VirtualTag) -> None:
+        src = create_source(f"serial://{tag.link}?listen_s=0.2")
+        daemon = EdgeDaemon(SITE, src, lambda: pub, health_period_s=0.1)
+        task = asyncio.create_task(daemon.run())
+        while len(pub.ranges) < 3:
+            await asyncio.sleep(0.02)
+        for junk in (b"\x00\xff\xfe" * 50 + b"\r\n", b"DIST,4,AN0,\r\n", b"\xaa" * 5000):
+            tag.write_raw(junk)
+        n = len(pub.ranges)
+        while len(pub.ranges) < n + 5:
+            await asyncio.sleep(0.02)
+        assert daemon.parse_errors >= 2
+        assert daemon.source_state == "open"
+        daemon.request_stop("test")
+        assert await task == 0
+
+    with VirtualTag(tmp_path / "uwb0", rate_hz=50, mode="streaming", max_range_m=100.0) as tag:
+        asyncio.run(asyncio.wait_for(main(tag), 15))
+    seqs = [decode_range_update(b).seq for b in pub.ranges]
+    assert seqs == list(range(len(seqs)))

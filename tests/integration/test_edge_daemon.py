@@ -1,8 +1,9 @@
 """The real ``uwb-edge run`` process against the pty virtual tag, received over Zenoh on loopback.
 
-With ``UWB_TEST_SERIAL_PORT=/dev/ttyACM0`` (a real DWM1001 tag, anchors in range,
-and a site file in ``UWB_TEST_SITE`` whose anchors carry the tag's device ids)
-the tests that do not need to pull a cable also run against the real tag.
+With ``UWB_TEST_SERIAL_PORT=/dev/ttyACM0`` (a real DWM1001 tag with anchors in
+range; optionally ``UWB_TEST_SITE`` naming a site whose anchors carry the tag's
+device ids) the tests that do not need to pull a cable run against the real tag
+instead of the virtual one.
 """
 
 from __future__ import annotations
@@ -97,9 +98,12 @@ class Daemon:
     """``uwb-edge run`` as a subprocess (the console script's module, same venv)."""
 
     def __init__(self, tmp: Path, source: str, port: int, env: dict[str, str] | None = None):
-        site = Path(os.environ.get("UWB_TEST_SITE", "")) if REAL_PORT else tmp / "site.toml"
-        if not REAL_PORT:
-            site.write_text(site_toml())
+        # A real tag's anchors are unknown to the virtual site unless UWB_TEST_SITE
+        # names one that maps them: they are then published flagged UNKNOWN_ANCHOR.
+        site = tmp / "site.toml"
+        site.write_text(site_toml())
+        if REAL_PORT and os.environ.get("UWB_TEST_SITE"):
+            site = Path(os.environ["UWB_TEST_SITE"])
         self.log = tmp / "daemon.log"
         cmd = [
             sys.executable, "-m", "edge.cli", "run",
