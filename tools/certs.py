@@ -24,9 +24,11 @@ It uses the ``openssl`` command-line tool (OpenSSL 1.1.1 or 3.x): the ``cryptogr
 package is not a project dependency, and every machine that deploys already has
 ``openssl``. Keys are EC P-256 (PKCS#8 PEM), written with mode 0600.
 
-``render_configs(site_dir, robot)`` turns the shipped ``deploy/zenoh-*.json5`` files
-(the single source of truth) into ready-to-use copies whose certificate paths point
-into ``site_dir`` and whose robot id is ``robot``.
+``render_configs(site_dir, robot, tls_dir=None)`` turns the shipped
+``deploy/zenoh-*.json5`` files (the single source of truth) into ready-to-use copies
+whose robot id is ``robot`` and whose certificate paths point at ``tls_dir`` (the
+install location on the target machine) or, by default, into ``site_dir``.
+``check_machine(dir)`` checks a deployed credential folder.
 """
 
 from __future__ import annotations
