@@ -211,6 +211,16 @@ class VirtualCartographer:
         )
         self._huber = gtsam.noiseModel.mEstimator.Huber.Create(c.huber_scale)
 
+    def __getstate__(self) -> dict[str, object]:
+        """Pickle support (results from worker processes).
+
+        The solver state is dropped: an unpickled instance can be read, not fed further.
+        """
+        state = self.__dict__.copy()
+        for key in ("_isam", "_new_factors", "_new_values", "_huber", "_between_noise"):
+            state[key] = None
+        return state
+
     # --- inputs ---------------------------------------------------------------------
 
     def add_local_pose(self, t: float, x: float, y: float, yaw: float) -> None:

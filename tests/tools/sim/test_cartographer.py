@@ -150,3 +150,25 @@ def test_observations_wait_for_a_later_node_and_drop_before_the_first() -> None:
     c.add_local_pose(0.5, 0.5, 1.27, 0.0)
     c.optimize()
     assert c.landmark_factors == 2
+
+
+def test_isam2_agrees_with_a_batch_solve_of_the_same_graph() -> None:
+    # Incremental updates + extra iterations instead of Ceres' solve to convergence:
+    # the result must be what a batch LM solve of the same graph gives.
+    c = _carto(False, every=30)
+    _drive(c, scale=1.1, observe_from=5.0)
+    graph = gtsam.NonlinearFactorGraph()
+    factors = c._isam.getFactorsUnsafe()  # type: ignore[union-attr]
+    for i in range(factors.size()):
+        if factors.at(i) is not None:
+            graph.add(factors.at(i))
+    est = c._estimate
+    params = gtsam.LevenbergMarquardtParams()
+    batch = gtsam.LevenbergMarquardtOptimizer(graph, est, params).optimize()
+    keys = [gtsam.symbol("x", i) for i in range(len(c.nodes))]
+    diff = [
+        math.hypot(est.atPose2(k).x() - batch.atPose2(k).x(),
+                   est.atPose2(k).y() - batch.atPose2(k).y())
+        for k in keys
+    ]
+    assert max(diff) < 0.01
