@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import gc
 import logging
 import os
 import signal
@@ -199,6 +200,11 @@ class EdgeDaemon:
                 loop.add_signal_handler(sig, self.request_stop, signal.Signals(sig).name)
         self._set_status(f"starting: opening Zenoh, then {self.source.url.text}")
         self.publisher = await asyncio.to_thread(self._publisher_factory)
+        # Everything imported so far (numpy, scipy via filterpy, zenoh) lives for
+        # the whole run: move it out of the collector's reach so a full
+        # collection costs microseconds instead of tens of ms of added latency.
+        gc.collect()
+        gc.freeze()
         code = 0
         try:
             async with asyncio.TaskGroup() as tg:

@@ -13,11 +13,14 @@ during the 10x phase.
     python tools/bench/edge_latency.py [--nominal-s 20] [--fast-s 10]
 
 Targets: p50 <= 1 ms, p99 <= 5 ms, RSS <= 120 MB, CPU <= 5 % of one core.
+The daemon runs at the unit's ``Nice=-5`` unless ``--nice 0``; the machine's
+load average is printed with the result because p99 is set by CPU contention.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import socket
@@ -70,7 +73,7 @@ def percentile(values: list[float], q: float) -> float:
 
 
 class Bench:
-    def __init__(self, tmp: Path) -> None:
+    def __init__(self, tmp: Path, nice: int = 0) -> None:
         self.port = free_port()
         conf = zenoh.Config()
         conf.insert_json5("mode", '"peer"')
@@ -97,7 +100,21 @@ class Bench:
         env = {**os.environ, "PYTHONPATH": str(REPO)}
         env.pop("NOTIFY_SOCKET", None)
         self.log = (tmp / "daemon.log").open("w")
-        self.proc = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=self.log, stderr=self.log)
+        self.nice_applied = nice
+
+        def renice() -> None:
+            # Not permitted here: run at the default priority (reported).
+            with contextlib.suppress(OSError):
+                os.setpriority(os.PRIO_PROCESS, 0, nice)
+
+        self.proc = subprocess.Popen(
+            cmd, cwd=REPO, env=env, stdout=self.log, stderr=self.log, preexec_fn=renice
+        )
+        time.sleep(0.05)
+        try:
+            self.nice_applied = os.getpriority(os.PRIO_PROCESS, self.proc.pid)
+        except OSError:
+            self.nice_applied = 0
         self.i = 0
 
     def _on_sample(self, sample: Any) -> None:
@@ -189,10 +206,17 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--nominal-s", type=float, default=20.0, help="seconds at 10 Hz")
     p.add_argument("--fast-s", type=float, default=10.0, help="seconds at 100 Hz (10x)")
+    p.add_argument(
+        "--nice",
+        type=int,
+        default=-5,
+        help="daemon niceness (default -5, as Nice= in systemd/uwb-edge.service; 0 = default)",
+    )
     args = p.parse_args(argv)
     with tempfile.TemporaryDirectory(prefix="edge-bench-") as tmp:
-        bench = Bench(Path(tmp))
+        bench = Bench(Path(tmp), nice=args.nice)
         try:
+            print(f"daemon pid {bench.proc.pid}, nice {bench.nice_applied}", flush=True)
             bench.wait_ready()
             bench.phase(10.0, 1.0)  # warm-up: filters initialised, caches hot
             lat1, cpu1, rss1 = bench.phase(10.0, args.nominal_s)
@@ -222,6 +246,8 @@ def main(argv: list[str] | None = None) -> int:
         "cpu_percent_nominal": round(cpu1, 2),
         "samples_nominal": len(lat1),
         "samples_10x": len(lat10),
+        "daemon_nice": bench.nice_applied,
+        "load_avg_1min": round(os.getloadavg()[0], 2),
     }
     print(json.dumps(result))
     return 0
