@@ -6,6 +6,8 @@ import itertools
 from pathlib import Path
 
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from edge.capture import CaptureChunk, is_binary, iter_capture, stamp_events
 from edge.errors import SourceError
@@ -125,3 +127,20 @@ def test_walker_streamlit_log(datasets: Path) -> None:
     stamps = [c.stamp_ns for c in stamped]
     assert stamps[0] == (21 * 3600 + 48 * 60 + 26) * NS + 677_000_000
     assert all(b >= a for a, b in itertools.pairwise(stamps))
+
+
+@settings(
+    max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+@given(data=st.binary(max_size=3000))
+def test_any_bytes_read_without_raising(tmp_path: Path, data: bytes) -> None:
+    p = _write(tmp_path, data, "fuzz.log")
+    text = list(iter_capture(p, mode="text"))
+    parts = data.split(b"\n")
+    lines = [x + b"\n" for x in parts[:-1]] + ([parts[-1]] if parts[-1] else [])
+    assert len(text) == len(lines)
+    for chunk, line in zip(text, lines, strict=True):
+        assert line.endswith(chunk.data)  # only a recognised prefix is ever removed
+        assert (chunk.stamp_ns is None) == (chunk.data == line)
+    binary = list(iter_capture(p, mode="binary"))
+    assert b"".join(c.data for c in binary) == data

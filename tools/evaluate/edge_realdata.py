@@ -315,9 +315,13 @@ def evaluate_trolley(
     pipeline = RangePipeline(site)
     results: list[PairResult] = []
     pooled: dict[str, list[np.ndarray]] = {"raw": [], "filt": [], "scalar": []}
+    all_conf: list[np.ndarray] = []
+    all_flags: list[np.ndarray] = []
     for k in chosen:
         raw = ur[:, k]
-        filt, _conf, flags = run_pipeline(pipeline, names[k], ut, raw)
+        filt, conf, flags = run_pipeline(pipeline, names[k], ut, raw)
+        all_conf.append(conf)
+        all_flags.append(flags)
         usable = np.isfinite(filt) & ((flags & REJECTING) == 0)
         filt = np.where(usable, filt, np.nan)
         scal = scalar_kalman(ut, raw, edge.range_sigma_m, max_speed_mps, edge.smoothing_alpha,
@@ -351,7 +355,23 @@ def evaluate_trolley(
             float(np.median([r.scalar_lag_s - r.raw_lag_s for r in results])), 4
         ),
     }
+    overall.update(flag_stats(np.concatenate(all_conf), np.concatenate(all_flags)))
     return {"pairs": results, "overall": overall}
+
+
+def flag_stats(conf: np.ndarray, flags: np.ndarray) -> dict[str, Any]:
+    """Share of samples carrying each flag, and the confidence of the accepted ones."""
+    out: dict[str, Any] = {}
+    for f in RangeFlag:
+        if f.value and f.name:
+            share = float(np.mean((flags & f.value) != 0))
+            if share > 0:
+                out[f"flag_{f.name.lower()}_fraction"] = round(share, 4)
+    acc = (flags & REJECTING) == 0
+    if acc.any():
+        out["confidence_mean_accepted"] = round(float(conf[acc].mean()), 4)
+        out["confidence_p5_accepted"] = round(float(np.percentile(conf[acc], 5)), 4)
+    return out
 
 
 def _walker_rows(path: Path) -> tuple[np.ndarray, dict[str, np.ndarray]]:
@@ -405,6 +425,8 @@ def evaluate_walker(
 ) -> dict[str, Any]:
     """Flag counts of the stuck and wild readings of the walker development runs."""
     per: list[dict[str, Any]] = []
+    all_conf: list[np.ndarray] = []
+    all_flags: list[np.ndarray] = []
     tot = {"stuck": 0, "stuck_flagged": 0, "wild": 0, "wild_rejected": 0, "extreme": 0,
            "extreme_rejected": 0, "other": 0, "other_rejected": 0}
     for run in WALKER_DEV_RUNS:
@@ -417,7 +439,9 @@ def evaluate_walker(
         pipeline = RangePipeline(site)
         for b in WALKER_BEACONS:
             x = cols[b]
-            _filt, _conf, flags = run_pipeline(pipeline, b, t_s, x)
+            _filt, conf, flags = run_pipeline(pipeline, b, t_s, x)
+            all_conf.append(conf)
+            all_flags.append(flags)
             stuck = stuck_mask(t_s, x, stuck_run_s)
             wild = wild_mask(t_s, x, wild_m) & ~stuck
             other = ~stuck & ~wild
@@ -453,6 +477,7 @@ def evaluate_walker(
         "b1d_wild_rejected": sum(r["wild_rejected"] for r in b1),
         "b1d_min_m": min(r["min"] for r in b1),
         "b1d_max_m": max(r["max"] for r in b1),
+        **flag_stats(np.concatenate(all_conf), np.concatenate(all_flags)),
     }
     return {"rows": per, "overall": overall}
 
