@@ -278,6 +278,22 @@ def replay_cmd(
 app.add_typer(__import__("tools.sim.cli", fromlist=["app"]).app, name="sim")
 
 
+# --- train (engineer H): regenerate the shipped drift predictor. Options are passed through
+# to ``python -m tools.train`` (see its --help); torch loads only inside the command.
+@app.command(
+    "train",
+    context_settings={"allow_extra_args": True, "ignore_unknown_options": True},
+    add_help_option=False,
+)
+def train_cmd(ctx: typer.Context) -> None:
+    """Regenerate companion/models/drift_predictor.onnx and its card (needs the train extra).
+
+    Options as ``python -m tools.train --help``.
+    """
+    rc = __import__("tools.train.train", fromlist=["main"]).main(list(ctx.args))
+    raise typer.Exit(int(rc))
+
+
 def main() -> None:
     """Entry point of ``uwb-carto``; project errors become exit code 2 and a message."""
     try:
