@@ -12,8 +12,10 @@ Two development datasets from ``../shared/datasets`` (never the held-out files):
   pair's median bias), and the lag behind the truth by cross-correlation. The raw
   lag is the UWB-to-mocap clock offset (about 0.2 s per the dataset README);
   errors are computed after removing it, and the *filter* lag is the filtered lag
-  minus the raw lag. A scalar random-walk Kalman filter (the paper's) with the
-  same R, smoothing and gate is run as a baseline.
+  minus the raw lag. The *jitter* is the error minus its 1 s moving median (the
+  part a filter can remove). A scalar random-walk Kalman filter (the paper's) with
+  the same R, smoothing and gate is run as a baseline, and swept over its process
+  noise to show the lag it needs to smooth as much.
 * ``walker`` development runs (``abovehead``, ``blockingbeacon``; ``markingtest`` is
   held out and never read): each beacon's column goes through the pipeline at the
   recorded host times, and the report counts how many *stuck* readings (members of
@@ -177,7 +179,8 @@ def _corr_at(xg: np.ndarray, ext: np.ndarray, m: int, n: int, i: int) -> float:
     j = 2 * m - i
     d = ext[j : j + n]
     d = d - d.mean()
-    return float(np.dot(xg, d) / (np.linalg.norm(xg) * np.linalg.norm(d)))
+    # Element-wise sums, not BLAS dot: a threaded BLAS crawls on a shared, busy machine.
+    return float((xg * d).sum() / math.sqrt(float((xg * xg).sum()) * float((d * d).sum())))
 
 
 def xcorr_lag(
@@ -374,6 +377,34 @@ def flag_stats(conf: np.ndarray, flags: np.ndarray) -> dict[str, Any]:
     return out
 
 
+def scalar_sweep(
+    root: Path, edge: EdgeFilterConfig, speeds: Sequence[float] = (1.5, 0.5, 0.2, 0.1, 0.05),
+    pairs: Sequence[int] = (1, 3, 13, 17),
+) -> list[dict[str, float]]:
+    """The scalar baseline over its process-noise speed: jitter vs lag trade-off.
+
+    Shows what lag the paper's scalar filter needs to smooth as much as the
+    range/range-rate filter does.
+    """
+    ut, ur, mt, dist = load_trolley(root)
+    rows = []
+    for v in speeds:
+        jit, lag, sig = [], [], []
+        for k in pairs:
+            raw = ur[:, k]
+            sc = scalar_kalman(ut, raw, edge.range_sigma_m, v, edge.smoothing_alpha,
+                               edge.gate_sigma, edge.max_gated_in_row)
+            l0 = xcorr_lag(ut, raw, mt, dist[:, k])
+            e = sc - np.interp(ut - l0, mt, dist[:, k])
+            jit.append(jitter(e, ut))
+            lag.append(xcorr_lag(ut, sc, mt, dist[:, k]) - l0)
+            sig.append(robust_sigma(e))
+        rows.append({"q_speed_mps": v, "jitter_m": round(float(np.mean(jit)), 4),
+                     "lag_s": round(float(np.mean(lag)), 4),
+                     "sigma_m": round(float(np.mean(sig)), 4)})
+    return rows
+
+
 def _walker_rows(path: Path) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     lines = path.read_text().splitlines()
     header = lines[0].split(",")
@@ -507,6 +538,9 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     trolley = evaluate_trolley(args.datasets, edge, args.trolley_speed)
     walker = evaluate_walker(args.datasets, edge, args.walker_speed)
+    sweep = scalar_sweep(args.datasets, edge)
+    cv_jitter = trolley["overall"]["filtered_jitter_m"]
+    matched = next((r for r in sweep if r["jitter_m"] <= cv_jitter), None)
     if not args.json_only:
         print(f"edge pipeline on real data; edge = {msgspec.json.encode(edge).decode()}")
         print("\ntrolley FAST: m, after aligning each pair by its raw lag and removing its "
@@ -522,6 +556,11 @@ def main(argv: Sequence[str] | None = None) -> int:
                   f"{r.raw_lag_s:7.3f} {r.filt_lag_s - r.raw_lag_s:+6.3f} "
                   f"{r.scalar_lag_s - r.raw_lag_s:+6.3f}")
         print("overall:", json.dumps(trolley["overall"]))
+        print("\nscalar KF baseline vs its process noise (q = v² dt), pairs a0-t1 a1-t0 a4-t1 "
+              "a5-t2: jitter / lag / σ")
+        for r in sweep:
+            print(f"  v = {r['q_speed_mps']:5.2f} m/s: jitter {r['jitter_m']:.4f} m, "
+                  f"lag {r['lag_s']:+.3f} s, σ {r['sigma_m']:.4f} m")
         print("\nwalker development runs (stuck: identical for >= 5 s; wild: < 0, beyond the "
               "diagonal, or > 3 m off the ±2 s median)")
         print(f"{'run':15} {'beacon':6} {'n':>5} {'min':>8} {'max':>7} | {'stuck':>5} "
@@ -543,6 +582,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "trolley_filter_lag_s": trolley["overall"]["filter_lag_s"],
         "trolley_scalar_kf_lag_s": trolley["overall"]["scalar_kf_lag_s"],
         "trolley_accepted_fraction": trolley["overall"]["accepted_fraction"],
+        "trolley_scalar_kf_lag_at_matched_jitter_s": None if matched is None else matched["lag_s"],
         "walker_stuck_flagged_fraction": walker["overall"]["stuck_flagged_fraction"],
         "walker_wild_rejected_fraction": walker["overall"]["wild_rejected_fraction"],
         "walker_extreme_rejected_fraction": round(

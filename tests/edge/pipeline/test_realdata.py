@@ -9,8 +9,8 @@ from tools.evaluate import edge_realdata
 
 
 def test_trolley_fast_filter_removes_noise_with_little_lag(datasets: Path) -> None:
-    # Two anchor-tag pairs (a1-t0, a4-t1) keep this test short; the tool runs all 24.
-    res = edge_realdata.evaluate_trolley(datasets, EdgeFilterConfig(), pairs=[3, 13])
+    # Three anchor-tag pairs (a0-t1, a1-t0, a4-t1) keep this test short; the tool runs all 24.
+    res = edge_realdata.evaluate_trolley(datasets, EdgeFilterConfig(), pairs=[1, 3, 13])
     for r in res["pairs"]:
         assert r.accepted > 0.98
         assert r.filt_jitter < 0.5 * r.raw_jitter
