@@ -557,3 +557,36 @@ def test_loopback_config_is_plain_tcp_on_loopback_only(sessions: list[Any]) -> N
     inbox = Inbox()
     a.declare_subscriber(keys.ranges(ROBOT), inbox)
     _put_until_received(lambda: b.put(keys.ranges(ROBOT), b"demo"), inbox, b"demo")
+
+
+def test_clients_reconnect_over_mtls_after_a_router_restart(
+    site: Site, sessions: list[Any]
+) -> None:
+    # A router restart (robot reboot, upgrade) must not need the edge or companion restarted.
+    ep = f"tls/127.0.0.1:{_free_port()}"
+
+    def start_router() -> Any:
+        return zenoh.open(
+            build_config(ZenohOptions(config_file=str(site.configs["router"]), listen=(ep,)))
+        )
+
+    router = start_router()
+    port = int(ep.rsplit(":", 1)[1])
+    inbox = Inbox()
+    companion = _open(sessions, _conf(site.configs["companion"], port))
+    companion.declare_subscriber(keys.ranges(ROBOT), inbox)
+    edge = _open(sessions, _conf(site.configs["edge"], port))
+    pub = edge.declare_publisher(keys.ranges(ROBOT))
+    _put_until_received(lambda: pub.put(b"before"), inbox, b"before")
+    router.close()
+    down = time.monotonic()
+    time.sleep(1.0)
+    router = start_router()
+    try:
+        _put_until_received(lambda: pub.put(b"after"), inbox, b"after", timeout=15.0)
+        print(
+            f"data flowing again {time.monotonic() - down:.2f} s after the router went down "
+            "(down for 1.0 s)"
+        )
+    finally:
+        router.close()
