@@ -121,3 +121,22 @@ def test_unknown_protocol_and_missing_file_are_errors(
     assert main(["parse", "--protocol", "csv", "--rate-hz", "0", str(cap)]) == 2
     assert main(["replay", "--site", str(tmp_path / "nosite.toml"), "--protocol", "csv",
                  str(cap)]) == 2
+
+
+TLV = bytes.fromhex(
+    "400100410d3606000072060000f60400002c4929022f2fa208000064ea0b0000780a0000000000"
+    "00649d2c5609000064d8ffffff5e0b00000000000064"
+)
+
+
+def test_replay_binary_tlv_capture_is_stamped_at_the_nominal_rate(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    cap = tmp_path / "tag.bin"
+    cap.write_bytes(TLV * 3)
+    assert main(["replay", "--site", str(SITE_EXAMPLE), "--protocol", "dwm1001-tlv", "--json",
+                 "--rate-hz", "5", str(cap)]) == 0
+    objs = _lines(capsys.readouterr().out)
+    assert [(o["t"], o["anchor"], o["raw"]) for o in objs] == [
+        (t, a, r) for t in (0.0, 0.2, 0.4) for a, r in (("2F2F", 2.21), ("2C9D", 2.39))
+    ]
