@@ -262,12 +262,8 @@ class CompanionApp:
             with contextlib.suppress(Exception):
                 h.undeclare()
         self._handles.clear()
-        if self._bridge is not None:
-            self._bridge.close()
-        if self._token is not None:
-            with contextlib.suppress(Exception):
-                self._token.undeclare()
-            self._token = None
+        # The worker stops before the bridge closes, so no cycle publishes on a closed
+        # bridge; samples still arriving meanwhile queue up behind the stop marker.
         if self._worker is not None:
             # The stop marker must get through even when the queue is full.
             while True:
@@ -279,6 +275,12 @@ class CompanionApp:
                         self._q.get_nowait()
             self._worker.join(timeout_s)
             self._worker = None
+        if self._bridge is not None:
+            self._bridge.close()
+        if self._token is not None:
+            with contextlib.suppress(Exception):
+                self._token.undeclare()
+            self._token = None
         if self._status_pub is not None:
             with contextlib.suppress(Exception):
                 self._status_pub.undeclare()
@@ -577,8 +579,8 @@ def run_companion(
         session, site, config, predictor=make_predictor(config.mode, site, model),
         recorder=recorder,
     )
-    app.start()
     try:
+        app.start()
         stop.wait(duration_s)
     finally:
         app.stop()
