@@ -23,11 +23,12 @@ form                                   example
                                        UTC; also in ``[...]``)
 =====================================  =========================================
 
-Time-of-day stamps (the first two forms) carry no date: they are taken as
-nanoseconds since 1970-01-01 00:00 UTC, and a jump back by more than 12 h is a
-midnight rollover (one day is added), so a capture across midnight stays
-monotonic. Smaller steps back are kept as they are (the pipeline flags them
-``TIME_BACKWARDS``). Lines without a prefix (blank lines, banners) get no stamp.
+Lines end at LF, CRLF or a lone CR. Time-of-day stamps (the first two forms)
+carry no date: they are taken as nanoseconds since 1970-01-01 00:00 UTC, and a
+jump back by more than 12 h is a midnight rollover (one day is added), so a
+capture across midnight stays monotonic. Smaller steps back are kept as they are
+(the pipeline flags them ``TIME_BACKWARDS``). Lines without a prefix (blank
+lines, banners) get no stamp.
 """
 
 from __future__ import annotations
@@ -61,6 +62,9 @@ _PREFIX: Final = re.compile(
     rb"|(?:" + _UNIX.replace("?P<", "?P<b").encode() + rb"|"
     + _ISO.replace("?P<", "?P<b").encode() + rb")[ \t])"
 )
+
+
+_LONE_CR: Final = re.compile(rb"(?<=\r)(?!\n)")
 
 
 class CaptureChunk(msgspec.Struct, frozen=True):
@@ -177,14 +181,20 @@ def iter_capture(
                 return
             stamper = _Stamper()
             continuation = False
-            while line := f.readline(_MAX_LINE):
-                if continuation:
-                    # The rest of an over-long line: never a prefix to parse.
-                    yield CaptureChunk(None, line)
-                else:
-                    stamp, data = stamper.split(line)
-                    yield CaptureChunk(stamp, data)
-                continuation = not line.endswith(b"\n")
+            while block := f.readline(_MAX_LINE):
+                # A lone CR also ends a line (CR-only firmware and terminals), as in
+                # the parsers; CRLF stays one line ending.
+                lines = _LONE_CR.split(block) if b"\r" in block else [block]
+                for line in lines:
+                    if not line:
+                        continue
+                    if continuation:
+                        # The rest of an over-long line: never a prefix to parse.
+                        yield CaptureChunk(None, line)
+                    else:
+                        stamp, data = stamper.split(line)
+                        yield CaptureChunk(stamp, data)
+                    continuation = not line.endswith((b"\n", b"\r"))
     except OSError as err:
         raise SourceError(f"{path}: cannot read capture: {err.strerror or err}") from err
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+import re
 from pathlib import Path
 
 import pytest
@@ -61,6 +62,14 @@ def test_accepted_prefixes(tmp_path: Path, line: bytes, stamp: int, data: bytes)
 def test_lines_that_are_not_prefixed_stay_whole(tmp_path: Path, line: bytes) -> None:
     (chunk,) = iter_capture(_write(tmp_path, line))
     assert chunk == CaptureChunk(None, line)
+
+
+def test_lone_cr_ends_a_line(tmp_path: Path) -> None:
+    data = b"[00:00:01] A,1\r[00:00:02] A,2\r\n[00:00:03] A,3\r"
+    chunks = list(iter_capture(_write(tmp_path, data)))
+    assert chunks == [
+        CaptureChunk(NS, b"A,1\r"), CaptureChunk(2 * NS, b"A,2\r\n"), CaptureChunk(3 * NS, b"A,3\r")
+    ]
 
 
 def test_time_of_day_rolls_over_midnight(tmp_path: Path) -> None:
@@ -136,8 +145,7 @@ def test_walker_streamlit_log(datasets: Path) -> None:
 def test_any_bytes_read_without_raising(tmp_path: Path, data: bytes) -> None:
     p = _write(tmp_path, data, "fuzz.log")
     text = list(iter_capture(p, mode="text"))
-    parts = data.split(b"\n")
-    lines = [x + b"\n" for x in parts[:-1]] + ([parts[-1]] if parts[-1] else [])
+    lines = [x for x in re.split(rb"(?<=\n)|(?<=\r)(?!\n)", data) if x]
     assert len(text) == len(lines)
     for chunk, line in zip(text, lines, strict=True):
         assert line.endswith(chunk.data)  # only a recognised prefix is ever removed
