@@ -180,7 +180,8 @@ class CompanionApp:
         self._codec = codec or get_codec(config.bridge.distro)
         self._wall_ns = wall_ns
         self._mono = monotonic
-        self._recorder = recorder
+        self.recorder = recorder
+        """Optional bag recorder (set before ``start``); written by the worker only."""
         self.fusion = FusionCycle(site, config.mode, predictor)
         self._frame = config.base_frame or site.fusion.tracking_frame
         self.tf = TfBuffer(
@@ -378,8 +379,8 @@ class CompanionApp:
                 log.info("edge clock offset back within tolerance (%.0f ms)",
                          self._clock.offset_ms)
         self.fusion.on_ranges(update)
-        if self._recorder is not None:
-            self._recorder.write_ranges(wall, update)
+        if self.recorder is not None:
+            self.recorder.write_ranges(wall, update)
 
     def _pose_arrival(self, wall: int, stamp: int) -> None:
         self._pose_clock.add(wall, stamp)
@@ -399,8 +400,8 @@ class CompanionApp:
             self._count("tf_errors")
             log.warning("/tf message dropped: %s", err)
             return
-        if self._recorder is not None:
-            self._recorder.write_tf(self._wall_ns(), data)
+        if self.recorder is not None:
+            self.recorder.write_tf(self._wall_ns(), data)
         try:
             updated = self.tf.add_all(transforms)
         except CompanionError as err:
@@ -429,8 +430,8 @@ class CompanionApp:
             self._count("tf_errors")
             log.warning("tracked_pose message dropped: %s", err)
             return
-        if self._recorder is not None:
-            self._recorder.write_tracked_pose(self._wall_ns(), data)
+        if self.recorder is not None:
+            self.recorder.write_tracked_pose(self._wall_ns(), data)
         self._pose_arrival(wall, ps.stamp_ns)
         if not self._due(ps.stamp_ns):
             return
@@ -528,10 +529,10 @@ class CompanionApp:
             if landmarks:
                 self._counters["nonempty_lists"] += 1
         self.last_status = status
-        if self._recorder is not None:
+        if self.recorder is not None:
             now = self._wall_ns()
-            self._recorder.write_landmarks(now, cdr)
-            self._recorder.write_status(now, status)
+            self.recorder.write_landmarks(now, cdr)
+            self.recorder.write_status(now, status)
 
 
 __all__ = ["AppConfig", "ClockOffset", "CompanionApp"]
@@ -570,23 +571,22 @@ def run_companion(
     duration_s: float | None = None,
 ) -> dict[str, int]:
     """Run the app until ``stop`` is set (or ``duration_s`` passes); return its counters."""
-    recorder = None
+    # Everything that can refuse the configuration comes before the bag is created, so
+    # a bad option leaves no half-written bag behind.
+    predictor = make_predictor(config.mode, site, model)
+    app = CompanionApp(session, site, config, predictor=predictor)
     if record:
         from companion.record import BagRecorder
 
-        recorder = BagRecorder(record, get_codec(config.bridge.distro))
-    app = CompanionApp(
-        session, site, config, predictor=make_predictor(config.mode, site, model),
-        recorder=recorder,
-    )
+        app.recorder = BagRecorder(record, get_codec(config.bridge.distro))
     try:
         app.start()
         stop.wait(duration_s)
     finally:
         app.stop()
-        if recorder is not None:
-            recorder.close()
-            log.info("recorded %s: %s", recorder.path, dict(recorder.counts))
+        if app.recorder is not None:
+            app.recorder.close()
+            log.info("recorded %s: %s", app.recorder.path, dict(app.recorder.counts))
     return app.counters()
 
 

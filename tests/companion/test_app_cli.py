@@ -41,16 +41,19 @@ def test_run_for_a_moment_on_loopback_with_recording(tmp_path: Path) -> None:
     assert (tmp_path / "r" / "metadata.yaml").is_file()
 
 
-def test_bad_options_are_clear_errors() -> None:
+def test_bad_options_are_clear_errors(tmp_path: Path) -> None:
+    bag = tmp_path / "never.mcap"
     for args, needle in (
         (["run", "--site", str(SITE_EXAMPLE), "--bridge", "dds", "--duration", "0"], "bridge"),
         (["run", "--site", str(SITE_EXAMPLE), "--mode", "fast", "--duration", "0"], "mode"),
-        (["run", "--site", str(SITE_EXAMPLE), "--robot", "a/b", "--duration", "0"], "robot"),
+        (["run", "--site", str(SITE_EXAMPLE), "--robot", "a/b", "--duration", "0",
+          "--no-scouting", "--record", str(bag)], "robot"),
         (["replay", "nope", "--site", str(SITE_EXAMPLE)], "cannot open bag"),
     ):
         res = runner.invoke(app, args)
         assert res.exit_code != 0
         assert needle in str(res.exception) + res.output, (args, res.output, res.exception)
+    assert not (tmp_path / "never").exists()  # a refused run leaves no half-written bag
 
 
 def test_record_command_writes_a_bag(tmp_path: Path) -> None:
