@@ -32,7 +32,7 @@ zenoh = pytest.importorskip("zenoh")
 
 pytestmark = [
     pytest.mark.integration,
-    pytest.mark.timeout(60),
+    pytest.mark.timeout(30),
     pytest.mark.skipif(shutil.which("openssl") is None, reason="needs openssl"),
 ]
 
