@@ -50,7 +50,7 @@ class RangeFlag(enum.IntFlag):
     FILTER_RESET = 1 << 9
     """The filter was re-initialised (first sample or after a long gap)."""
     TIME_BACKWARDS = 1 << 10
-    """The sample's stamp is not after the previous one."""
+    """The sample's stamp is earlier than the previous sample of its anchor."""
     UNKNOWN_ANCHOR = 1 << 11
     """The anchor id is not in the site configuration."""
     DEAD = 1 << 12
