@@ -5,9 +5,11 @@ Processes (all real, all on 127.0.0.1, scouting off):
 * ``uwb-carto run`` listens; the others connect to it (peers do not route for each
   other, so every link goes to the companion);
 * a fake Cartographer (this module run with ``fake-cartographer``) publishes ``/tf``
-  (``map→odom`` + ``odom→base_link`` in one TFMessage, CDR with header, key ``tf``
-  as zenoh-bridge-ros2dds would) at 20 Hz and subscribes to ``landmark``; it prints
-  one JSON line per LandmarkList received;
+  (``map→odom`` + ``odom→base_link`` in one TFMessage, CDR with header) at 20 Hz and
+  subscribes to the landmark topic, printing one JSON line per LandmarkList received.
+  Either as zenoh-bridge-ros2dds would (keys ``tf`` / ``landmark``) or as an rmw_zenoh
+  Cartographer would (typed keys, attachments, graph tokens with the hash of the old
+  ``landmark`` definition, which the companion must read from the token);
 * ``uwb-edge run`` reads D's pty virtual DWM1001 tag (``tools/virtual_tag.py``)
   whose ranges are those of a tag standing at the fake Cartographer's pose.
 """
@@ -102,7 +104,10 @@ class Proc:
         return self.log.read_text()
 
 
-def test_edge_to_companion_to_cartographer_and_degrade_when_edge_stops(tmp_path: Path) -> None:
+@pytest.mark.parametrize("bridge", ["ros2dds", "rmw_zenoh"])
+def test_edge_to_companion_to_cartographer_and_degrade_when_edge_stops(
+    tmp_path: Path, bridge: str
+) -> None:
     from tools.virtual_tag import DEFAULT_ANCHORS, VirtualTag, site_toml
 
     site = tmp_path / "site.toml"
@@ -129,14 +134,14 @@ def test_edge_to_companion_to_cartographer_and_degrade_when_edge_stops(tmp_path:
     try:
         comp = Proc("companion", [
             sys.executable, "-m", "companion.cli", "run", "--site", str(site),
-            "--mode", "uwb", "--bridge", "ros2dds", "--robot", ROBOT, "--listen", ep,
+            "--mode", "uwb", "--bridge", bridge, "--robot", ROBOT, "--listen", ep,
             "--no-scouting", "--record", str(bag),
         ], tmp_path)  # fmt: skip
         procs.append(comp)
         assert wait_port(port, 20.0), comp.output()
         carto = Proc("carto", [
             sys.executable, "-m", "tests.integration.test_companion_loop", "fake-cartographer",
-            "--connect", ep, "--x", str(POSE[0]), "--y", str(POSE[1]),
+            "--connect", ep, "--x", str(POSE[0]), "--y", str(POSE[1]), "--bridge", bridge,
         ], tmp_path, lines=True)  # fmt: skip
         procs.append(carto)
 
@@ -169,6 +174,9 @@ def test_edge_to_companion_to_cartographer_and_degrade_when_edge_stops(tmp_path:
         print(f"first landmark {nonempty[0]['t'] - t_edge:.2f} s after starting the edge")
         first = nonempty[0]
         assert first["frame_id"] == "base_link"
+        # rmw_zenoh: every sample carried the 33-byte attachment (rmw_zenoh drops it
+        # otherwise); ros2dds: none
+        assert {o["att"] for o in lists()} == ({33} if bridge == "rmw_zenoh" else {0})
         # the entry is anchor A seen from the pose: horizontal range ~ the true one
         ax, ay = next((a.x, a.y) for a in DEFAULT_ANCHORS if a.id == "9280")
         assert first["r_h"] == pytest.approx(math.hypot(ax - POSE[0], ay - POSE[1]), abs=0.3)
@@ -189,6 +197,10 @@ def test_edge_to_companion_to_cartographer_and_degrade_when_edge_stops(tmp_path:
         )  # fmt: skip
         assert st.returncode == 0, st.stdout + st.stderr
         assert "zone / anchor" in st.stdout and "A / A" in st.stdout, st.stdout
+        if bridge == "rmw_zenoh":
+            # the hash came from the fake Cartographer's subscription token (it uses the
+            # pre-2018 'landmark' definition, so the computed hash would not match)
+            assert "hash=liveliness" in st.stdout, st.stdout
 
         # Stop the edge: Cartographer gets empty lists within 0.5 s, and keeps getting them.
         t_stop = time.monotonic()
@@ -239,6 +251,7 @@ def _fake_cartographer(argv: list[str]) -> int:
     p.add_argument("--x", type=float, required=True)
     p.add_argument("--y", type=float, required=True)
     p.add_argument("--hz", type=float, default=20.0)
+    p.add_argument("--bridge", choices=("ros2dds", "rmw_zenoh"), default="ros2dds")
     args = p.parse_args(argv)
     codec = get_codec("jazzy")
     stop = threading.Event()
@@ -249,24 +262,55 @@ def _fake_cartographer(argv: list[str]) -> int:
     def on_landmark(sample: Any) -> None:
         lst = codec.decode_landmark_list(sample.payload.to_bytes())
         e = lst.landmarks[0] if lst.landmarks else None
+        att = sample.attachment
         line = json.dumps({
             "t": time.monotonic(), "stamp": lst.stamp_ns, "frame_id": lst.frame_id,
             "ids": [x.id for x in lst.landmarks],
             "r_h": math.hypot(e.x, e.y) if e else None,
             "w": e.translation_weight if e else None,
+            "att": 0 if att is None else len(att.to_bytes()),
         })  # fmt: skip
         with out_lock:
             print(line, flush=True)
 
-    sub = session.declare_subscriber("landmark", on_landmark)
-    pub = session.declare_publisher("tf")
+    tokens = []
+    if args.bridge == "ros2dds":
+        lm_key, tf_key = "landmark", "tf"
+    else:
+        # rmw_zenoh: Cartographer's node and its landmark subscription (SensorDataQoS)
+        # announced as graph tokens; an old-definition Cartographer, so only a companion
+        # that reads the token finds the key.
+        from companion.ros.bridge import ADMIN_SPACE, dds_type_name, encode_attachment
+        from companion.ros.messages import LANDMARK_LIST, TF_MESSAGE, legacy_landmark_list_hash
+
+        h = legacy_landmark_list_hash()
+        lm_type = dds_type_name(LANDMARK_LIST)
+        zid = str(session.info.zid())
+        lv = session.liveliness()
+        tokens.append(lv.declare_token(f"{ADMIN_SPACE}/0/{zid}/0/0/NN/%/%/cartographer_node"))
+        tokens.append(lv.declare_token(
+            f"{ADMIN_SPACE}/0/{zid}/0/12/MS/%/%/cartographer_node/%landmark/{lm_type}/{h}/"
+            "2::,5:,:,:,,"
+        ))  # fmt: skip
+        lm_key = f"0/landmark/{lm_type}/{h}"
+        tf_key = f"0/tf/{dds_type_name(TF_MESSAGE)}/{codec.type_hash(TF_MESSAGE)}"
+    sub = session.declare_subscriber(lm_key, on_landmark)
+    pub = session.declare_publisher(tf_key)
+    seq = 0
     while not stop.is_set():
         t = time.time_ns()
-        pub.put(codec.encode_tf([
+        seq += 1
+        payload = codec.encode_tf([
             Transform(t, "map", "odom", args.x - 1.0, args.y, 0.0, 0.0, 0.0, 0.0, 1.0),
             Transform(t, "odom", "base_link", 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0),
-        ]))  # fmt: skip
+        ])  # fmt: skip
+        if args.bridge == "ros2dds":
+            pub.put(payload)
+        else:
+            pub.put(payload, attachment=encode_attachment(seq, t, b"\x01" * 16))
         stop.wait(1.0 / args.hz)
+    for tok in tokens:
+        tok.undeclare()
     sub.undeclare()
     session.close()
     return 0
