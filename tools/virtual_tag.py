@@ -313,6 +313,13 @@ class VirtualTag:
             self.lines_written += 1
         return line
 
+    def reset(self) -> None:
+        """Reset the module without unplugging: back to silent TLV mode, stream off."""
+        with self._lock:
+            self._streaming = False
+            self._shell = False
+            self._line.clear()
+
     def write_raw(self, data: bytes) -> bool:
         """Write arbitrary bytes now (fault injection: corrupt lines, noise), if plugged in."""
         return self._write(data)

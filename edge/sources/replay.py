@@ -66,6 +66,7 @@ class ReplaySource(Source):
         self._it = iter(iter_capture(self.path))
         self._t0_rec = None
         self._index = 0
+        self.detail = f"speed {self.speed:g}, {self.stamp_mode} stamps"
         self.state = "open"
 
     async def read(self) -> Chunk:

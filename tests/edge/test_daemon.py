@@ -118,3 +118,29 @@ def test_garbage_on_the_wire_is_counted_not_fatal(tmp_path: Path) -> None:
         asyncio.run(asyncio.wait_for(main(tag), 15))
     seqs = [decode_range_update(b).seq for b in pub.ranges]
     assert seqs == list(range(len(seqs)))
+
+
+def test_device_reset_without_unplug_heals_via_silence_timeout(tmp_path: Path) -> None:
+    """A DWM1001 that resets (TLV mode, silent) while USB stays up is brought up again."""
+    from tools.virtual_tag import VirtualTag
+
+    pub = ListPublisher()
+
+    async def main(tag: VirtualTag) -> EdgeDaemon:
+        src = create_source(f"serial://{tag.link}?listen_s=0.2&idle_s=0.5")
+        daemon = EdgeDaemon(SITE, src, lambda: pub, backoff_initial_s=0.05)
+        task = asyncio.create_task(daemon.run())
+        while len(pub.ranges) < 3:
+            await asyncio.sleep(0.02)
+        tag.reset()
+        n = len(pub.ranges)
+        while len(pub.ranges) < n + 3:  # streaming again without any unplug
+            await asyncio.sleep(0.02)
+        daemon.request_stop("test")
+        assert await task == 0
+        return daemon
+
+    with VirtualTag(tmp_path / "uwb0", rate_hz=50, mode="tlv", max_range_m=100.0) as tag:
+        daemon = asyncio.run(asyncio.wait_for(main(tag), 15))
+        assert tag.commands.count("lec") == 2 and tag.plug_count == 1
+    assert daemon.reopen_count == 1

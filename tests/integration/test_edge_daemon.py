@@ -306,3 +306,33 @@ def test_wedged_loop_stops_watchdog_pings(tmp_path: Path, tag: VirtualTag | None
     after = [t for t in pings if t > wedged_seen + 0.05]
     assert len(before) >= 2, "pinged while making progress"
     assert after == [], "no ping once the loop is blocked"
+
+
+def test_replay_source_through_the_real_process(tmp_path: Path) -> None:
+    """``replay://`` reproduces a recorded run over Zenoh, then the process exits 0."""
+    from tools.virtual_tag import DEFAULT_ANCHORS, format_lec
+
+    cap = tmp_path / "field.log"
+    # A 1 s lead-in after the first line gives the subscription time to reach
+    # the freshly connected daemon; then 29 lines 20 ms apart.
+    t = [0.0] + [1.0 + 0.02 * i for i in range(1, 30)]
+    cap.write_bytes(
+        b"".join(
+            f"{1_718_000_000 + t[i]:.3f} ".encode()
+            + format_lec([(a, 5.0 + 0.01 * i + k) for k, a in enumerate(DEFAULT_ANCHORS)])
+            for i in range(30)
+        )
+    )
+    port = free_port()
+    rx = Received(port)
+    daemon = Daemon(tmp_path, f"replay://{cap}?speed=1&stamp=capture", port)
+    try:
+        assert daemon.proc.wait(15) == 0, daemon.output()
+        got = rx.wait_ranges(29, timeout=2.0)
+    finally:
+        daemon.kill()
+        rx.close()
+    seqs = [u.seq for u in got]
+    assert seqs == list(range(seqs[0], 30)) and seqs[0] <= 1
+    assert got[-1].stamp_ns == 1_718_000_001_580_000_000  # the recorded time base
+    assert got[-1].ranges[0].raw_mm == 5290
