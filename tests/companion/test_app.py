@@ -237,12 +237,17 @@ def test_decode_failures_and_sequence_gaps_are_counted_not_fatal(world: World) -
         world.edge.put(k, encode(world.range_update(now + 20)))
         assert wait_for(lambda: app.counters()["edge_restarts"] == 1)
         assert app.counters()["seq_gaps"] == 5
+        # garbage on /tf is counted too, never fatal
+        world.carto.put("tf", b"\x00\x01\x00\x00junk")
+        world.carto.put("tf", CODEC.encode_string("not a TFMessage"))
+        assert wait_for(lambda: app.counters()["tf_errors"] == 2)
         # still alive and publishing, with the counters in the status record
         world.start_ranges()
         world.start_poses("tf")
         assert nonempty_after(world, 0.0)
         assert wait_for(lambda: bool(world.statuses) and world.statuses[-1].decode_errors == 3)
         assert world.statuses[-1].seq_gaps == 5
+        assert app.counters()["cycle_errors"] == 0
     finally:
         app.stop()
 
