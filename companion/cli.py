@@ -51,7 +51,9 @@ _NoScout = Annotated[bool, typer.Option("--no-scouting", help="disable multicast
 _ZMode = Annotated[
     str | None, typer.Option("--zenoh-mode", help="peer|client (client for an rmw_zenohd router)")
 ]
-_Robot = Annotated[str, typer.Option("--robot", help="robot id (key chunk)")]
+_Robot = Annotated[
+    str, typer.Option("--robot", envvar="UWBCARTO_ROBOT", help="robot id (key chunk)")
+]
 _Bridge = Annotated[str, typer.Option("--bridge", help="ros2dds|rmw_zenoh")]
 _Ns = Annotated[str, typer.Option("--namespace", help="ROS namespace / bridge namespace")]
 _Domain = Annotated[int, typer.Option("--domain", help="ROS domain id (rmw_zenoh keys)")]
