@@ -8,7 +8,8 @@ with this process's monotonic clock from just before ``os.write`` on the pty
 master to the subscriber callback. Phases: nominal (4 anchors x 10 Hz) and
 10x (4 anchors x 100 Hz = 400 ranges/s); the daemon's CPU share
 (utime+stime from /proc/<pid>/stat over the phase) and RSS (VmRSS) are read
-during the 10x phase.
+during the 10x phase. Finally three unplug/replug cycles time how long a
+power-cycled tag (back in TLV mode) takes to deliver records again.
 
     python tools/bench/edge_latency.py [--nominal-s 20] [--fast-s 10]
 
@@ -191,6 +192,27 @@ class Bench:
             print(f"  {lost} of {n} lines not delivered", flush=True)
         return lat, cpu, rss
 
+    def replug_recovery(self, cycles: int = 3) -> list[float]:
+        """Unplug, replug in TLV mode (a power-cycled module); s until a record arrives."""
+        out = []
+        for _ in range(cycles):
+            self.tag.unplug()
+            time.sleep(0.5)
+            with self.lock:
+                before = self.records
+            t0 = time.perf_counter()
+            self.tag.replug(mode="tlv")
+            while True:
+                self.write_line()  # ignored by the tag until the daemon has started lec
+                time.sleep(0.01)
+                with self.lock:
+                    if self.records > before:
+                        break
+                if time.perf_counter() - t0 > 10:
+                    raise SystemExit("no record within 10 s of a replug")
+            out.append(time.perf_counter() - t0)
+        return out
+
     def close(self) -> None:
         self.proc.terminate()
         try:
@@ -234,6 +256,13 @@ def main(argv: list[str] | None = None) -> int:
                 f"RSS {rss10:.1f} MB",
                 flush=True,
             )
+            replug = bench.replug_recovery()
+            print(
+                "unplug/replug (tag back in TLV mode) -> first record: "
+                + ", ".join(f"{r:.2f}" for r in replug)
+                + " s",
+                flush=True,
+            )
         finally:
             bench.close()
     result = {
@@ -246,6 +275,7 @@ def main(argv: list[str] | None = None) -> int:
         "cpu_percent_nominal": round(cpu1, 2),
         "samples_nominal": len(lat1),
         "samples_10x": len(lat10),
+        "replug_recovery_max_s": round(max(replug), 2),
         "daemon_nice": bench.nice_applied,
         "load_avg_1min": round(os.getloadavg()[0], 2),
     }
