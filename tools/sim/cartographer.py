@@ -202,7 +202,7 @@ class VirtualCartographer:
 
     def __post_init__(self) -> None:
         params = gtsam.ISAM2Params()
-        params.setRelinearizeThreshold(0.01)
+        params.setRelinearizeThreshold(0.05)
         params.relinearizeSkip = 1
         self._isam = gtsam.ISAM2(params)
         c = self.config
