@@ -1,0 +1,230 @@
+"""PNG figures of an evaluation: drift over time (paper Fig. 4), corridor map (Fig. 5), errors."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+
+COLORS = {"baseline": "#d62728", "uwb": "#1f77b4", "ai": "#2ca02c", "smoother": "#9467bd",
+          "truth": "#000000", "dead reckoning": "#d62728", "pose graph": "#2ca02c"}
+# uwb is drawn wide and pale under ai so both stay visible when they coincide (ai without a
+# model falls back to ai_boost 1, i.e. exactly uwb).
+WIDTH = {"baseline": 1.1, "uwb": 2.6, "ai": 1.0}
+ALPHA = {"baseline": 1.0, "uwb": 0.55, "ai": 1.0}
+LABELS = {"baseline": "Baseline (Cartographer)", "uwb": "UWB-Enhanced", "ai": "Proposed (ai)",
+          "smoother": "reference smoother"}
+
+
+def _smooth(y: np.ndarray, n: int = 20) -> np.ndarray:
+    # Drift has NaN gaps (no range, baseline before any); a NaN-aware moving mean.
+    y = np.asarray(y, dtype=float)
+    ok = np.isfinite(y)
+    k = np.ones(n)
+    num = np.convolve(np.where(ok, y, 0.0), k, "same")
+    den = np.convolve(ok.astype(float), k, "same")
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out = num / den
+    out[den < n / 4] = np.nan
+    return out
+
+
+def drift_figure(job: Any, path: Path, title: str = "") -> Path:
+    """The paper's Fig. 4 for one run: drift of the three variants, and two reduction panels.
+
+    Args:
+        job: A ``tools.evaluate.corridor.JobResult`` with arrays kept.
+        path: PNG to write.
+        title: Figure title.
+    """
+    runs = job.runs
+    fig, axes = plt.subplots(3, 1, figsize=(11, 8.5), sharex=True,
+                             gridspec_kw={"height_ratios": [2.2, 1, 1]})
+    ax = axes[0]
+    for m in ("baseline", "uwb", "ai"):
+        if m in runs and runs[m].arrays is not None:
+            a = runs[m].arrays
+            ax.plot(a["t"], a["drift"], color=COLORS[m], lw=WIDTH[m], alpha=ALPHA[m],
+                    label=f"{LABELS[m]} drift (eq. 2)")
+    if "ai" in runs and runs["ai"].arrays is not None:
+        a = runs["ai"].arrays
+        ax.plot(a["t"], a["error"], color=COLORS["ai"], lw=0.8, ls=":",
+                label="Proposed: true error")
+    if "baseline" in runs and runs["baseline"].arrays is not None:
+        a = runs["baseline"].arrays
+        ax.plot(a["t"], a["error"], color=COLORS["baseline"], lw=0.8, ls=":",
+                label="Baseline: true error")
+    ax.set_ylabel("drift / error (m)")
+    ax.set_title(title or f"{job.scenario_name}, seed {job.seed}: drift over time")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="upper left", fontsize=8, ncol=2)
+    ax.set_ylim(bottom=0)
+    base = runs.get("baseline")
+    for axr, m in ((axes[1], "uwb"), (axes[2], "ai")):
+        if base is None or m not in runs or runs[m].arrays is None or base.arrays is None:
+            axr.set_visible(False)
+            continue
+        t = base.arrays["t"]
+        red = _smooth(base.arrays["drift"]) - _smooth(np.interp(t, runs[m].arrays["t"],
+                                                                runs[m].arrays["drift"]))
+        axr.fill_between(t, 0, red, where=red >= 0, color=COLORS["ai"], alpha=0.35,
+                         interpolate=True)
+        axr.fill_between(t, 0, red, where=red < 0, color=COLORS["baseline"], alpha=0.35,
+                         interpolate=True)
+        axr.plot(t, red, color=COLORS[m], lw=1.0)
+        axr.axhline(0, color="k", lw=0.6)
+        axr.set_ylabel("reduction (m)")
+        axr.set_title(f"drift reduction of {LABELS[m]} vs Baseline (1 s moving mean; "
+                      "positive is better)", fontsize=9)
+        axr.grid(alpha=0.3)
+    axes[-1].set_xlabel("time (s)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def _corridor(ax: Any, site: dict[str, Any]) -> None:
+    c = site["corridor"]
+    x0, length, width = c["origin_m"], c["length_m"], c["width_m"]
+    ax.add_patch(plt.Rectangle((x0, 0), length, width, fill=True, fc="#f2f2f2", ec="#555555",
+                               lw=1.2, zorder=0))
+    for z in site["zones"]:
+        for edge in (z["start_m"],):
+            if edge is not None:
+                ax.axvline(edge, color="#888888", ls="--", lw=0.8, zorder=1)
+        lo = z["start_m"] if z["start_m"] is not None else x0
+        hi = z["end_m"] if z["end_m"] is not None else x0 + length
+        ax.text((lo + hi) / 2, width + 0.15, f"zone {z['name']}", ha="center", va="bottom",
+                fontsize=8, color="#555555")
+    for a in site["anchors"]:
+        ax.plot(a["x"], a["y"], marker="^", color="#ff7f0e", ms=10, mec="k", zorder=5)
+        ax.text(a["x"] + 0.6, a["y"], a["id"], fontsize=9, va="center", weight="bold", zorder=5)
+
+
+def map_figure(job: Any, path: Path) -> Path:
+    """Top view of the corridor (y stretched) with anchors, zones and the trajectories.
+
+    The out and the back leg are drawn in separate panels (they overlap in a corridor);
+    the bottom panel shows the along-corridor error, where the drift lives.
+    """
+    runs = job.runs
+    site = job.site
+    ref = next(iter(runs.values())).arrays
+    t, true_xy = ref["t"], ref["true_xy"]
+    turn = int(np.argmax(true_xy[:, 0]))
+    fig, axes = plt.subplots(3, 1, figsize=(12, 8.5),
+                             gridspec_kw={"height_ratios": [1, 1, 1.3]})
+    legs = ((axes[0], slice(0, turn + 1), "out"), (axes[1], slice(turn, None), "back"))
+    for ax, sl, leg in legs:
+        _corridor(ax, site)
+        ax.plot(true_xy[sl, 0], true_xy[sl, 1], color=COLORS["truth"], lw=1.6,
+                label="truth" if leg == "out" else None)
+        for m in ("baseline", "uwb", "ai"):
+            if m in runs and runs[m].arrays is not None:
+                e = runs[m].arrays["est_xy"]
+                ax.plot(e[sl, 0], e[sl, 1], color=COLORS[m], lw=WIDTH[m], alpha=ALPHA[m],
+                        label=LABELS[m] if leg == "out" else None)
+                # Every 10 s a line joins the estimate (dot) to where the robot really was.
+                idx = np.arange(sl.start or 0, (sl.stop or len(t)) - 1, 200)
+                for i in idx:
+                    ax.plot([true_xy[i, 0], e[i, 0]], [true_xy[i, 1], e[i, 1]],
+                            color=COLORS[m], lw=1.0, alpha=0.8)
+                ax.plot(e[idx, 0], e[idx, 1], "o", color=COLORS[m], ms=3.5)
+        if job.smoother_xy is not None:
+            s = job.smoother_xy
+            ax.plot(s[sl, 0], s[sl, 1], color=COLORS["smoother"], lw=0.9, ls="--",
+                    label=LABELS["smoother"] if leg == "out" else None)
+        c = site["corridor"]
+        ax.set_xlim(c["origin_m"] - 3, c["origin_m"] + c["length_m"] + 3)
+        ax.set_ylim(-0.8, c["width_m"] + 0.8)
+        ax.set_ylabel("y (m)")
+        ax.set_title(f"{leg} leg (top view, y stretched; every 10 s a line joins the "
+                     "estimate (dot) to the truth)", fontsize=9)
+    ax = axes[2]
+    for m in ("baseline", "uwb", "ai"):
+        if m in runs and runs[m].arrays is not None:
+            a = runs[m].arrays
+            ax.plot(a["t"], a["est_xy"][:, 0] - a["true_xy"][:, 0], color=COLORS[m],
+                    lw=WIDTH[m], alpha=ALPHA[m])
+    if job.smoother_xy is not None:
+        ax.plot(t, job.smoother_xy[:, 0] - true_xy[:, 0], color=COLORS["smoother"], lw=0.9,
+                ls="--")
+    ax.axvline(t[turn], color="#888888", ls=":", lw=0.8)
+    ax.axhline(0, color="k", lw=0.6)
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("x error (m)")
+    ax.set_title("along-corridor error (estimate − truth); dotted: far turnaround", fontsize=9)
+    ax.grid(alpha=0.3)
+    fig.suptitle(f"{job.scenario_name}, seed {job.seed}: estimated vs true trajectory")
+    fig.tight_layout(rect=(0, 0, 1, 0.93))
+    fig.legend(loc="upper center", bbox_to_anchor=(0.5, 0.955), ncol=6, fontsize=8,
+               frameon=False)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def error_figure(jobs: Sequence[Any], path: Path, title: str = "") -> Path:
+    """Distribution of the true position error over all cycles of all seeds: histogram + CDF."""
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(12, 4.5))
+    series: dict[str, np.ndarray] = {}
+    for m in ("baseline", "uwb", "ai"):
+        vals = [j.runs[m].arrays["error"] for j in jobs
+                if m in j.runs and j.runs[m].arrays is not None]
+        if vals:
+            series[LABELS[m]] = np.concatenate(vals)
+    sm = [np.hypot(*(j.smoother_xy - j.runs[next(iter(j.runs))].arrays["true_xy"]).T)
+          for j in jobs if j.smoother_xy is not None]
+    if sm:
+        series[LABELS["smoother"]] = np.concatenate(sm)
+    colors = {LABELS[k]: COLORS[k] for k in LABELS}
+    widths = {LABELS[k]: WIDTH.get(k, 1.4) + 0.4 for k in LABELS}
+    alphas = {LABELS[k]: ALPHA.get(k, 1.0) for k in LABELS}
+    top = max((np.nanpercentile(v, 99.5) for v in series.values()), default=1.0)
+    bins = np.linspace(0, max(top, 0.1), 60)
+    lo = 1e-3
+    for name, v in series.items():
+        v = v[np.isfinite(v)]
+        label = f"{name} (median {np.median(v):.2f} m, p95 {np.percentile(v, 95):.2f} m)"
+        # The smoother's spike near 0 would flatten the others: it is in the CDF only.
+        if name != LABELS["smoother"]:
+            w = np.full(v.size, 1.0 / max(v.size, 1))
+            ax1.hist(v, bins=bins, weights=w, histtype="step", lw=widths[name],
+                     alpha=alphas[name], color=colors[name], label=label)
+        xs = np.sort(np.maximum(v, lo))
+        ax2.plot(xs, np.arange(1, xs.size + 1) / xs.size, color=colors[name], lw=widths[name],
+                 alpha=alphas[name], label=label)
+    ax1.set_xlabel("true position error (m)")
+    ax1.set_ylabel("fraction of cycles per bin")
+    ax1.legend(fontsize=8)
+    ax1.grid(alpha=0.3)
+    ax2.set_xscale("log")
+    ax2.set_xlim(lo, None)
+    ax2.set_xlabel("true position error (m, log)")
+    ax2.set_ylabel("fraction of cycles ≤ error")
+    ax2.grid(alpha=0.3, which="both")
+    ax2.legend(fontsize=7, loc="upper left")
+    fig.suptitle(title or f"true error distribution over {len(jobs)} run(s), all cycles")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def scenario_figures(jobs: Sequence[Any], out: Path) -> list[Path]:
+    """Fig. 4, map and error distribution for one scenario's jobs (first seed for the first two)."""
+    out.mkdir(parents=True, exist_ok=True)
+    first = jobs[0]
+    name = first.scenario_name
+    paths = [drift_figure(first, out / f"{name}-drift.png"),
+             map_figure(first, out / f"{name}-map.png"),
+             error_figure(jobs, out / f"{name}-error.png",
+                          f"{name}: true error over {len(jobs)} seed(s), all cycles")]
+    return paths
