@@ -40,7 +40,19 @@ from dataclasses import dataclass, field
 import gtsam
 import numpy as np
 
+from shared.config import SiteConfig
 from tools.sim.scenario import CartographerConfig
+
+
+def frozen_anchor_positions(site: SiteConfig) -> dict[str, tuple[float, float, float]]:
+    """Surveyed anchor positions as frozen landmark poses in the 2D map frame.
+
+    The fusion expresses the anchor relative to the tag (``z = anchor z − tag height``,
+    the tracking frame taken at tag height), so a map built from its observations holds
+    the landmark at that z; a frozen landmark uses the same convention.
+    """
+    h = site.robot.tag_height_m
+    return {a.id: (a.x, a.y, a.z - h) for a in site.anchors}
 
 
 def _wrap(a: float) -> float:

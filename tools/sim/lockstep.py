@@ -39,7 +39,12 @@ from edge.pipeline import RangePipeline
 from edge.protocols import get_parser
 from edge.protocols.base import Frame
 from shared.records import CompanionStatus
-from tools.sim.cartographer import Observation, OptimizationRecord, VirtualCartographer
+from tools.sim.cartographer import (
+    Observation,
+    OptimizationRecord,
+    VirtualCartographer,
+    frozen_anchor_positions,
+)
 from tools.sim.metrics import Stats, position_errors, stats, write_tum
 from tools.sim.radio import RadioTrace, simulate_radio, tag_positions, true_ranges
 from tools.sim.scenario import LoadedScenario, load_scenario, with_overrides
@@ -408,9 +413,7 @@ def run_episode(
     parser = get_parser("dwm1001-lec")
     pipeline = RangePipeline(site)
     fusion = FusionCycle(site, mode, predictor)
-    carto = VirtualCartographer(
-        sc.cartographer, {a.id: (a.x, a.y, a.z) for a in site.anchors}
-    )
+    carto = VirtualCartographer(sc.cartographer, frozen_anchor_positions(site))
     # True ranges at the pose times, for the per-cycle truth.
     tag = tag_positions(truth, truth.t, site.robot.tag_height_m)
     rng_true = true_ranges(site, tag)

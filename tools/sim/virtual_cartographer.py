@@ -38,7 +38,7 @@ from typing import Any
 
 import numpy as np
 
-from tools.sim.cartographer import Observation, VirtualCartographer
+from tools.sim.cartographer import Observation, VirtualCartographer, frozen_anchor_positions
 from tools.sim.lockstep import make_world
 from tools.sim.metrics import position_errors, stats
 from tools.sim.scenario import load_scenario, with_overrides
@@ -79,7 +79,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     world = make_world(loaded)
     sc, site = loaded.scenario, loaded.site
     truth, odo, radio = world.truth, world.odometry, world.radio
-    carto = VirtualCartographer(sc.cartographer, {a.id: (a.x, a.y, a.z) for a in site.anchors})
+    carto = VirtualCartographer(sc.cartographer, frozen_anchor_positions(site))
     frame = site.fusion.tracking_frame
 
     codec = get_codec(args.distro)
