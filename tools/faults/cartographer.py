@@ -130,10 +130,8 @@ class FakeCartographer:
         self._stop.set()
         self._thread.join(2.0)
         for h in (self._sub, self._pub):
-            try:
+            with contextlib.suppress(Exception):  # already closed with the session
                 h.undeclare()
-            except Exception:  # already closed with the session
-                pass
 
 
 def main(argv: Sequence[str] | None = None) -> int:
