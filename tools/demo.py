@@ -19,6 +19,7 @@ Usage: ``python -m tools.demo [--time-scale 3] [--duration S] [--out out/demo]``
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
@@ -96,24 +97,18 @@ class Child:
         """SIGTERM the group, wait, SIGKILL the group if needed; returns the exit code."""
         rc = self.proc.poll()
         if rc is None:
-            try:
+            with contextlib.suppress(ProcessLookupError):
                 os.killpg(self.proc.pid, signal.SIGTERM)
-            except ProcessLookupError:
-                pass
             try:
                 rc = self.proc.wait(timeout)
             except subprocess.TimeoutExpired:
-                try:
+                with contextlib.suppress(ProcessLookupError):
                     os.killpg(self.proc.pid, signal.SIGKILL)
-                except ProcessLookupError:
-                    pass
                 rc = self.proc.wait()
         else:
             # The leader is gone; make sure nothing it started is left in its group.
-            try:
+            with contextlib.suppress(ProcessLookupError, PermissionError):
                 os.killpg(self.proc.pid, signal.SIGKILL)
-            except (ProcessLookupError, PermissionError):
-                pass
         if self._reader is not None:
             self._reader.join(2.0)
         if not self._log.closed:
@@ -312,10 +307,9 @@ def run_demo(args: argparse.Namespace) -> dict[str, Any]:
         summary["ok"] = bool(final) and not stop.is_set()
     finally:
         if watcher is not None:
-            try:
+            # Closing must not hide the real error.
+            with contextlib.suppress(Exception):
                 watcher.close()
-            except Exception:  # closing must not hide the real error
-                pass
         # Stop in reverse order: edge first (it writes to the pty the sim owns), sim, companion.
         codes = {}
         for c in reversed(children):
