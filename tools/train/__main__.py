@@ -4,4 +4,6 @@ import sys
 
 from tools.train.train import main
 
-sys.exit(main())
+# The guard matters: simulation workers are spawned, and spawn re-imports the main module.
+if __name__ == "__main__":
+    sys.exit(main())

@@ -21,7 +21,10 @@ about to use is (NLOS bias, a spike, an offset). It then sets the gain:
 clipped to ``[0.3, 2.0]``. Which parameters are right is not argued but measured: the
 family ``CANDIDATES`` is run in closed loop (the expert's label injected through
 ``FusionCycle.step(boost_override=...)``) on *training* seeds, and the best one against
-``uwb`` mode becomes the teacher (see ``tools.train.train``).
+``uwb`` mode becomes the teacher (see ``tools.train.train``). The family includes two
+controls: ``max`` (always 2.0, no privileged information) and ``suppress-only`` (never
+above 1.0), so the search itself shows whether knowing the truth helps more than simply
+weighting UWB harder.
 """
 
 from __future__ import annotations
@@ -73,6 +76,8 @@ class Expert:
         range_bad_m: |range error| from which the range is fully distrusted.
         switch_cycles: Cycles after an anchor switch that get ``switch_boost``.
         switch_boost: Factor on the gain just after a switch (1 = off).
+        constant: If set, this gain whenever there is a range (a control without any
+            privileged information); the rule's other parameters are then unused.
         boost_min: Lower clip (the runtime's ``fusion.ai_boost_min``).
         boost_max: Upper clip (the runtime's ``fusion.ai_boost_max``).
     """
@@ -86,6 +91,7 @@ class Expert:
     range_bad_m: float = 0.5
     switch_cycles: int = 0
     switch_boost: float = 1.0
+    constant: float | None = None
     boost_min: float = 0.3
     boost_max: float = 2.0
 
@@ -93,6 +99,8 @@ class Expert:
         """The expert's ai_boost for one cycle (1.0 when there is no range to weigh)."""
         if x.range_err_m is None or not math.isfinite(x.range_err_m):
             return 1.0
+        if self.constant is not None:
+            return min(max(self.constant, self.boost_min), self.boost_max)
         trust = 1.0 - _ramp(abs(x.range_err_m), self.range_ok_m, self.range_bad_m)
         gain = _ramp(abs(x.pose_err_along_m), self.pose_lo_m, self.pose_hi_m)
         b = self.low + (1.0 - self.low) * trust + (self.high - 1.0) * gain * trust
@@ -114,8 +122,15 @@ CANDIDATES: tuple[Expert, ...] = (
     Expert("paper-switch", switch_cycles=20, switch_boost=0.5),
     # Trust the range, nothing else: full gain whenever it is good, suppress when bad.
     Expert("range-trust", pose_lo_m=-1.0, pose_hi_m=-0.5),
+    # Full gain unless the range is grossly wrong (spikes, strong NLOS: > 0.5-1 m).
+    Expert("spike-guard", pose_lo_m=-1.0, pose_hi_m=-0.5, range_ok_m=0.5, range_bad_m=1.0),
+    # Boost on along-corridor pose error alone, whatever the range says.
+    Expert("gain-only", range_ok_m=100.0, range_bad_m=200.0),
     # Only ever suppress: 1.0 for a good range, low for a bad one.
     Expert("suppress-only", high=1.0),
+    # No privileged information at all: always the largest gain. The control that tells
+    # whether the truth-driven rules add anything beyond "more weight".
+    Expert("max", constant=2.0),
 )
 """The expert family searched in closed loop on training seeds."""
 

@@ -66,7 +66,7 @@ class PipelineConfig:
 
     scenarios: list[str] = field(default_factory=list)
     search_seeds: int = 2
-    train_seeds: int = 6
+    train_seeds: int = 4
     val_seeds: int = 2
     test_seeds: int = 3
     expert: str = "auto"

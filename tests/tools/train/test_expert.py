@@ -60,3 +60,10 @@ def test_by_name() -> None:
     with pytest.raises(KeyError, match="candidates"):
         by_name("nope")
     assert len({e.name for e in CANDIDATES}) == len(CANDIDATES)
+
+
+def test_constant_control() -> None:
+    e = Expert("c", constant=2.0)
+    assert e(inp(0.0, 5.0)) == 2.0 and e(inp(3.0, 0.0)) == 2.0
+    assert e(inp(0.0, None)) == 1.0  # no range: nothing to weigh
+    assert Expert("c", constant=9.0)(inp()) == 2.0
