@@ -20,13 +20,13 @@ import contextlib
 import json
 import threading
 import time
-from collections import deque
+from collections import Counter, deque
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from shared import keys
-from shared.records import CompanionStatus, EdgeHealth, RecordError, decode
+from shared.records import CompanionStatus, EdgeHealth, RangeFlag, RecordError, decode
 from tools.faults.cartographer import FakeCartographer
 from tools.faults.procs import Proc, companion_cmd, edge_cmd, endpoint, free_port, wait_port
 from tools.faults.tag import NOMINAL_HZ, POSE, TagDriver
@@ -45,10 +45,18 @@ class RangeProbe:
         self.last_seq: int | None = None
         self.recent: deque[tuple[float, int, int]] = deque(maxlen=keep)
         """(arrival monotonic s, seq, stamp_ns) of the last ``keep`` records."""
+        self.flags: Counter[str] = Counter()
+        """Anchor ranges received per ``RangeFlag`` bit set (``NONE`` for clean ones)."""
 
-    def add(self, t: float, seq: int, stamp_ns: int) -> None:
-        """Account one record."""
+    def add(self, t: float, seq: int, stamp_ns: int, flags: tuple[int, ...] = ()) -> None:
+        """Account one record (``flags``: its anchors' flag words)."""
         with self.lock:
+            for word in flags:
+                if not word:
+                    self.flags["NONE"] += 1
+                for bit in RangeFlag:
+                    if bit and word & bit:
+                        self.flags[str(bit.name)] += 1
             self.received += 1
             if self.last_seq is not None:
                 if seq > self.last_seq + 1:
@@ -130,7 +138,8 @@ class Rig:
     def _on_range(self, sample: Any) -> None:
         rec = self._decode(sample)
         if rec is not None:
-            self.ranges.add(time.monotonic(), rec.seq, rec.stamp_ns)
+            self.ranges.add(time.monotonic(), rec.seq, rec.stamp_ns,
+                            tuple(r.flags for r in rec.ranges))
 
     def _on_health(self, sample: Any) -> None:
         rec = self._decode(sample)
