@@ -82,6 +82,8 @@ class Rig:
         tf_hz: Fake Cartographer /tf rate.
         pose: Robot position.
         idle_s: Edge serial silence timeout (``idle_s`` URL parameter; None: default).
+        proxy: Route the edge→companion link through a ``TcpProxy`` (``rig.proxy``) so
+            it can be cut and restored.
     """
 
     def __init__(
@@ -92,9 +94,11 @@ class Rig:
         tf_hz: float = 20.0,
         pose: tuple[float, float] = POSE,
         idle_s: float | None = None,
+        proxy: bool = False,
     ) -> None:
         import zenoh
 
+        from tools.faults.proxy import TcpProxy
         from tools.virtual_tag import site_toml
 
         self.tmp = tmp
@@ -104,6 +108,8 @@ class Rig:
         self.p_port = free_port()
         self.q_port = free_port()
         self.idle_s = idle_s
+        self.proxy = TcpProxy(free_port(), self.p_port).start() if proxy else None
+        self.edge_p_port = self.proxy.listen_port if self.proxy else self.p_port
         conf = zenoh.Config()
         conf.insert_json5("mode", '"peer"')
         conf.insert_json5("listen/endpoints", json.dumps([endpoint(self.q_port)]))
@@ -215,7 +221,7 @@ class Rig:
         self.edge = Proc(
             f"edge{self._n['edge']}",
             edge_cmd(self.site, self.tag.source_url(idle_s=self.idle_s), self.robot,
-                     [endpoint(self.p_port), endpoint(self.q_port)]),
+                     [endpoint(self.edge_p_port), endpoint(self.q_port)]),
             self.tmp, env=env,
         )
         return self.edge
@@ -265,6 +271,8 @@ class Rig:
             if p is not None:
                 p.kill()
         self.tag.stop()
+        if self.proxy is not None:
+            self.proxy.close()
         self.carto.close()
         for s in self._subs:
             with contextlib.suppress(Exception):
