@@ -86,6 +86,22 @@ def run(
     typer.echo(f"wrote {out}/estimate.tum truth.tum status.jsonl summary.json")
 
 
+@app.command(
+    "live",
+    context_settings={"allow_extra_args": True, "ignore_unknown_options": True},
+)
+def live(ctx: typer.Context) -> None:
+    """Live stand-ins: virtual Cartographer on Zenoh + virtual tag on a pty, time-scaled.
+
+    Every option is passed on to ``python -m tools.sim.virtual_cartographer`` (see its
+    ``--help``: --scenario, --seed, --connect, --tag, --time-scale, --duration, --frozen,
+    --optimize-every, --bridge, --namespace, --distro).
+    """
+    from tools.sim.virtual_cartographer import main
+
+    raise typer.Exit(main(ctx.args))
+
+
 @app.command("scenarios")
 def scenarios() -> None:
     """List the shipped scenarios and what each stresses."""
