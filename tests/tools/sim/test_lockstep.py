@@ -101,3 +101,18 @@ def test_cli_run(tmp_path: Path) -> None:
     s = json.loads((out / "summary.json").read_text())
     assert s["mode"] == "baseline" and s["optimize_every_n_nodes"] == 30 and s["frozen_landmarks"]
     assert s["smoother"] is None
+
+
+def test_device_ids_go_through_the_pipeline_mapping() -> None:
+    from tools.sim.scenario import SCENARIO_DIR, parse_scenario
+
+    p = SCENARIO_DIR / "paper-corridor.toml"
+    text = p.read_text().replace(
+        "[radio]\n", '[radio]\ndevice_ids = { B = "022E", A = "9280", C = "DCAE", D = "5431" }\n'
+    ).replace("pose_rate_hz = 20.0", "pose_rate_hz = 20.0\nduration_s = 10.0")
+    loaded = parse_scenario(text, str(p), p.parent)
+    ep = run_episode(loaded, "uwb", with_smoother=False)
+    assert b",022E," in next(ln for ln in ep.world.radio.lines if ln)
+    s = ep.summary()
+    assert s.landmarks_sent > 0.9 * s.cycles
+    assert {lm.id for r in ep.records for lm in r.landmarks} == {"B"}
