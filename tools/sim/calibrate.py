@@ -1,6 +1,7 @@
 """Calibration check: baseline drift over N seeds against the paper, plus uwb and the smoother.
 
-Usage: ``python -m tools.sim.calibrate [--scenario paper-corridor] [--seeds 10]``.
+Usage: ``python -m tools.sim.calibrate [--scenario paper-corridor] [--seeds 10]
+[--modes baseline,uwb] [--frozen] [--optimize-every N]``.
 Prints one line per seed, the averages, and as its last line one JSON object.
 """
 
@@ -25,8 +26,11 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=10)
     ap.add_argument("--first-seed", type=int, default=0)
     ap.add_argument("--modes", default="baseline,uwb")
+    ap.add_argument("--frozen", action="store_true", help="frozen landmarks")
+    ap.add_argument("--optimize-every", type=int, default=None)
     args = ap.parse_args()
-    loaded = load_scenario(args.scenario)
+    loaded = with_overrides(load_scenario(args.scenario), frozen=args.frozen or None,
+                            optimize_every=args.optimize_every)
     modes = args.modes.split(",")
     rows: dict[str, list[list[float]]] = {m: [] for m in modes}
     smoother: list[float] = []
@@ -49,7 +53,11 @@ def main() -> None:
             if mode == "uwb" or len(modes) == 1:
                 walls.append(s.wall_time_s)
         print("  ".join(parts))
-    out: dict[str, object] = {"scenario": loaded.scenario.name, "seeds": args.seeds}
+    out: dict[str, object] = {
+        "scenario": loaded.scenario.name, "seeds": args.seeds,
+        "frozen": loaded.scenario.cartographer.frozen_landmarks,
+        "optimize_every_n_nodes": loaded.scenario.cartographer.optimize_every_n_nodes,
+    }
     for mode, r in rows.items():
         a = np.mean(np.array(r), axis=0)
         print(
