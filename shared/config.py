@@ -220,7 +220,12 @@ class SiteConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         return None
 
 
-def _validate(site: SiteConfig) -> None:
+def validate_site(site: SiteConfig) -> None:
+    """Check cross-field rules msgspec cannot express (ids, zones, limits).
+
+    Raises:
+        ConfigError: naming the offending anchor, zone or field.
+    """
     ids = [a.id for a in site.anchors]
     if not ids:
         raise ConfigError("no anchors defined")
@@ -279,7 +284,7 @@ def parse_site(text: str | bytes, source: str = "<site>") -> SiteConfig:
     except msgspec.DecodeError as err:
         raise ConfigError(f"{source}: not valid TOML: {err}") from err
     try:
-        _validate(site)
+        validate_site(site)
     except ConfigError as err:
         raise ConfigError(f"{source}: {err}") from err
     return site
