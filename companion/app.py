@@ -80,6 +80,8 @@ class AppConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         clock_window: Records in the clock-offset window.
         discover_timeout_s: rmw_zenoh: how long to wait for Cartographer's tokens at start.
         queue_size: Hand-off queue length between Zenoh threads and the worker.
+        pose_timeout_s: No pose for this long (arrival time) after the first one = the
+            pose source stalled: empty lists with reason ``pose_stale`` at ``max_rate_hz``.
     """
 
     robot: str = "robot1"
@@ -95,6 +97,7 @@ class AppConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     clock_window: int = 50
     discover_timeout_s: float = 1.0
     queue_size: int = 2000
+    pose_timeout_s: float = 0.5
 
 
 class ClockOffset:
@@ -203,6 +206,8 @@ class CompanionApp:
         self._edge_token = False
         self._edge_token_seen = False
         self._last_cycle_stamp: int | None = None
+        self._last_cycle_mono: float | None = None
+        self._last_stall_mono = 0.0
         self._status_seq = 0
         self._clock = ClockOffset(config.clock_window, config.clock_tolerance_ms)
         self._clock_flagged = False
@@ -326,11 +331,16 @@ class CompanionApp:
     # ------------------------------------------------------------------- worker
     def _run(self) -> None:
         while True:
-            item = self._q.get()
+            try:
+                item = self._q.get(timeout=self._min_period_ns / 1e9)
+            except queue.Empty:
+                item = ("idle", None, 0, self._mono())
             if item is _STOP:
                 return
             kind, payload, wall, mono = item
             try:
+                if kind not in ("tf", "pose"):
+                    self._pose_stall_check(mono)
                 if kind == "ranges":
                     self._on_ranges(payload, wall, mono)
                 elif kind == "alive":
@@ -446,7 +456,26 @@ class CompanionApp:
         last = self._last_cycle_stamp
         return last is None or stamp - last >= self._min_period_ns or stamp < last - 10**9
 
+    def _pose_stall_check(self, mono: float) -> None:
+        # A stalled pose source (Cartographer hung, bridge down) runs no cycle: keep the
+        # landmark stream going with empty lists that say why, stamped on the pose clock.
+        last, stamp = self._last_cycle_mono, self._last_cycle_stamp
+        if last is None or stamp is None or mono - last < self.config.pose_timeout_s:
+            return
+        if mono - self._last_stall_mono < self._min_period_ns / 1e9:
+            return
+        self._last_stall_mono = mono
+        stamp += round((mono - last) * 1e9)
+        status = CompanionStatus(
+            v=SCHEMA_VERSION, stamp_ns=stamp, seq=0, mode=self.config.mode, zone="",
+            anchor=None, reason="pose_stale", x=math.nan, y=math.nan, drift_m=math.nan,
+            drift_velocity_mps=math.nan, weight=0.0, factors=None, ai_source="off",
+            landmarks=0,
+        )
+        self._publish(stamp, (), status, mono)
+
     def _pose_error(self, stamp: int, why: str, mono: float) -> None:
+        self._last_cycle_mono = mono
         self._count("pose_errors")
         if self._pose_errors_logged < 5 or self._pose_errors_logged % 100 == 0:
             log.warning("no pose at %d: %s", stamp, why)
@@ -471,6 +500,7 @@ class CompanionApp:
 
     def _cycle(self, pose: Pose2D, mono: float) -> None:
         self._last_cycle_stamp = pose.stamp_ns
+        self._last_cycle_mono = mono
         out = self.fusion.step(pose)
         landmarks = out.landmarks
         status = out.status
