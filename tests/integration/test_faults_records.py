@@ -190,17 +190,18 @@ def test_pose_source_stalls(tmp_path: Path) -> None:
         finally:
             edge.close()
         assert comp.stop() == 0
+        first_stale = next((t for t, s in status_during if s.reason == "pose_stale"), None)
         report(
             "pose source stalls for 2 s",
+            first_pose_stale_status_s=None if first_stale is None else round(
+                first_stale - t_stall, 3),
             lists_during_stall=len(during),
             empty_lists_during_stall=sum(1 for s in during if not s.ids),
             status_reasons_during_stall=sorted({str(s.reason) for _, s in status_during}),
             recover_after_resume_s=round(t_back - t_resume, 3),
         )
         assert t_back - t_resume < 1.0
-        if not during:
-            # Known gap in companion/app.py (E): a cycle runs only when a pose arrives,
-            # so a stalled pose source means no landmark list and no status at all.
-            pytest.xfail("no LandmarkList/status while the pose source is stalled")
+        stale = [s for s in during if s.t >= t_stall + 0.7]  # past pose_timeout_s (0.5 s)
+        assert len(stale) >= 10, "empty lists keep coming (~20 Hz) while the pose stalls"
         assert all(not s.ids for s in during), "never a landmark without a pose"
-        assert status_during and all(s.reason for _, s in status_during), "says why"
+        assert {s.reason for t, s in status_during if t >= t_stall + 0.7} == {"pose_stale"}
