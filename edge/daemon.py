@@ -175,6 +175,7 @@ class EdgeDaemon:
         self._stop = asyncio.Event()
         self._last_status = ""
         self._clock_offset_ns = 0
+        self._stopping = False
 
     # -- control -----------------------------------------------------------
     def request_stop(self, reason: str) -> None:
@@ -210,9 +211,10 @@ class EdgeDaemon:
             async with asyncio.TaskGroup() as tg:
                 source_task = tg.create_task(self._source_loop(), name="source")
                 publish_task = tg.create_task(self._publish_loop(), name="publish")
+                # The watchdog is first in line to be cancelled: no ping after STOPPING.
                 others = [
-                    tg.create_task(self._tick_loop(), name="tick"),
                     tg.create_task(self._watchdog_loop(), name="watchdog"),
+                    tg.create_task(self._tick_loop(), name="tick"),
                 ]
                 if self.wedge_after_s is not None:
                     others.append(tg.create_task(self._wedge(self.wedge_after_s), name="wedge"))
@@ -248,12 +250,20 @@ class EdgeDaemon:
     ) -> None:
         await self._stop.wait()
         log.info("stopping: %s", self.stop_reason)
+        others[0].cancel()  # the watchdog: systemd's stop timeout applies from here
+        self._stopping = True  # STOPPING is the last message systemd gets from us
         self.notifier.stopping(f"stopping: {self.stop_reason}")
         deadline = time.monotonic() + self.shutdown_timeout_s
-        # 1. Stop reading: cancelling the source task closes the port.
+        # 1. Stop reading: cancelling the source task closes the port (the loop
+        # also checks the stop flag after every chunk, so it ends either way).
         source_task.cancel()
-        with contextlib.suppress(asyncio.CancelledError):
-            await source_task
+        try:
+            async with asyncio.timeout(max(0.1, deadline - time.monotonic())):
+                with contextlib.suppress(asyncio.CancelledError):
+                    await source_task
+        except TimeoutError:
+            log.error("source did not stop within the shutdown budget; closing it")
+            await self.source.close()
         # 2. Drain what was read to the publisher, within the budget.
         self.queue.close()
         try:
@@ -293,13 +303,13 @@ class EdgeDaemon:
             self.source_state = "open"
             self.last_error = ""
             log.info("source open: %s (%s)", src.url.text, src.detail)
-            if not self.ready:
+            if not self.ready and not self._stopping:
                 self.ready = True
                 self.notifier.ready(self._status_text())
             self._set_status(self._status_text())
             parser = get_parser(src.protocol)
             try:
-                while True:
+                while not self._stop.is_set():
                     chunk = await src.read()
                     # Health is stamped on the clock of the range stamps (a
                     # replay may keep its recorded time base).
@@ -317,6 +327,9 @@ class EdgeDaemon:
             except BaseException:
                 await src.close()
                 raise
+            else:  # stop requested between chunks
+                await src.close()
+                return
             if not src.reopenable:
                 self.request_stop("source lost and cannot be reopened")
                 return
@@ -415,7 +428,7 @@ class EdgeDaemon:
         seen = self.progress
         while True:
             await asyncio.sleep(interval)
-            if self.progress != seen:
+            if self.progress != seen and not self._stopping:
                 seen = self.progress
                 self.notifier.watchdog()
             else:
@@ -429,7 +442,8 @@ class EdgeDaemon:
     # -- helpers -------------------------------------------------------------
     async def _sleep_unless_stopped(self, seconds: float) -> None:
         with contextlib.suppress(TimeoutError):
-            await asyncio.wait_for(self._stop.wait(), seconds)
+            async with asyncio.timeout(seconds):
+                await self._stop.wait()
 
     def _status_text(self) -> str:
         if self.source_state == "open":
@@ -443,7 +457,7 @@ class EdgeDaemon:
     def _set_status(self, text: str) -> None:
         # Frame counts change every tick; only send STATUS when the state part
         # changed or once per health period (the tick loop calls this at 1 Hz).
-        if text != self._last_status:
+        if text != self._last_status and not self._stopping:
             self._last_status = text
             self.notifier.status(text)
 

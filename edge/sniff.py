@@ -65,7 +65,8 @@ async def sniff_async(
                 last_error = str(err)
                 print(f"-- cannot open: {err}; retrying", file=out, flush=True)
             with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(stop.wait(), 0.5)
+                async with asyncio.timeout(0.5):
+                    await stop.wait()
             continue
         last_error = ""
         print(f"-- open: {source.url.text} ({source.detail})", file=out, flush=True)

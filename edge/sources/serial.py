@@ -167,8 +167,12 @@ class SerialSource(Source):
             return item
         if timeout is None:
             return await self._queue.get()
+        # asyncio.timeout, not wait_for: in 3.11 wait_for can swallow a
+        # cancellation that races with the item arriving (the daemon's stop
+        # would then hang); a timeout scope in this task cannot.
         try:
-            return await asyncio.wait_for(self._queue.get(), timeout)
+            async with asyncio.timeout(timeout):
+                return await self._queue.get()
         except TimeoutError:
             return None
 

@@ -1,6 +1,7 @@
 """The daemon in-process: replay source, a list publisher, queue accounting."""
 
 import asyncio
+import time
 from pathlib import Path
 
 from edge.daemon import EdgeDaemon
@@ -126,21 +127,29 @@ def test_device_reset_without_unplug_heals_via_silence_timeout(tmp_path: Path) -
 
     pub = ListPublisher()
 
+    async def wait_for_records(n: int, daemon: EdgeDaemon, tag: VirtualTag) -> None:
+        deadline = time.monotonic() + 8.0
+        while len(pub.ranges) < n:
+            assert time.monotonic() < deadline, (
+                f"{len(pub.ranges)}/{n} records; daemon {daemon.source_state} "
+                f"{daemon.last_error!r}; tag {tag.mode} {tag.commands}"
+            )
+            await asyncio.sleep(0.02)
+
     async def main(tag: VirtualTag) -> EdgeDaemon:
         src = create_source(f"serial://{tag.link}?listen_s=0.2&idle_s=0.5")
         daemon = EdgeDaemon(SITE, src, lambda: pub, backoff_initial_s=0.05)
         task = asyncio.create_task(daemon.run())
-        while len(pub.ranges) < 3:
-            await asyncio.sleep(0.02)
-        tag.reset()
-        n = len(pub.ranges)
-        while len(pub.ranges) < n + 3:  # streaming again without any unplug
-            await asyncio.sleep(0.02)
-        daemon.request_stop("test")
-        assert await task == 0
+        try:
+            await wait_for_records(3, daemon, tag)
+            tag.reset()
+            await wait_for_records(len(pub.ranges) + 3, daemon, tag)  # streaming again
+        finally:
+            daemon.request_stop("test")
+            assert await asyncio.wait_for(task, 6.0) == 0
         return daemon
 
     with VirtualTag(tmp_path / "uwb0", rate_hz=50, mode="tlv", max_range_m=100.0) as tag:
-        daemon = asyncio.run(asyncio.wait_for(main(tag), 15))
+        daemon = asyncio.run(main(tag))
         assert tag.commands.count("lec") == 2 and tag.plug_count == 1
     assert daemon.reopen_count == 1

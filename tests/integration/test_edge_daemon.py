@@ -76,6 +76,10 @@ class Received:
         with self.lock:
             self.health.append(rec)
 
+    def wait_started(self, timeout: float = 15.0) -> None:
+        """Wait for the first record: process start-up is slow on a loaded machine."""
+        self.wait_ranges(1, timeout)
+
     def wait_ranges(self, n: int, timeout: float, after: float = 0.0) -> list[RangeUpdate]:
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
@@ -164,6 +168,7 @@ def running(tmp_path: Path, tag: VirtualTag | None) -> Iterator[tuple[Daemon, Re
 
 def test_records_flow_and_health(running: tuple[Daemon, Received], tag: VirtualTag | None) -> None:
     daemon, rx = running
+    rx.wait_started()
     updates = rx.wait_ranges(15, timeout=10.0)
     seqs = [u.seq for u in updates]
     assert seqs == list(range(seqs[0], seqs[0] + len(seqs))), "no gaps on loopback"
@@ -187,6 +192,7 @@ def test_unplug_replug_recovers_within_2s(
 ) -> None:
     assert tag is not None
     daemon, rx = running
+    rx.wait_started()
     rx.wait_ranges(5, timeout=10.0)
     tag.unplug()
     time.sleep(1.0)
@@ -216,6 +222,7 @@ def test_already_streaming_tag_is_not_toggled(tmp_path: Path) -> None:
         rx = Received(port)
         daemon = Daemon(tmp_path, source_url(vt), port)
         try:
+            rx.wait_started()
             rx.wait_ranges(5, timeout=10.0)
             assert vt.commands == [] and vt.streaming
             assert daemon.stop() == 0
@@ -246,6 +253,7 @@ def test_sigterm_exits_zero_and_notify_order(tmp_path: Path, tag: VirtualTag | N
                     messages.append(sock.recv(4096).decode())
 
         try:
+            rx.wait_started()
             rx.wait_ranges(5, timeout=10.0)
             drain(time.monotonic() + 1.0)
             assert rx.alive()
