@@ -207,6 +207,7 @@ class CompanionApp:
         self._edge_token_seen = False
         self._last_cycle_stamp: int | None = None
         self._last_cycle_mono: float | None = None
+        self._next_due_stamp: int | None = None
         self._last_stall_mono = 0.0
         self._status_seq = 0
         self._clock = ClockOffset(config.clock_window, config.clock_tolerance_ms)
@@ -453,8 +454,17 @@ class CompanionApp:
         self._cycle(pose, mono)
 
     def _due(self, stamp: int) -> bool:
-        last = self._last_cycle_stamp
-        return last is None or stamp - last >= self._min_period_ns or stamp < last - 10**9
+        # Cycles on a grid of the period with a quarter-period tolerance: /tf at exactly
+        # max_rate_hz comes with jitter, and a strict "stamp - last >= period" skipped
+        # every pose that came a little early (12 cycles/s from a 20 Hz /tf).
+        last, due, period = self._last_cycle_stamp, self._next_due_stamp, self._min_period_ns
+        if last is None or due is None or stamp < last - 10**9 or stamp - due > period:
+            self._next_due_stamp = stamp + period
+            return True
+        if stamp >= due - period // 4:
+            self._next_due_stamp = due + period
+            return True
+        return False
 
     def _pose_stall_check(self, mono: float) -> None:
         # A stalled pose source (Cartographer hung, bridge down) runs no cycle: keep the
