@@ -205,3 +205,22 @@ def test_pose_source_stalls(tmp_path: Path) -> None:
         assert len(stale) >= 10, "empty lists keep coming (~20 Hz) while the pose stalls"
         assert all(not s.ids for s in during), "never a landmark without a pose"
         assert {s.reason for t, s in status_during if t >= t_stall + 0.7} == {"pose_stale"}
+
+
+@pytest.mark.parametrize("tf_hz", [20.0, 200.0])
+def test_cycle_rate_follows_the_pose_rate_up_to_max_rate(tmp_path: Path, tf_hz: float) -> None:
+    """/tf at exactly the cycle rate (20 Hz, with jitter) must give ~20 cycles/s, not ~12."""
+    with Rig(tmp_path, robot="rate", tf_hz=tf_hz) as rig:
+        comp = rig.start_companion()
+        edge = FakeEdge(rig.session, rig.robot)
+        try:
+            assert rig.carto.first(0.0, nonempty=True, timeout=15.0), comp.output()
+            time.sleep(0.5)
+            n0, t0 = rig.carto.lists_total, time.monotonic()
+            time.sleep(3.0)
+            rate = (rig.carto.lists_total - n0) / (time.monotonic() - t0)
+        finally:
+            edge.close()
+        assert comp.stop() == 0
+        report(f"cycle rate with /tf at {tf_hz:.0f} Hz", lists_per_s=round(rate, 1))
+        assert 17.0 <= rate <= 21.0, rate
