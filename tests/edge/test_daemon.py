@@ -153,3 +153,24 @@ def test_device_reset_without_unplug_heals_via_silence_timeout(tmp_path: Path) -
         daemon = asyncio.run(main(tag))
         assert tag.commands.count("lec") == 2 and tag.plug_count == 1
     assert daemon.reopen_count == 1
+
+
+def test_stop_while_data_streams_never_hangs(tmp_path: Path) -> None:
+    """Regression: a stop racing with arriving data must not be lost (wait_for in 3.11)."""
+    from tools.virtual_tag import VirtualTag
+
+    async def once(tag: VirtualTag) -> float:
+        pub = ListPublisher()
+        src = create_source(f"serial://{tag.link}?listen_s=0.05")
+        daemon = EdgeDaemon(SITE, src, lambda: pub)
+        task = asyncio.create_task(daemon.run())
+        while len(pub.ranges) < 2:
+            await asyncio.sleep(0.005)
+        t0 = time.monotonic()
+        daemon.request_stop("test")
+        assert await asyncio.wait_for(task, 5.0) == 0
+        return time.monotonic() - t0
+
+    with VirtualTag(tmp_path / "uwb0", rate_hz=200, mode="streaming", max_range_m=100.0) as tag:
+        for _ in range(5):
+            assert asyncio.run(once(tag)) < 2.0
