@@ -127,6 +127,8 @@ def render(rep: dict[str, Any]) -> str:
     a("")
     a("## Training")
     a("")
+    a(f"Simulated with the code at revision `{cfg.get('source_rev', 'unknown')}` (fusion, edge")
+    a("pipeline and simulator as committed there).")
     a(f"PyTorch {rep['env']['torch']}, seed {cfg['seed']}, `torch.use_deterministic_algorithms"
       "(True)`, one thread; Adam (lr 3e-3), weighted MSE on the label, batch 256, early")
     a(f"stopping on validation loss: {tr['epochs_run']} epochs, best {tr['best_epoch']}, "

@@ -62,6 +62,8 @@ class PipelineConfig:
         card: Where the model card goes.
         work: Work directory (episodes, report).
         runtime_check_windows: Test windows pushed through ``DriftPredictor`` one by one.
+        source_rev: The code revision the episodes were simulated with (default: ``git
+            describe --always --dirty`` of the repository, when it is a git checkout).
     """
 
     scenarios: list[str] = field(default_factory=list)
@@ -80,6 +82,21 @@ class PipelineConfig:
     card: str = str(CARD_OUT)
     work: str = str(WORK)
     runtime_check_windows: int = 300
+    source_rev: str = ""
+
+
+def source_revision() -> str:
+    """``git describe --always --dirty`` of the repository, or ``unknown``."""
+    import subprocess
+
+    try:
+        out = subprocess.run(
+            ["git", "describe", "--always", "--dirty"], cwd=REPO, capture_output=True,
+            text=True, timeout=10, check=True,
+        )
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return out.stdout.strip() or "unknown"
 
 
 def default_scenarios() -> list[str]:
@@ -152,8 +169,9 @@ def run(cfg: PipelineConfig) -> dict[str, object]:
     va_seeds = split_seeds("val", cfg.val_seeds)
     te_seeds = split_seeds("test", cfg.test_seeds)
     search = tr_seeds[: max(1, min(cfg.search_seeds, len(tr_seeds)))]
+    rev = cfg.source_rev or source_revision()
     report: dict[str, object] = {
-        "config": asdict(cfg) | {"scenarios": [_name(s) for s in scen]},
+        "config": asdict(cfg) | {"scenarios": [_name(s) for s in scen], "source_rev": rev},
         "seeds": {"search": search, "train": tr_seeds, "val": va_seeds, "test": te_seeds},
     }
     gen = {"processes": cfg.processes, "cache": cache}
@@ -222,6 +240,7 @@ def run(cfg: PipelineConfig) -> dict[str, object]:
         "uwbcarto.expert": json.dumps(teacher.describe()),
         "uwbcarto.train_windows": str(len(train_w)),
         "uwbcarto.generator": "tools.train (python -m tools.train)",
+        "uwbcarto.source_rev": rev,
     }
     onnx_bytes = export_onnx(res.model, window=window, mean=mean, std=std, extra_metadata=meta)
     eq_onnx = onnx_vs_torch(res.model, onnx_bytes, normalise(test_w.x, mean, std))
@@ -320,6 +339,7 @@ def parse_args(argv: Sequence[str] | None = None) -> PipelineConfig:
     p.add_argument("--out", default=d.out)
     p.add_argument("--card", default=d.card)
     p.add_argument("--work", default=d.work)
+    p.add_argument("--source-rev", default="", help="code revision to record (default: git)")
     a = p.parse_args(argv)
     if a.processes > 2:
         p.error("--processes is at most 2 (shared machine)")
@@ -339,6 +359,7 @@ def parse_args(argv: Sequence[str] | None = None) -> PipelineConfig:
         out=a.out,
         card=a.card,
         work=a.work,
+        source_rev=a.source_rev,
     )
 
 
