@@ -9,6 +9,7 @@ printed as ``FAULT {...}`` JSON lines.
 from __future__ import annotations
 
 import json
+import os
 import signal
 import time
 from pathlib import Path
@@ -23,13 +24,20 @@ pytest.importorskip("zenoh")
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(45)]
 
+# A hard kill is the harsher case (no orderly close, no undeclare); the SIGTERM variants
+# (same recovery, see tools/faults/README.md) run with UWB_FAULTS_ALL_SIGNALS=1, to keep
+# the suite short.
+SIGNALS = [signal.SIGKILL] + ([signal.SIGTERM] if os.environ.get("UWB_FAULTS_ALL_SIGNALS")
+                              else [])
+SIGNAL_IDS = [signal.Signals(s).name.lower() for s in SIGNALS]
+
 
 def report(name: str, **fig: Any) -> None:
     """Print the measured figures of one fault as a JSON line."""
     print("FAULT " + json.dumps({"fault": name, **fig}, sort_keys=True))
 
 
-@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL], ids=["sigterm", "sigkill"])
+@pytest.mark.parametrize("sig", SIGNALS, ids=SIGNAL_IDS)
 def test_companion_restart_edge_recovers_without_restart(tmp_path: Path, sig: int) -> None:
     with Rig(tmp_path, robot="zc") as rig:
         rig.start()
@@ -70,7 +78,7 @@ def test_companion_restart_edge_recovers_without_restart(tmp_path: Path, sig: in
         )
 
 
-@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL], ids=["sigterm", "sigkill"])
+@pytest.mark.parametrize("sig", SIGNALS, ids=SIGNAL_IDS)
 def test_edge_restart_companion_recovers_without_restart(tmp_path: Path, sig: int) -> None:
     with Rig(tmp_path, robot="ze") as rig:
         rig.start()
