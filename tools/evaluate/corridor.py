@@ -305,6 +305,18 @@ def _git_commit() -> str | None:
         return None
 
 
+def _git_dirty() -> list[str]:
+    # Uncommitted changes in the code the figures depend on (the work tree is shared).
+    try:
+        out = subprocess.run(
+            ["git", "status", "--porcelain", "--", "companion", "edge", "shared", "tools/sim",
+             "tools/evaluate", "deploy"], cwd=REPO, text=True, capture_output=True, timeout=5,
+            check=True).stdout
+    except (OSError, subprocess.SubprocessError):
+        return []
+    return [ln[3:] for ln in out.splitlines() if ln.strip()]
+
+
 def seed_list(seeds: int, first: int = 0) -> list[int]:
     """Seeds ``first .. first + seeds - 1``."""
     if seeds < 1:
@@ -327,6 +339,7 @@ def evaluate(
         "date": _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
         "command": command,
         "git_commit": _git_commit(),
+        "git_dirty": _git_dirty(),
         "model": model_info(settings.model),
         "settings": asdict(settings),
         "jobs": n_jobs,
@@ -442,6 +455,9 @@ def format_table(doc: dict[str, Any], paper: bool = True) -> str:
             lines.append("true error / reference smoother (per seed): " + ", ".join(
                 f"{m} mean {_pm(r['mean'], 1)}x" for m, r in sc["ratio_to_smoother"].items()))
     lines.append(f"\nwall time {doc['wall_time_s']:.1f} s with {doc['jobs']} worker(s)")
+    if doc.get("git_dirty"):
+        lines.append("note: uncommitted changes in the work tree were part of this run: "
+                     + ", ".join(doc["git_dirty"]))
     return "\n".join(lines)
 
 

@@ -55,13 +55,32 @@ REJECTING = int(RangeFlag.rejecting())
 
 
 class _PointMap:
-    """Stands in for ``ZoneMap``: the "along" coordinate is the 2D position itself."""
+    """Stands in for ``ZoneMap``: "along" is map x.
 
-    def along(self, x: float, y: float) -> tuple[float, float]:
-        return (x, y)
+    The fusion's corridor-only side logic is switched off for these sites (see
+    ``NON_CORRIDOR``); the zone comes from the 2D position stashed before each cycle.
+    """
 
-    def in_turnaround(self, along: Any) -> bool:
+    axis = "x"
+
+    def along(self, x: float, y: float) -> float:
+        return x
+
+    def in_turnaround(self, along: float) -> bool:
         return False
+
+
+# Fusion options that only make sense along a corridor (the mirror-image side tracker and
+# its geometry guard, the consistency drift factor): off on open sites. Set only where the
+# running FusionConfig has them.
+NON_CORRIDOR: dict[str, Any] = {"geometry_guard": False, "side": "pose", "drift_factor": "paper"}
+
+
+def fusion_config(**kw: Any) -> FusionConfig:
+    """A FusionConfig with ``kw`` and the corridor-only options off (where they exist)."""
+    fields = set(FusionConfig.__struct_fields__)
+    extra = {k: v for k, v in NON_CORRIDOR.items() if k in fields}
+    return FusionConfig(**{**extra, **kw})
 
 
 class NearestAnchorTracker:
@@ -81,8 +100,11 @@ class NearestAnchorTracker:
         self._since = 0
         self._switches = 0
 
-    def update(self, pos: tuple[float, float]) -> ZoneState:
-        """One cycle at position ``pos``."""
+    position: tuple[float, float] = (0.0, 0.0)
+
+    def update(self, _along: float) -> ZoneState:
+        """One cycle at ``self.position`` (set by ``NearestAnchorFusion.step``)."""
+        pos = self.position
         d = np.hypot(self._xy[:, 0] - pos[0], self._xy[:, 1] - pos[1])
         near = int(np.argmin(d))
         switched = False
@@ -106,7 +128,13 @@ class NearestAnchorFusion(FusionCycle):
     def __init__(self, site: SiteConfig, mode: str, hysteresis_m: float = 2.0,
                  predictor: Any = None) -> None:
         super().__init__(site, mode, predictor)  # type: ignore[arg-type]
-        self._zones = NearestAnchorTracker(site, hysteresis_m)  # type: ignore[assignment]
+        self._nearest = NearestAnchorTracker(site, hysteresis_m)
+        self._zones = self._nearest  # type: ignore[assignment]
+
+    def step(self, pose: Pose2D, boost_override: float | None = None) -> Any:
+        """One cycle (the zone tracker sees the 2D pose)."""
+        self._nearest.position = (pose.x, pose.y)
+        return super().step(pose, boost_override)
 
 
 # --- replay -----------------------------------------------------------------------------
@@ -439,7 +467,7 @@ def load_plaza(path: Path) -> Recording:
 
 def plaza_tuning() -> SiteTuning:
     """Plaza settings (chosen on Plaza1): beacons and tag at the same height, long ranges."""
-    fusion = FusionConfig(
+    fusion = fusion_config(
         # A cycle runs at every range's time (see replay): only that cycle uses it.
         max_range_age_s=0.05, cooldown_cycles=20, transition_cycles=5,
         # Tens of metres of drift and beacons 10-70 m away: the paper's 5 m / 20 m
@@ -536,7 +564,7 @@ def _integrate_diff(o: np.ndarray, x: float, y: float, th: float, yaw_rate: floa
 
 def labyrinth_tuning() -> SiteTuning:
     """A 2.4 m maze, a small robot at ~0.2 m/s, ranges to each anchor ~2 Hz."""
-    fusion = FusionConfig(max_range_age_s=0.05, cooldown_cycles=8, transition_cycles=4,
+    fusion = fusion_config(max_range_age_s=0.05, cooldown_cycles=8, transition_cycles=4,
                           drift_scale_m=2.0, distance_scale_m=8.0, w_base=10.0,
                           w_base_turnaround=10.0, min_bearing_distance_m=0.1)
     carto = CartographerConfig(node_distance_m=0.03, node_angle_rad=math.radians(3.0),

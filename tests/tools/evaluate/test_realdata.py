@@ -47,16 +47,21 @@ def _recording(n: int = 600, scale_err: float = 0.08, seed: int = 0) -> R.Record
 def test_nearest_anchor_tracker_hysteresis_and_cooldown() -> None:
     rec = _recording(10)
     tune = R.plaza_tuning()
-    tune.fusion = type(tune.fusion)(cooldown_cycles=2)
+    tune.fusion = R.fusion_config(cooldown_cycles=2)
     site = R.make_site(rec, tune)
     tr = R.NearestAnchorTracker(site, hysteresis_m=2.0)
-    assert tr.update((11.0, 0.0)).zone.anchor == "a"
+
+    def at(x: float, y: float) -> R.ZoneState:
+        tr.position = (x, y)
+        return tr.update(x)
+
+    assert at(11.0, 0.0).zone.anchor == "a"
     # Nearer to b by less than the hysteresis: stays on a.
-    st = tr.update((6.0, 3.0))
+    st = at(6.0, 3.0)
     assert st.zone.anchor == "a" and st.located.anchor in ("a", "b")
     # Clearly nearer to b but inside the cooldown (1 cycle since the start): held.
-    assert tr.update((0.0, 6.0)).zone.anchor == "a"
-    st = tr.update((0.0, 6.0))
+    assert at(0.0, 6.0).zone.anchor == "a"
+    st = at(0.0, 6.0)
     assert st.zone.anchor == "b" and st.switched and st.switches == 1
 
 
