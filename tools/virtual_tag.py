@@ -274,12 +274,26 @@ class VirtualTag:
             if self._master is None:
                 return False
             try:
-                os.write(self._master, data)
+                n = os.write(self._master, data)
             except BlockingIOError:
                 self.write_drops += 1
                 return False
             except OSError:
                 return False
+            # A nearly full pty may take only part of the bytes: finish them (as a UART
+            # with flow control would) instead of leaving a truncated, uncounted line.
+            deadline = time.monotonic() + 1.0
+            while n < len(data):
+                if time.monotonic() > deadline:
+                    self.write_drops += 1
+                    return False
+                select.select([], [self._master], [], 0.05)
+                try:
+                    n += os.write(self._master, data[n:])
+                except BlockingIOError:
+                    continue
+                except OSError:
+                    return False
             return True
 
     def write_frame(
