@@ -189,3 +189,33 @@ def test_flood_at_10x_rate(tmp_path: Path) -> None:
             companion_queue_drops=c["queue_drops"],
             landmark_share=1.0,
         )
+
+
+def test_backlog_burst_of_1000_lines(tmp_path: Path) -> None:
+    """A tag (or USB hub) dumping a backlog: 1000 lines as fast as the pty takes them."""
+    with Rig(tmp_path) as rig:
+        rig.start()
+        time.sleep(0.5)
+        rig.tag.pause()
+        time.sleep(0.3)
+        n0 = rig.ranges.received
+        lines0 = rig.tag.lines_written
+        took = rig.tag.burst(1000)
+        t_end = time.monotonic()
+        done = rig.wait(lambda: rig.ranges.received - n0 >= 1000, 5.0)
+        t_done = time.monotonic()
+        code, h = rig.stop_edge()
+        assert code == 0 and h is not None
+        got = rig.ranges.received - n0
+        assert done, (got, h.frames, h.queue_drops, h.parse_errors, h.publish_errors, rig.ranges.gaps, rig.tag.tag.write_drops, rig.bad_records)
+        assert got == 1000 and rig.ranges.gaps == 0
+        assert h.frames == lines0 + 1000 and h.queue_drops == 0 and h.parse_errors == 0
+        report(
+            "backlog burst: 1000 lines back to back",
+            write_s=round(took, 3),
+            lines_per_s=round(1000 / took),
+            all_delivered_after_s=round(t_done - t_end, 3),
+            records_received=got,
+            wire_gaps=rig.ranges.gaps,
+            edge_queue_drops=h.queue_drops,
+        )

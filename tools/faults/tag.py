@@ -68,6 +68,8 @@ class TagDriver:
         """Lines the driver tried to write (streaming or not)."""
         self.not_streaming = 0
         """Attempts while the tag was unplugged or not streaming (nothing sent)."""
+        self.burst_lines = 0
+        """Lines written by ``burst`` (not counted in ``lines_written``)."""
 
     # -- lifecycle -----------------------------------------------------------
     def __enter__(self) -> TagDriver:
@@ -141,6 +143,27 @@ class TagDriver:
         if not self.tag.write_raw(part):
             raise RuntimeError("tag not plugged in")
         return part
+
+    def burst(self, n: int, timeout: float = 10.0) -> float:
+        """Write ``n`` lines back to back, as fast as the pty accepts them (a backlog dump).
+
+        A full pty makes a line's write fail as a whole (``write_raw`` returns False);
+        it is retried, as a UART with flow control would hold it. Returns the seconds taken.
+
+        Raises:
+            TimeoutError: the reader did not drain the pty within ``timeout``.
+        """
+        t0 = time.monotonic()
+        for _ in range(n):
+            ranges = ranges_at(*self.pose, self._rng)
+            items = [(self.tag.anchors[a], d) for a, d in ranges.items()]
+            line = format_lec(items)
+            while not self.tag.write_raw(line):
+                if time.monotonic() - t0 > timeout:
+                    raise TimeoutError(f"pty not drained: {self.burst_lines} lines written")
+                time.sleep(0.0005)
+            self.burst_lines += 1
+        return time.monotonic() - t0
 
     def _run(self) -> None:
         next_t = time.monotonic()
