@@ -161,3 +161,73 @@ class DriftVelocity:
         if sxx <= 0.0:
             return 0.0
         return sxy / sxx
+
+
+@dataclass(frozen=True)
+class SidePrediction:
+    """Where the side tracker expects the robot along the corridor.
+
+    Attributes:
+        along_m: Predicted true along-corridor coordinate (m): the pose plus the offset
+            the last well-conditioned fix found.
+        uncertainty_m: Bound on the prediction's error (m): the fix's own uncertainty
+            plus the drift the pose may have accumulated since, plus pose jumps.
+    """
+
+    along_m: float
+    uncertainty_m: float
+
+
+class SideTracker:
+    """Tracks the offset between the pose and the last well-conditioned UWB fix.
+
+    A single range-only anchor fixes the along-corridor position only up to a mirror
+    image across the anchor. The pose alone picks the side, which is wrong exactly when
+    the pose has drifted past the anchor. This tracker remembers the along-corridor
+    offset ``fix − pose`` of the last fix that was unambiguous and carries it forward:
+    the prediction is ``pose + offset`` with an uncertainty that grows with the pose's
+    travel since the fix (``drift_rate`` m per m, the worst odometry/scan-matcher drift
+    assumed) and with every pose jump (a global optimization moves the published pose
+    without the robot moving; whether that correction was right is unknown, so the
+    whole jump is added to the uncertainty). The first pose is its own fix (the map
+    starts at the robot), with uncertainty ``u0``.
+    """
+
+    def __init__(self, u0_m: float, drift_rate: float) -> None:
+        """Create the tracker.
+
+        Args:
+            u0_m: Uncertainty of a fresh fix (m).
+            drift_rate: Along drift per metre travelled (m/m).
+        """
+        self._u0 = u0_m
+        self._rate = drift_rate
+        self._offset = 0.0
+        self._u = u0_m
+        self._last: float | None = None
+
+    def advance(self, along_m: float, max_step_m: float = math.inf) -> SidePrediction:
+        """Move to the next pose and predict.
+
+        Args:
+            along_m: The pose's along-corridor coordinate (m).
+            max_step_m: Largest along step since the previous pose the robot itself can
+                have made (top speed × elapsed time); the excess is a pose jump.
+        """
+        if self._last is not None and math.isfinite(along_m):
+            step = abs(along_m - self._last)
+            jump = max(0.0, step - max_step_m)
+            self._u += self._rate * (step - jump) + jump
+        if math.isfinite(along_m):
+            self._last = along_m
+        return SidePrediction(along_m + self._offset, self._u)
+
+    def fix(self, pose_along_m: float, fix_along_m: float) -> None:
+        """Record a well-conditioned fix at this pose."""
+        self._offset = fix_along_m - pose_along_m
+        self._u = self._u0
+
+    @property
+    def offset_m(self) -> float:
+        """The current offset ``fix − pose`` (m)."""
+        return self._offset

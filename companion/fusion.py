@@ -67,9 +67,9 @@ from typing import TYPE_CHECKING, Final, Literal, get_args
 
 import msgspec
 
-from companion.drift import DriftVelocity, compute_drift, horizontal_range
+from companion.drift import DriftVelocity, SideTracker, compute_drift, horizontal_range
 from companion.features import FeatureBuilder
-from companion.weights import compute_weight
+from companion.weights import compute_weight, geometry_factor
 from companion.zones import ZoneTracker
 from shared.config import AnchorConfig, FusionConfig, SiteConfig
 from shared.errors import ConfigError
@@ -82,6 +82,10 @@ Mode = Literal["baseline", "uwb", "ai"]
 MODES: Final[tuple[str, ...]] = get_args(Mode)
 
 _MAX_UNKNOWN_IDS: Final = 32
+DRIFT_FACTORS: Final = ("paper", "consistency", "none")
+SIDES: Final = ("pose", "tracked")
+# Slack on the top-speed step limit of the side tracker (pose noise, stamp jitter).
+_STEP_SLACK: Final = 1.25
 
 
 class Pose2D(msgspec.Struct, frozen=True):
@@ -184,6 +188,15 @@ def validate_fusion_config(cfg: FusionConfig) -> None:
         (cfg.ai_window >= 1, "fusion.ai_window must be >= 1"),
         (cfg.feature_cycles_cap >= 0, "fusion.feature_cycles_cap must be >= 0"),
         (cfg.min_bearing_distance_m >= 0, "fusion.min_bearing_distance_m must be >= 0"),
+        (
+            cfg.drift_factor in DRIFT_FACTORS,
+            f"fusion.drift_factor must be one of {DRIFT_FACTORS}",
+        ),
+        (cfg.drift_bound_m >= 0, "fusion.drift_bound_m must be >= 0"),
+        (cfg.side in SIDES, f"fusion.side must be one of {SIDES}"),
+        (cfg.side_u0_m >= 0, "fusion.side_u0_m must be >= 0"),
+        (cfg.side_drift_rate >= 0, "fusion.side_drift_rate must be >= 0"),
+        (cfg.geometry_margin_m > 0, "fusion.geometry_margin_m must be > 0"),
     ]
     for ok, msg in checks:
         if not ok:
@@ -212,6 +225,45 @@ def landmark_observation(
     h = math.hypot(px, py)
     if h < min_bearing_distance_m or h == 0.0:
         return None
+    return _scaled(anchor, px, py, h, tag_height_m, horizontal_range_m, weight)
+
+
+def mirrored_observation(
+    anchor: AnchorConfig,
+    pose: Pose2D,
+    axis: str,
+    fix_along_m: float,
+    tag_height_m: float,
+    horizontal_range_m: float,
+    weight: float,
+) -> LandmarkObservation | None:
+    """The landmark entry seen from the pose moved along the corridor to the UWB fix.
+
+    Used when the side tracker puts the robot on the other side of the anchor than the
+    pose: the bearing predicted from the pose would point the wrong way along the
+    corridor, so it is predicted from the fix (same across-corridor coordinate and
+    heading as the pose) instead.
+
+    Returns:
+        The entry, or None when that point is horizontally on the anchor.
+    """
+    fx, fy = (fix_along_m, pose.y) if axis == "x" else (pose.x, fix_along_m)
+    dx = anchor.x - fx
+    dy = anchor.y - fy
+    c = math.cos(pose.yaw)
+    s = math.sin(pose.yaw)
+    px = c * dx + s * dy
+    py = -s * dx + c * dy
+    h = math.hypot(px, py)
+    if h == 0.0:
+        return None
+    return _scaled(anchor, px, py, h, tag_height_m, horizontal_range_m, weight)
+
+
+def _scaled(
+    anchor: AnchorConfig, px: float, py: float, h: float, tag_height_m: float,
+    horizontal_range_m: float, weight: float,
+) -> LandmarkObservation:
     k = horizontal_range_m / h
     return LandmarkObservation(
         id=anchor.id,
@@ -266,6 +318,7 @@ class FusionCycle:
             self._cfg.drift_velocity_window, self._cfg.drift_velocity_max_span_s
         )
         self._drift_anchor: str | None = None
+        self._side = SideTracker(self._cfg.side_u0_m, self._cfg.side_drift_rate)
         self._latest: dict[str, tuple[int, AnchorRange]] = {}
         self._unknown: dict[str, int] = {}
         self._prev_pose: Pose2D | None = None
@@ -403,10 +456,14 @@ class FusionCycle:
         anchor = self._anchors[zs.zone.anchor]
 
         speed = 0.0
+        max_step = math.inf
         if prev is not None:
-            speed = math.hypot(pose.x - prev.x, pose.y - prev.y) / (
-                (pose.stamp_ns - prev.stamp_ns) * 1e-9
-            )
+            dt = (pose.stamp_ns - prev.stamp_ns) * 1e-9
+            speed = math.hypot(pose.x - prev.x, pose.y - prev.y) / dt
+            max_step = self.site.robot.max_speed_mps * dt * _STEP_SLACK
+        zmap = self._zones.map
+        along = zmap.along(pose.x, pose.y)
+        pred = self._side.advance(along, max_step)
 
         sel = self.select(anchor.id, pose.stamp_ns)
         if anchor.id != self._drift_anchor:
@@ -465,6 +522,21 @@ class FusionCycle:
         }
         if reason is None:
             assert confidence is not None and drift_m is not None
+            # The two along-corridor positions the range allows, and which one to trust.
+            a_along = zmap.along(anchor.x, anchor.y)
+            across = (anchor.y - pose.y) if zmap.axis == "x" else (anchor.x - pose.x)
+            meas_off = math.sqrt(max(r_h * r_h - across * across, 0.0))
+            pose_off = along - a_along
+            ref_off = pred.along_m - a_along if cfg.side == "tracked" else pose_off
+            side = math.copysign(1.0, ref_off if ref_off != 0.0 else pose_off)
+            fix_along = a_along + side * meas_off
+            inconsistency = fix_along - pred.along_m
+            geometry = geometry_factor(
+                cfg,
+                predicted_offset_m=ref_off,
+                uncertainty_m=pred.uncertainty_m,
+                measured_offset_m=meas_off,
+            )
             w, factors = compute_weight(
                 cfg,
                 turnaround=zs.turnaround,
@@ -473,10 +545,27 @@ class FusionCycle:
                 distance_m=r_h,
                 cycles_since_switch=zs.cycles_since_switch,
                 ai_boost=boost,
+                geometry=geometry,
+                inconsistency_m=inconsistency,
+                uncertainty_m=pred.uncertainty_m,
             )
-            lm = landmark_observation(
-                anchor, pose, self._tag_h, r_h, w, cfg.min_bearing_distance_m
-            )
+            if geometry >= 1.0 and abs(inconsistency) <= pred.uncertainty_m + cfg.drift_bound_m:
+                self._side.fix(along, fix_along)
+            if not w > 0.0 and geometry <= 0.0:
+                status = self._status(
+                    pose, zs.zone.name, None, "ambiguous_geometry", ai_source,
+                    factors=factors, **common,
+                )
+                return FusionOutput((), status, features)
+            flipped = side * pose_off < 0.0 and meas_off > 0.0
+            if flipped:
+                lm = mirrored_observation(
+                    anchor, pose, zmap.axis, fix_along, self._tag_h, r_h, w
+                )
+            else:
+                lm = landmark_observation(
+                    anchor, pose, self._tag_h, r_h, w, cfg.min_bearing_distance_m
+                )
             if lm is not None:
                 status = self._status(
                     pose, zs.zone.name, anchor.id, None, ai_source,

@@ -11,7 +11,26 @@
 * ``f_transition = (k + 1) / transition_cycles`` in [min_factor, 1], ``k`` the cycles
   since the last anchor switch (0 on the switch cycle), so the new anchor's first
   sightings enter softly;
-* ``ai_boost`` in [ai_boost_min, ai_boost_max] (1 in ``uwb`` mode).
+* ``ai_boost`` in [ai_boost_min, ai_boost_max] (1 in ``uwb`` mode);
+* ``f_geometry`` in [0, 1] (``geometry_factor``): the mirror-ambiguity guard, 0 when the
+  side of the anchor the robot is on is not known well enough (the cycle then refuses
+  with ``ambiguous_geometry``), 1 when it is (or when ``geometry_guard`` is off).
+
+The drift factor has three forms (``FusionConfig.drift_factor``):
+
+* ``paper``: ``1 − drift / drift_scale_m`` with eq. 2's drift. It lowers the weight when
+  the pose has drifted, i.e. exactly when a correction is needed; measured in closed loop
+  it makes the correction run away once a wrong-side observation has pushed the pose
+  (``tools/evaluate/fusion_sweep.py``). Kept for comparison;
+* ``consistency`` (default): Huber-like on the *inconsistency*, the along-corridor
+  distance between the UWB fix and where the side tracker predicts the robot
+  (``companion.drift.SideTracker``). Up to ``bound = uncertainty + drift_bound_m`` (what
+  the robot could have accumulated since the last fix, plus range noise) the factor is 1;
+  beyond it ``bound / inconsistency``: a fix that disagrees with everything the robot
+  could have done is down-weighted (an NLOS or spike the anomaly detector missed), a
+  large but plausible drift is corrected at full weight. Without a tracker prediction it
+  falls back to eq. 2's drift against ``drift_bound_m``;
+* ``none``: 1.
 
 Every factor is finite and non-negative after clamping (a NaN factor input becomes its
 most cautious value: the floor, or 1 for ``ai_boost``, its fallback), so the product is
@@ -42,6 +61,62 @@ def transition_factor(cfg: FusionConfig, cycles_since_switch: int) -> float:
     return clamp((cycles_since_switch + 1) / cfg.transition_cycles, cfg.min_factor, 1.0)
 
 
+def geometry_factor(
+    cfg: FusionConfig,
+    *,
+    predicted_offset_m: float,
+    uncertainty_m: float,
+    measured_offset_m: float,
+) -> float:
+    """The mirror-ambiguity guard in [0, 1].
+
+    A range-only anchor puts the robot at ``±measured_offset_m`` along the corridor from
+    the anchor. Which sign is decided by the prediction (``predicted_offset_m``, the
+    predicted along-corridor position minus the anchor's, ``uncertainty_m`` its error
+    bound): the side is trusted once ``|predicted_offset| − uncertainty`` exceeds 0,
+    ramping to full trust over ``geometry_margin_m``. A wrong side costs ``2 ·
+    measured_offset``, nothing when the robot is abeam of the anchor, so a small
+    measured offset is trusted too (``1 − measured_offset / geometry_margin_m``).
+
+    Args:
+        cfg: Fusion tuning.
+        predicted_offset_m: Predicted along position minus the anchor's (m).
+        uncertainty_m: Error bound of the prediction (m).
+        measured_offset_m: ``sqrt(r_h² − across²)``, the along distance the range implies (m).
+
+    Returns:
+        The factor; NaN inputs give 0 (the cautious end); 1 if the guard is off.
+    """
+    if not cfg.geometry_guard:
+        return 1.0
+    margin = cfg.geometry_margin_m
+    g_side = clamp((abs(predicted_offset_m) - uncertainty_m) / margin, 0.0, 1.0)
+    g_abeam = clamp(1.0 - abs(measured_offset_m) / margin, 0.0, 1.0)
+    return max(g_side, g_abeam)
+
+
+def drift_factor(
+    cfg: FusionConfig,
+    drift_m: float,
+    inconsistency_m: float | None = None,
+    uncertainty_m: float | None = None,
+) -> float:
+    """The drift factor in [min_factor, 1] (the form is ``cfg.drift_factor``)."""
+    lo = cfg.min_factor
+    if cfg.drift_factor == "none":
+        return 1.0
+    if cfg.drift_factor == "consistency":
+        if inconsistency_m is None or uncertainty_m is None:
+            e, bound = drift_m, cfg.drift_bound_m
+        else:
+            e, bound = inconsistency_m, uncertainty_m + cfg.drift_bound_m
+        e = abs(e)
+        if not e > bound:
+            return 1.0 if e == e else lo  # NaN: cautious
+        return clamp(bound / e, lo, 1.0)
+    return clamp(1.0 - drift_m / cfg.drift_scale_m, lo, 1.0)
+
+
 def compute_weight(
     cfg: FusionConfig,
     *,
@@ -51,6 +126,9 @@ def compute_weight(
     distance_m: float,
     cycles_since_switch: int,
     ai_boost: float,
+    geometry: float = 1.0,
+    inconsistency_m: float | None = None,
+    uncertainty_m: float | None = None,
 ) -> tuple[float, WeightFactors]:
     """The landmark weight and its factors.
 
@@ -62,6 +140,10 @@ def compute_weight(
         distance_m: Measured horizontal range to the anchor in m.
         cycles_since_switch: Cycles since the last anchor switch.
         ai_boost: The predictor's gain (1.0 for the ``uwb`` mode).
+        geometry: The geometry factor (``geometry_factor``), clamped to [0, 1].
+        inconsistency_m: For the ``consistency`` drift factor: along distance between
+            the UWB fix and the side tracker's prediction (m).
+        uncertainty_m: The side tracker's uncertainty (m).
 
     Returns:
         ``(w, factors)`` with ``0 <= w <= cfg.max_weight``.
@@ -69,12 +151,13 @@ def compute_weight(
     lo = cfg.min_factor
     base = clamp(cfg.w_base_turnaround if turnaround else cfg.w_base, 0.0, cfg.max_weight)
     c = clamp(confidence, lo, 1.0)
-    f_drift = clamp(1.0 - drift_m / cfg.drift_scale_m, lo, 1.0)
+    f_drift = drift_factor(cfg, drift_m, inconsistency_m, uncertainty_m)
     f_dist = clamp(1.0 - distance_m / cfg.distance_scale_m, lo, 1.0)
     f_trans = transition_factor(cfg, cycles_since_switch)
     boost = 1.0 if math.isnan(ai_boost) else clamp(ai_boost, cfg.ai_boost_min, cfg.ai_boost_max)
-    w = clamp(base * c * f_drift * f_dist * f_trans * boost, 0.0, cfg.max_weight)
+    f_geom = clamp(geometry, 0.0, 1.0)
+    w = clamp(base * c * f_drift * f_dist * f_trans * boost * f_geom, 0.0, cfg.max_weight)
     return w, WeightFactors(
         base=base, confidence=c, drift=f_drift, distance=f_dist, transition=f_trans,
-        ai_boost=boost,
+        ai_boost=boost, geometry=f_geom,
     )

@@ -191,7 +191,10 @@ class EdgeHealth(msgspec.Struct, array_like=True, frozen=True, tag="h", tag_fiel
 
 
 class WeightFactors(msgspec.Struct, array_like=True, frozen=True):
-    """Every factor of the landmark weight (eq. 4), for the status record."""
+    """Every factor of the landmark weight (eq. 4), for the status record.
+
+    ``geometry`` (appended) is the mirror-ambiguity guard of ``companion.weights``.
+    """
 
     base: float
     confidence: float
@@ -199,6 +202,7 @@ class WeightFactors(msgspec.Struct, array_like=True, frozen=True):
     distance: float
     transition: float
     ai_boost: float
+    geometry: float = 1.0
 
 
 class CompanionStatus(msgspec.Struct, array_like=True, frozen=True, tag="s", tag_field="k"):

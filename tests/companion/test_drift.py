@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from companion.drift import DriftVelocity, compute_drift, horizontal_range
+from companion.drift import DriftVelocity, SideTracker, compute_drift, horizontal_range
 
 
 def test_horizontal_range_removes_height_difference() -> None:
@@ -112,3 +112,19 @@ def test_least_squares_beats_endpoint_on_noise() -> None:
         ls.append(v.value)
         ep.append((ds[-1] - ds[0]) / 0.45)
     assert np.std(ls) < 0.8 * np.std(ep)
+
+
+def test_side_tracker_carries_the_last_fix_and_grows_its_uncertainty() -> None:
+    tr = SideTracker(u0_m=0.3, drift_rate=0.2)
+    p = tr.advance(2.0)
+    assert p.along_m == 2.0 and p.uncertainty_m == 0.3  # the map starts at the robot
+    tr.fix(2.0, 2.5)  # the fix says the robot is 0.5 m further than the pose
+    p = tr.advance(3.0, max_step_m=2.0)
+    assert p.along_m == pytest.approx(3.5) and p.uncertainty_m == pytest.approx(0.3 + 0.2)
+    # a pose jump beyond what the robot can move (an optimization) counts in full
+    p = tr.advance(5.0, max_step_m=0.5)
+    assert p.uncertainty_m == pytest.approx(0.5 + 0.2 * 0.5 + 1.5)
+    assert p.along_m == pytest.approx(5.5)
+    tr.fix(5.0, 5.0)
+    assert tr.advance(5.0).uncertainty_m == 0.3 and tr.offset_m == 0.0
+    assert tr.advance(math.nan).uncertainty_m == 0.3  # a bad pose changes nothing

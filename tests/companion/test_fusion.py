@@ -127,7 +127,8 @@ def test_horizontal_range_correction() -> None:
 def test_landmark_horizontal_length_is_measured_horizontal_range(
     x: float, y: float, yaw: float, slant: float
 ) -> None:
-    s = site()
+    # The geometry guard would refuse poses near the anchor; this checks the entry itself.
+    s = site(geometry_guard=False)
     a = s.anchor("B")
     assert a is not None
     fc = FusionCycle(s, "uwb")
@@ -323,3 +324,84 @@ def test_cycle_outputs_stay_bounded_for_any_inputs(steps: list[tuple], mode: str
             assert lm.translation_weight == w and lm.rotation_weight == 0.0
             assert all(math.isfinite(v) for v in (lm.x, lm.y, lm.z))
         assert out.features is not None and all(math.isfinite(v) for v in out.features)
+
+
+def drive(
+    fc: FusionCycle, s: object, truth: list[float], est: list[float], k0: int = 0
+) -> list[FusionOutput]:
+    """Feed exact ranges of the true track and step the fusion with the estimated one."""
+    outs = []
+    for i, (xt, xe) in enumerate(zip(truth, est, strict=True)):
+        k = k0 + i
+        fc.on_ranges(update(stamp(k), {"B": true_range(s, "B", xt, 1.27)}, seq=k))  # type: ignore[arg-type]
+        outs.append(fc.step(pose(k, xe)))
+    return outs
+
+
+def shortened_track(n: int) -> tuple[list[float], list[float]]:
+    """Truth at 0.1 m/cycle from x = 2; the estimate sees 85 % of the motion (lags)."""
+    truth = [2.0 + 0.1 * i for i in range(n)]
+    return truth, [2.0 + 0.085 * 0.1 * i * 10 for i in range(n)]
+
+
+def test_far_from_the_anchor_the_geometry_guard_changes_nothing() -> None:
+    s = site()
+    out = drive(FusionCycle(s, "uwb"), s, [3.0, 3.05], [3.0, 3.05])[-1]
+    assert out.status.factors is not None and out.status.factors.geometry == 1.0
+    off = site(geometry_guard=False)
+    ref = drive(FusionCycle(off, "uwb"), off, [3.0, 3.05], [3.0, 3.05])[-1]
+    assert out.status.weight == ref.status.weight and out.landmarks == ref.landmarks
+
+
+def test_range_allowing_either_side_is_refused_as_ambiguous() -> None:
+    # The pose is 0.2 m before anchor B (x = 9); the range puts the robot 2 m from it
+    # along the corridor: at 7 or at 11, equally far from the pose.
+    s = site()
+    fc = FusionCycle(s, "uwb")
+    fc.on_ranges(update(stamp(0), {"B": true_range(s, "B", 11.0, 1.27)}))
+    out = fc.step(pose(0, 8.8))
+    assert out.landmarks == () and out.status.reason == "ambiguous_geometry"
+    assert out.status.factors is not None and out.status.factors.geometry == 0.0
+    assert out.status.weight == 0.0
+
+
+def test_mirror_case_pose_side_weight_ramps_down() -> None:
+    # Paper bearing (side = pose): the estimate lags and is still before the anchor while
+    # the robot is already past it; the guard must take the weight down there.
+    s = site(side="pose")
+    truth, est = shortened_track(80)
+    outs = drive(FusionCycle(s, "uwb"), s, truth, est)
+    mirror = [
+        o for o, xt, xe in zip(outs, truth, est, strict=True) if xe < 9.0 - 0.1 and xt > 9.3
+    ]
+    assert mirror
+    for o in mirror:
+        g = 0.0 if o.status.factors is None else o.status.factors.geometry
+        assert g < 1.0
+        assert o.status.reason in (None, "ambiguous_geometry")
+    assert any(o.status.reason == "ambiguous_geometry" for o in mirror)
+    # far from the anchor, before and after, the guard is fully open
+    far = [o for o, xe in zip(outs, est, strict=True) if abs(xe - 9.0) > 3.0]
+    assert far and all(
+        o.status.factors is not None and o.status.factors.geometry == 1.0 for o in far
+    )
+
+
+def test_mirror_case_tracked_side_points_the_bearing_the_right_way() -> None:
+    # With the side tracked from the earlier (well-conditioned) fixes the same situation
+    # gives a landmark that says "the anchor is behind me": the truth is past it.
+    s = site()
+    truth, est = shortened_track(90)
+    outs = drive(FusionCycle(s, "uwb"), s, truth, est)
+    flipped = 0
+    for o, xt, xe in zip(outs, truth, est, strict=True):
+        if not o.landmarks:
+            continue
+        (lm,) = o.landmarks
+        # yaw 0: tracking x is map x; the bearing's along sign must match the truth's
+        assert lm.x * (9.0 - xt) >= -1e-9 or abs(xt - 9.0) < 0.6, (xt, xe, lm)
+        if xe < 9.0 and xt > 9.0:
+            flipped += 1
+            assert lm.x < 0.0
+            assert math.hypot(lm.x, lm.y) == pytest.approx(o.status.horizontal_range_m)
+    assert flipped > 0

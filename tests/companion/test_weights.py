@@ -8,23 +8,31 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from companion.weights import clamp, compute_weight, transition_factor
+from companion.weights import (
+    clamp,
+    compute_weight,
+    drift_factor,
+    geometry_factor,
+    transition_factor,
+)
 from shared.config import FusionConfig
 
 CFG = FusionConfig()
+PAPER = FusionConfig(drift_factor="paper")
 
 
-def w(**kw: object) -> tuple[float, object]:
+def w(cfg: FusionConfig = CFG, **kw: object) -> tuple[float, object]:
     args: dict[str, object] = {
         "turnaround": False, "confidence": 1.0, "drift_m": 0.0, "distance_m": 0.0,
         "cycles_since_switch": 100, "ai_boost": 1.0,
     }
     args.update(kw)
-    return compute_weight(CFG, **args)  # type: ignore[arg-type]
+    return compute_weight(cfg, **args)  # type: ignore[arg-type]
 
 
 def test_paper_example() -> None:
-    weight, f = w(confidence=0.9, drift_m=1.0, distance_m=5.0)
+    # The paper's drift factor is no longer the default (see test_consistency_drift_factor).
+    weight, f = w(PAPER, confidence=0.9, drift_m=1.0, distance_m=5.0)
     assert weight == pytest.approx(10.0 * 0.9 * 0.8 * 0.75)
     assert f.base == 10.0 and f.drift == pytest.approx(0.8) and f.distance == pytest.approx(0.75)
     assert f.transition == 1.0 and f.ai_boost == 1.0
@@ -68,22 +76,70 @@ any_float = st.floats(allow_nan=True, allow_infinity=True)
 @given(
     st.booleans(), any_float, any_float, any_float, st.integers(-10, 10_000), any_float,
     st.floats(0, 1000), st.floats(0, 1000), st.floats(0, 1), st.floats(1, 500),
+    st.sampled_from(["paper", "consistency", "none"]), any_float,
+    st.one_of(st.none(), any_float), st.one_of(st.none(), any_float),
 )
 def test_weight_never_leaves_bounds(
     turnaround: bool, conf: float, drift: float, dist: float, k: int, boost: float,
     w_base: float, w_turn: float, min_factor: float, max_weight: float,
+    form: str, geometry: float, inconsistency: float | None, uncertainty: float | None,
 ) -> None:
     cfg = FusionConfig(
-        w_base=w_base, w_base_turnaround=w_turn, min_factor=min_factor, max_weight=max_weight
+        w_base=w_base, w_base_turnaround=w_turn, min_factor=min_factor, max_weight=max_weight,
+        drift_factor=form,
     )
     weight, f = compute_weight(
         cfg, turnaround=turnaround, confidence=conf, drift_m=drift, distance_m=dist,
-        cycles_since_switch=k, ai_boost=boost,
+        cycles_since_switch=k, ai_boost=boost, geometry=geometry,
+        inconsistency_m=inconsistency, uncertainty_m=uncertainty,
     )
     assert math.isfinite(weight) and 0.0 <= weight <= max_weight
     for v in (f.confidence, f.drift, f.distance, f.transition):
         assert min_factor <= v <= 1.0
+    assert 0.0 <= f.geometry <= 1.0
     assert cfg.ai_boost_min <= f.ai_boost <= cfg.ai_boost_max
     assert 0.0 <= f.base <= max_weight
-    product = f.base * f.confidence * f.drift * f.distance * f.transition * f.ai_boost
+    product = (
+        f.base * f.confidence * f.drift * f.distance * f.transition * f.ai_boost * f.geometry
+    )
     assert weight == pytest.approx(min(product, max_weight))
+
+
+def test_consistency_drift_factor() -> None:
+    # Huber-like: full weight while the fix is within what the robot could have drifted.
+    assert drift_factor(CFG, 3.0, inconsistency_m=2.0, uncertainty_m=1.6) == 1.0
+    bound = 1.6 + CFG.drift_bound_m
+    assert drift_factor(CFG, 3.0, inconsistency_m=-4.2, uncertainty_m=1.6) == pytest.approx(
+        bound / 4.2
+    )
+    assert drift_factor(CFG, 0.0, inconsistency_m=1e6, uncertainty_m=0.0) == CFG.min_factor
+    # Without a tracker prediction: eq. 2's drift against the fixed bound.
+    assert drift_factor(CFG, 0.4) == 1.0
+    assert drift_factor(CFG, 1.0) == pytest.approx(CFG.drift_bound_m / 1.0)
+    assert drift_factor(CFG, math.nan) == CFG.min_factor
+    # The paper's form lowers the weight for any drift; ``none`` never does.
+    assert drift_factor(PAPER, 2.0) == pytest.approx(0.6)
+    assert drift_factor(FusionConfig(drift_factor="none"), 40.0) == 1.0
+
+
+def test_geometry_factor_ramps_with_side_confidence() -> None:
+    m = CFG.geometry_margin_m
+    far = geometry_factor(CFG, predicted_offset_m=8.0, uncertainty_m=1.0, measured_offset_m=7.0)
+    assert far == 1.0
+    # prediction within its uncertainty of the anchor, range says 3 m along: either side
+    near = geometry_factor(CFG, predicted_offset_m=0.5, uncertainty_m=1.0, measured_offset_m=3.0)
+    assert near == 0.0
+    half = geometry_factor(
+        CFG, predicted_offset_m=1.0 + m / 2, uncertainty_m=1.0, measured_offset_m=3.0
+    )
+    assert half == pytest.approx(0.5)
+    # abeam of the anchor both sides coincide: a wrong side costs nothing
+    assert geometry_factor(
+        CFG, predicted_offset_m=0.0, uncertainty_m=1.0, measured_offset_m=0.0
+    ) == 1.0
+    assert geometry_factor(
+        CFG, predicted_offset_m=math.nan, uncertainty_m=1.0, measured_offset_m=3.0
+    ) == 0.0
+    off = FusionConfig(geometry_guard=False)
+    assert geometry_factor(off, predicted_offset_m=0.0, uncertainty_m=9.0,
+                           measured_offset_m=3.0) == 1.0
