@@ -24,7 +24,6 @@ pytest.importorskip("zenoh")
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(45)]
 
 STEP_S = 3.0
-HOLD_S = 2.0
 
 
 def report(name: str, **fig: Any) -> None:
@@ -32,7 +31,7 @@ def report(name: str, **fig: Any) -> None:
     print("FAULT " + json.dumps({"fault": name, **fig}, sort_keys=True))
 
 
-def run_step(tmp: Path, step_s: float) -> dict[str, Any]:
+def run_step(tmp: Path, step_s: float, hold_s: float) -> dict[str, Any]:
     clock = ClockStep(tmp / "clock_offset")
     with Rig(tmp, robot="clock") as rig:
         rig.start(edge_env=clock.env())
@@ -41,22 +40,22 @@ def run_step(tmp: Path, step_s: float) -> dict[str, Any]:
         assert st0 is not None and st0.clock_ok and st0.landmarks == 1
         t_step = time.monotonic()
         clock.set(step_s)
-        t_stamp = rig.wait(
-            lambda: next((t for t, _seq, stamp in rig.ranges.since(t_step)
-                          if abs(stamp - time.time_ns() - step_s * 1e9) < 0.5e9), None), 2.0)
-        assert t_stamp is not None, "the hook steps the edge's stamps: " + rig.logs()
-        t_empty = rig.carto.first(t_step, nonempty=False, timeout=2.0)
-        t_flag = rig.first_status(t_step, lambda s: not s.clock_ok, 6.0)
-        time.sleep(max(0.0, t_step + HOLD_S - time.monotonic()))
-        during = rig.statuses(t_step + 0.6)
-        reasons = sorted({str(s.reason) for _, s in during})
+        time.sleep(hold_s)
         t_fix = time.monotonic()
         clock.set(0.0)
-        t_back = rig.carto.first(t_fix, nonempty=True, timeout=STEP_S + 4.0)
+        t_back = rig.carto.first(t_fix, nonempty=True, timeout=abs(step_s) + 4.0)
         t_ok = rig.first_status(t_fix, lambda s: s.clock_ok, 8.0)
+        # what happened while the clock was off, from the records kept meanwhile
+        t_stamp = next((t for t, _seq, stamp in rig.ranges.since(t_step)
+                        if t < t_fix and abs(stamp - time.time_ns() + 1e9 * (
+                            time.monotonic() - t) - step_s * 1e9) < 0.5e9), None)
+        assert t_stamp is not None, "the hook steps the edge's stamps: " + rig.logs()
+        t_empty = next((s.t for s in rig.carto.seen(t_step) if not s.ids and s.t < t_fix), None)
+        held = [(t, s) for t, s in rig.statuses(t_step) if t < t_fix]
+        t_flag = next((t for t, s in held if not s.clock_ok), None)
+        reasons = sorted({str(s.reason) for t, s in held if t > t_step + 0.6})
         assert rig.edge is not None and rig.edge.alive(), "the edge survives the step"
         assert rig.companion is not None and rig.companion.alive()
-        h = rig.last_health()
         lists = rig.carto.seen(t_step)
         code, final = rig.stop_edge()
         assert code == 0 and final is not None
@@ -70,15 +69,14 @@ def run_step(tmp: Path, step_s: float) -> dict[str, Any]:
             "empty_lists": sum(1 for s in lists if not s.ids),
             "wire_gaps": rig.ranges.gaps,
             "edge_parse_errors": final.parse_errors,
-            "edge_anchor_states": sorted({a.state for a in (h.anchors if h else ())}),
             "edge_rejected": sum(a.rejected for a in final.anchors),
             "range_flags": dict(rig.ranges.flags),
         }
 
 
 def test_edge_clock_steps_forward(tmp_path: Path) -> None:
-    fig = run_step(tmp_path, +STEP_S)
-    report(f"edge clock steps forward {STEP_S:+.0f} s for {HOLD_S:.0f} s, then back", **fig)
+    fig = run_step(tmp_path, +STEP_S, hold_s=2.0)
+    report(f"edge clock steps forward {STEP_S:+.0f} s for 2 s, then back", **fig)
     assert fig["landmarks_stop_s"] is not None and fig["landmarks_stop_s"] < 1.0
     assert fig["clock_flagged_s"] is not None, "a future stamp is flagged at once"
     assert fig["wire_gaps"] == 0
@@ -86,8 +84,10 @@ def test_edge_clock_steps_forward(tmp_path: Path) -> None:
 
 
 def test_edge_clock_steps_backward(tmp_path: Path) -> None:
-    fig = run_step(tmp_path, -STEP_S)
-    report(f"edge clock steps backward {-STEP_S:+.0f} s for {HOLD_S:.0f} s, then back", **fig)
+    # held 6 s: the companion's clock-offset window (50 records) needs 5 s to see it
+    fig = run_step(tmp_path, -STEP_S, hold_s=6.0)
+    report(f"edge clock steps backward {-STEP_S:+.0f} s for 6 s, then back", **fig)
     assert fig["landmarks_stop_s"] is not None and fig["landmarks_stop_s"] < 1.0
+    assert fig["clock_flagged_s"] is not None, "an old stamp is flagged once the window fills"
     assert fig["wire_gaps"] == 0
     assert fig["landmarks_back_after_fix_s"] is not None and fig["landmarks_back_after_fix_s"] < 1.0
