@@ -202,6 +202,7 @@ class CompanionApp:
         self._lock = threading.Lock()  # guards the counters read by other threads
         # state touched only by the worker thread
         self._last_seq: int | None = None
+        self._last_range_stamp = 0
         self._last_range_mono: float | None = None
         self._edge_token = False
         self._edge_token_seen = False
@@ -221,6 +222,7 @@ class CompanionApp:
         self._counters: dict[str, int] = {
             "ranges": 0,
             "decode_errors": 0,
+            "out_of_order": 0,
             "seq_gaps": 0,
             "edge_restarts": 0,
             "queue_drops": 0,
@@ -367,6 +369,15 @@ class CompanionApp:
             self._count("decode_errors")
             log.warning("range record dropped: %s", err)
             return
+        if (self._last_seq is not None and update.seq <= self._last_seq
+                and update.stamp_ns <= self._last_range_stamp):
+            # Reordered or repeated on the way (older than the last record): rejected and
+            # counted; it is not an edge restart (a restarted edge's stamps move on), and
+            # taking it would make the next in-order record look like a gap.
+            self._count("out_of_order")
+            log.warning("range record %d (after %d) is out of order: dropped",
+                        update.seq, self._last_seq)
+            return
         self._count("ranges")
         if self._last_seq is not None:
             if update.seq > self._last_seq + 1:
@@ -375,6 +386,7 @@ class CompanionApp:
                 self._count("edge_restarts")
                 log.info("edge sequence restarted (%d after %d)", update.seq, self._last_seq)
         self._last_seq = update.seq
+        self._last_range_stamp = update.stamp_ns
         self._last_range_mono = mono
         self._range_rate.tick(mono)
         self._clock.add(wall, update.stamp_ns)
@@ -545,6 +557,7 @@ class CompanionApp:
             edge_alive=self._edge_token,
             seq_gaps=c["seq_gaps"],
             decode_errors=c["decode_errors"],
+            out_of_order=c["out_of_order"],
             clock_offset_ms=self._clock.offset_ms,
             clock_ok=self._clock.ok,
             range_rate_hz=self._range_rate.hz(mono),

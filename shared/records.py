@@ -246,6 +246,9 @@ class CompanionStatus(msgspec.Struct, array_like=True, frozen=True, tag="s", tag
         pose_clock_offset_ms: Estimated companion-minus-Cartographer clock offset (ms),
             from pose arrivals; with ``clock_offset_ms`` it shows whether range and pose
             stamps share a clock (e.g. Cartographer on ``use_sim_time``).
+        out_of_order: Range records rejected since start because they were older than
+            the last one (a lower or equal sequence number and an older or equal stamp:
+            reordered or duplicated on the way), not an edge restart.
     """
 
     v: int
@@ -278,6 +281,7 @@ class CompanionStatus(msgspec.Struct, array_like=True, frozen=True, tag="s", tag
     pose_rate_hz: float = 0.0
     bridge: str = ""
     pose_clock_offset_ms: float = 0.0
+    out_of_order: int = 0
 
 
 Record = RangeUpdate | EdgeHealth | CompanionStatus
