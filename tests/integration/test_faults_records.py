@@ -51,6 +51,7 @@ class FakeEdge:
     def __init__(self, session: Any, robot: str, hz: float = 10.0) -> None:
         self.pub = session.declare_publisher(keys.ranges(robot))
         self.seq = 0
+        self.last = b""
         self.rng = random.Random(3)
         self.lock = threading.Lock()
         self._stop = threading.Event()
@@ -61,7 +62,8 @@ class FakeEdge:
     def _run(self) -> None:
         while not self._stop.wait(1.0 / self.hz):
             with self.lock:
-                self.pub.put(encode(valid_update(self.seq, self.rng)))
+                self.last = encode(valid_update(self.seq, self.rng))
+                self.pub.put(self.last)
                 self.seq += 1
 
     def inject(self, data: bytes) -> None:
@@ -143,8 +145,7 @@ def test_out_of_order_and_duplicate_records(tmp_path: Path) -> None:
                     valid_update(seq - 5, edge.rng), stamp_ns=time.time_ns() - 500_000_000
                 )
                 edge.pub.put(encode(old))  # a record delayed by 0.5 s (reordered)
-                dup = valid_update(seq - 1, edge.rng)
-                edge.pub.put(encode(dup))  # a repeated sequence number
+                edge.pub.put(edge.last)  # the last record again (duplicated on the way)
             time.sleep(1.0)
             last = rig.last_status()
             assert comp.alive() and last is not None
@@ -156,6 +157,7 @@ def test_out_of_order_and_duplicate_records(tmp_path: Path) -> None:
         c = final_counters(comp.output())
         report(
             "companion: out-of-order and duplicate records",
+            status_out_of_order=last.out_of_order,
             status_seq_gaps=last.seq_gaps,
             status_decode_errors=last.decode_errors,
             counted_edge_restarts=c["edge_restarts"],
@@ -163,11 +165,8 @@ def test_out_of_order_and_duplicate_records(tmp_path: Path) -> None:
             landmarks_kept=landmarks_kept,
         )
         assert landmarks_kept and c["cycle_errors"] == 0 and last.decode_errors == 0
-        if c["seq_gaps"] or c["edge_restarts"]:
-            # Known gap in companion/app.py (E): a reordered or repeated record is taken
-            # for an edge restart and the next in-order one then counts as a gap (false
-            # loss); it should be rejected and counted (see tools/faults/README.md).
-            pytest.xfail(f"out-of-order counted as restart+gaps: {c}")
+        assert last.out_of_order == 2 and c["out_of_order"] == 2, "rejected and counted"
+        assert c["seq_gaps"] == 0 and c["edge_restarts"] == 0, "no false loss or restart"
 
 
 def test_pose_source_stalls(tmp_path: Path) -> None:
