@@ -164,6 +164,13 @@ def render(rep: dict[str, Any]) -> str:
     a("mean drift than its UWB-only fusion; " + (
         "this model does not reproduce that here." if cl["ai_vs_uwb_mean_reduction_pct"] < 52
         else "this run matches or exceeds it in simulation."))
+    pv = cl.get("paired_vs_uwb")
+    if pv:
+        for mode in ("ai", "expert"):
+            q = pv[mode]
+            a(f"Paired with `uwb` on the same world (scenario, seed): {mode} mean-error ratio "
+              f"mean {_f(q['ratio_mean'], 3)}, median {_f(q['ratio_median'], 3)}; better in "
+              f"{q['wins']} of {q['n']} episodes.")
     b = cl.get("ai_boost_on_landmarks") or {}
     if b:
         a(f"ai_boost on landmark cycles: mean {_f(b['mean'])}, 5–95 % {_f(b['p5'])}–"

@@ -142,6 +142,25 @@ def ratio_score(cand: Sequence[object], ref: Sequence[object]) -> float:
     return float(np.nanmean(ratios)) if ratios else math.nan
 
 
+def paired(cand: Sequence[object], ref: Sequence[object]) -> dict[str, float]:
+    """Per-episode comparison on the same (scenario, seed): mean ratio, wins, count."""
+    from tools.train.dataset import Episode
+
+    pairs = {(e.scenario, e.seed): e for e in ref if isinstance(e, Episode)}
+    ratios = []
+    for e in cand:
+        assert isinstance(e, Episode)
+        r = pairs[(e.scenario, e.seed)].metrics()["mean_m"]
+        ratios.append(e.metrics()["mean_m"] / r)
+    a = np.asarray(ratios)
+    return {
+        "ratio_mean": float(a.mean()) if len(a) else math.nan,
+        "ratio_median": float(np.median(a)) if len(a) else math.nan,
+        "wins": int((a < 1.0).sum()),
+        "n": len(a),
+    }
+
+
 def run(cfg: PipelineConfig) -> dict[str, object]:
     """Run the whole regeneration (see the module docstring) and return the report."""
     import torch
@@ -290,6 +309,7 @@ def run(cfg: PipelineConfig) -> dict[str, object]:
     figs["expert_vs_uwb_mean_reduction_pct"] = 100.0 * (
         1 - ov["expert"]["mean_m"] / ov["uwb"]["mean_m"]
     )
+    figs["paired_vs_uwb"] = {"ai": paired(ai_test, uwb_test), "expert": paired(exp_test, uwb_test)}
     ai_boost = np.concatenate([e.boost[e.landmark] for e in ai_test]) if ai_test else np.zeros(0)
     figs["ai_boost_on_landmarks"] = (
         {
