@@ -207,7 +207,7 @@ def test_backlog_burst_of_1000_lines(tmp_path: Path) -> None:
         code, h = rig.stop_edge()
         assert code == 0 and h is not None
         got = rig.ranges.received - n0
-        assert done, (got, h.frames, h.queue_drops, h.parse_errors, h.publish_errors, rig.ranges.gaps, rig.tag.tag.write_drops, rig.bad_records)
+        assert done, (got, h.frames, h.queue_drops, h.parse_errors, rig.tag.tag.write_drops)
         assert got == 1000 and rig.ranges.gaps == 0
         assert h.frames == lines0 + 1000 and h.queue_drops == 0 and h.parse_errors == 0
         report(
