@@ -75,6 +75,28 @@ def test_supervisor_restart_table_and_start_limit(tmp_path: Path) -> None:
     assert ok.starts == 1 and ok.result == "success", "no restart after a clean exit"
 
 
+def test_supervisor_notify_access_main_and_start_timeout(tmp_path: Path) -> None:
+    """READY from a child process is refused (NotifyAccess=main): the start times out."""
+    child_ready = (
+        "import os, socket, subprocess, sys, time\n"
+        "code = 'import os, socket; s = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM); "
+        "s.sendto(b\"READY=1\", os.environ[\"NOTIFY_SOCKET\"])'\n"
+        "subprocess.run([sys.executable, '-c', code])\n"
+        "time.sleep(30)\n"
+    )
+    sem = ServiceSemantics(type="notify", restart="no", notify_access="main",
+                           timeout_start_sec=1.5, timeout_stop_sec=1.0)
+    sup = Supervisor(sem, _pycmd(child_ready), lambda n: {}, tmp_path / "c.log").start()
+    try:
+        assert sup.wait_event("start-timeout", timeout=10.0) is not None, sup.events
+        assert sup.wait_event("stopped", timeout=5.0) is not None
+    finally:
+        sup.stop()
+    rejected = sup.events_of("rejected-notify")
+    assert rejected and rejected[0].detail == "READY=1" and not sup.events_of("ready")
+    assert sup.result == "timeout" and sup.starts == 1
+
+
 def _edge_supervisor(rig: Rig, env_fn: Any, sem: ServiceSemantics) -> Supervisor:
     # ExecStart of the unit with the test's site, tag and loopback endpoint.
     cmd = edge_cmd(rig.site, rig.tag.source_url(), rig.robot, [endpoint(rig.q_port)])
