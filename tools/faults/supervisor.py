@@ -376,3 +376,66 @@ class Supervisor:
                 self._event("stopped")
                 return
             self._event("restart", detail=f"after {self.result}")
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Demonstrate the unit's watchdog at its real timing: wedge the edge once, print figures.
+
+    ``python -m tools.faults.supervisor [--scale 1.0] [--wedge-after 2]``: runs the real
+    ``uwb-edge run`` on a pty virtual tag under the emulated unit, wedges the first
+    instance with D's test hook, and prints the watchdog kill and restart times; last
+    line a JSON object.
+    """
+    import argparse
+    import json
+    import sys
+
+    from tools.faults.procs import REPO, edge_cmd, endpoint
+    from tools.faults.rig import Rig
+
+    p = argparse.ArgumentParser(description="emulated-systemd watchdog demo (real edge daemon)")
+    p.add_argument("--unit", type=Path, default=REPO / "systemd" / "uwb-edge.service")
+    p.add_argument("--scale", type=float, default=1.0, help="factor on the unit's time spans")
+    p.add_argument("--wedge-after", type=float, default=8.0, help="seconds after start-up")
+    args = p.parse_args(argv)
+    sem = ServiceSemantics.from_unit(args.unit)
+    with tempfile.TemporaryDirectory(prefix="uwb-wd-") as td, Rig(Path(td), robot="wd") as rig:
+        rig.tag.start()
+        cmd = edge_cmd(rig.site, rig.tag.source_url(), rig.robot, [endpoint(rig.q_port)])
+        wedge = str(args.wedge_after)
+
+        def env(n: int) -> dict[str, str]:
+            extra = {"UWB_EDGE_TEST_WEDGE_AFTER_S": wedge} if n == 1 else {}
+            return {"PYTHONPATH": str(REPO), "PYTHONUNBUFFERED": "1", **extra}
+
+        sup = Supervisor(sem, cmd, env, Path(td) / "service.log", time_scale=args.scale)
+        sup.start()
+        budget = 3 * (sem.watchdog_sec + sem.restart_sec) * args.scale + 30.0
+        try:
+            kill = sup.wait_event("watchdog-timeout", timeout=budget)
+            exit1 = sup.wait_event("exit", timeout=budget)
+            ready2 = sup.wait_event("ready", 2, timeout=budget)
+        finally:
+            sup.stop()
+        if kill is None or exit1 is None or ready2 is None:
+            print("watchdog demo failed:", sup.events, file=sys.stderr)
+            return 1
+        pings = [e.t for e in sup.events_of("watchdog") if e.pid == kill.pid]
+        fig = {
+            "watchdog_sec": sem.watchdog_sec * args.scale,
+            "restart_sec": sem.restart_sec * args.scale,
+            "pings_first_instance": len(pings),
+            "last_ping_to_kill_s": round(kill.t - pings[-1], 3) if pings else None,
+            "kill_to_exit_s": round(exit1.t - kill.t, 3),
+            "exit_to_ready_s": round(ready2.t - exit1.t, 3),
+            "result_first_instance": exit1.detail,
+        }
+    print(f"watchdog killed the wedged daemon {fig['last_ping_to_kill_s']} s after its last "
+          f"ping (WatchdogSec {fig['watchdog_sec']} s); READY again {fig['exit_to_ready_s']} s "
+          f"after the kill (RestartSec {fig['restart_sec']} s)")
+    print(json.dumps(fig, sort_keys=True))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
