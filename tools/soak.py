@@ -45,6 +45,13 @@ def _med(xs: list[float]) -> float:
     return statistics.median(xs) if xs else float("nan")
 
 
+def _slope_per_h(ts: list[float], xs: list[float]) -> float:
+    """Least-squares slope of ``xs`` over ``ts`` (s), per hour; NaN with < 2 samples."""
+    if len(xs) < 2 or len(set(ts)) < 2:
+        return float("nan")
+    return statistics.linear_regression(ts, xs).slope * 3600.0
+
+
 def run_soak(
     seconds: float,
     rate_x: float = 10.0,
@@ -79,10 +86,12 @@ def run_soak(
             lists0, nonempty0 = rig.carto.lists_total, rig.carto.nonempty_total
             rss_e: list[float] = []
             rss_c: list[float] = []
+            ts: list[float] = []
             t0 = time.monotonic()
             next_p = t0
             step = max(seconds / 10.0, sample_s)
             while (now := time.monotonic()) < t0 + seconds:
+                ts.append(now - t0)
                 rss_e.append(edge.rss_mb())
                 rss_c.append(comp.rss_mb())
                 if progress and now >= next_p:
@@ -128,6 +137,7 @@ def run_soak(
         "edge_reopens": h.reopen_count if h else -1,
         "companion_decode_errors": counters.get("decode_errors", -1),
         "companion_cycle_errors": counters.get("cycle_errors", -1),
+        "companion_out_of_order": counters.get("out_of_order", -1),
         "tag_write_drops": write_drops,
         "frames_lost_pty_to_edge": frames_lost,
         "range_flag_counts": flags,
@@ -141,6 +151,8 @@ def run_soak(
         "rss_companion_start_mb": round(_med(rss_c[:3]), 2),
         "rss_companion_end_mb": round(_med(rss_c[-3:]), 2),
         "rss_growth_companion_mb": round(_med(rss_c[-3:]) - _med(rss_c[:3]), 3),
+        "rss_slope_edge_mb_per_h": round(_slope_per_h(ts, rss_e), 3),
+        "rss_slope_companion_mb_per_h": round(_slope_per_h(ts, rss_c), 3),
         "rss_max_edge_mb": round(max(rss_e), 2) if rss_e else None,
         "rss_max_companion_mb": round(max(rss_c), 2) if rss_c else None,
         "cpu_edge_percent": round(cpu_e, 2),
