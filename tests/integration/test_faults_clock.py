@@ -91,3 +91,28 @@ def test_edge_clock_steps_backward(tmp_path: Path) -> None:
     assert fig["clock_flagged_s"] is not None, "an old stamp is flagged once the window fills"
     assert fig["wire_gaps"] == 0
     assert fig["landmarks_back_after_fix_s"] is not None and fig["landmarks_back_after_fix_s"] < 1.0
+
+
+def test_clock_hook_steps_wall_clock_only(tmp_path: Path) -> None:
+    """The hook itself: wall clock + offset from the file, monotonic untouched, re-read live."""
+    import os
+    import subprocess
+    import sys
+
+    clock = ClockStep(tmp_path / "off")
+    clock.set(-3600.0)
+    code = (
+        "import time, pathlib, sys\n"
+        "a = time.time_ns(); m = time.monotonic(); print(a, time.time(), m, flush=True)\n"
+        "pathlib.Path(sys.argv[1]).write_text('0'); time.sleep(0.05)\n"
+        "print(time.time_ns(), flush=True)\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code, str(clock.path)], env={**os.environ, **clock.env()},
+        capture_output=True, text=True, timeout=20, check=True,
+    ).stdout.split()
+    now = time.time_ns()
+    assert abs(int(out[0]) - (now - 3600 * 10**9)) < 5 * 10**9
+    assert abs(float(out[1]) * 1e9 - int(out[0])) < 1e8
+    assert abs(float(out[2]) - time.monotonic()) < 5.0, "monotonic is not stepped"
+    assert abs(int(out[3]) - now) < 5 * 10**9, "a new offset is read while running"
