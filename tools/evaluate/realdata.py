@@ -240,7 +240,14 @@ def replay(rec: Recording, tune: SiteTuning, mode: str = "uwb",
     w0 = time.perf_counter()
     site = make_site(rec, tune)
     pipe = RangePipeline(site)
-    fusion = NearestAnchorFusion(site, mode, tune.hysteresis_m)
+    predictor = None
+    if mode == "ai":
+        # The shipped model was trained on corridor runs; on an open site its features
+        # (distances to four anchors in zone order, etc.) are out of its training range.
+        from companion.predictor import MODEL_PATH, DriftPredictor
+
+        predictor = DriftPredictor(MODEL_PATH, site.fusion)
+    fusion = NearestAnchorFusion(site, mode, tune.hysteresis_m, predictor)
     cfg = msgspec.structs.replace(tune.cartographer, frozen_landmarks=frozen)
     carto = VirtualCartographer(cfg, dict(rec.anchors))
     # A real companion cycles on every Cartographer pose (20 Hz and more); the recorded
@@ -275,6 +282,8 @@ def replay(rec: Recording, tune: SiteTuning, mode: str = "uwb",
     est_c[:, 2] = np.unwrap(est_c[:, 2])
     est = np.column_stack([np.interp(rec.t, tc, est_c[:, c]) for c in range(3)])
     return {"t": rec.t, "est": est, "landmark_cycles": int(sum(used.values())),
+            "ai_source": None if predictor is None else (
+                predictor.fallback_reason or "model"),
             "anchor_cycles": used, "no_landmark": reasons,
             "optimizations": len(carto.optimizations),
             "landmark_factors": carto.landmark_factors, "wall_time_s": time.perf_counter() - w0,
@@ -402,6 +411,7 @@ def evaluate_recording(rec: Recording, tune: SiteTuning, out: Path, smoother_sig
         r = replay(rec, tune, mode, frozen)
         series[name] = r["est"]
         info[name] = {k: r[k] for k in ("landmark_cycles", "anchor_cycles", "no_landmark",
+                                        "ai_source",
                                         "optimizations", "landmark_factors", "wall_time_s")}
     w0 = time.perf_counter()
     series["smoother"] = reference_smoother(rec, tune, smoother_sigma, odo_sigma, smoother_step)
@@ -431,7 +441,8 @@ def print_recording(doc: dict[str, Any]) -> None:
     for k in ("uwb", "uwb_frozen", "ai"):
         r = doc["runs"][k]
         print(f"  {k}: {r['landmark_cycles']} landmark cycles {r['anchor_cycles']}, "
-              f"{r['optimizations']} optimizations, {r['wall_time_s']:.1f} s")
+              f"{r['optimizations']} optimizations, {r['wall_time_s']:.1f} s"
+              + (f", ai model: {r['ai_source']}" if r.get("ai_source") else ""))
 
 
 # --- plaza ------------------------------------------------------------------------------
