@@ -374,10 +374,14 @@ def _plot(out: Path, rec: Recording, series: dict[str, np.ndarray], title: str) 
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(13, 5.8), gridspec_kw={"width_ratios": [1.2, 1]})
     gt = rec.truth_at(rec.t)
     a1.plot(gt[:, 0], gt[:, 1], color="k", lw=1.6, label="ground truth")
+    # uwb_frozen wide and pale under ai, so both show where they coincide.
+    wide = {"uwb_frozen": (2.8, 0.45)}
     for name, p in series.items():
-        a1.plot(p[:, 0], p[:, 1], lw=0.9, color=colors.get(name), label=name.replace("_", " "))
-        e = np.hypot(*(p[:, :2] - gt).T)
-        a2.plot(rec.t, e, lw=0.9, color=colors.get(name), label=name.replace("_", " "))
+        lw, al = wide.get(name, (0.9, 1.0))
+        a1.plot(p[:, 0], p[:, 1], lw=lw, alpha=al, color=colors.get(name),
+                label=name.replace("_", " "))
+        e = np.maximum(np.hypot(*(p[:, :2] - gt).T), 1e-3)
+        a2.plot(rec.t, e, lw=lw, alpha=al, color=colors.get(name), label=name.replace("_", " "))
     for a, (x, y, _z) in rec.anchors.items():
         a1.plot(x, y, "^", color="#ff7f0e", ms=11, mec="k")
         a1.annotate(a, (x, y), xytext=(5, 5), textcoords="offset points", weight="bold")
