@@ -243,7 +243,9 @@ def run_demo(args: argparse.Namespace) -> dict[str, Any]:
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        print(f"demo: loopback {ep}, scouting off, time x{scale:g}; logs in {tmp}")
+        print(f"demo: loopback {ep}, scouting off, time x{scale:g}; landmarks "
+              f"{'free' if args.free else 'frozen'}, optimize_every_n_nodes "
+              f"{args.optimize_every}; logs in {tmp}")
         comp_cmd = [py, "-m", "companion.cli", "run", "--site", str(site), "--mode", args.mode,
                     "--bridge", "ros2dds", "--robot", ROBOT, "--listen", ep, "--no-scouting"]
         children.append(Child("companion", comp_cmd, tmp))
@@ -257,6 +259,8 @@ def run_demo(args: argparse.Namespace) -> dict[str, Any]:
             sim_cmd += ["--duration", str(args.duration)]
         if args.optimize_every:
             sim_cmd += ["--optimize-every", str(args.optimize_every)]
+        if not args.free:
+            sim_cmd += ["--frozen"]
         sim = Child("virtual_cartographer", sim_cmd, tmp, json_lines=True)
         children.append(sim)
         end = time.monotonic() + 30.0
@@ -329,8 +333,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--mode", choices=("baseline", "uwb", "ai"), default="ai")
     p.add_argument("--time-scale", type=float, default=3.0, help="sim seconds per wall second")
     p.add_argument("--duration", type=float, default=0.0, help="sim seconds (0: whole run)")
-    p.add_argument("--optimize-every", type=int, default=None,
-                   help="Cartographer optimize_every_n_nodes (default: the scenario's)")
+    # Defaults: the settings the evaluation sweep recommends (tools/evaluate/README.md);
+    # --free --optimize-every 90 gives Cartographer's own defaults.
+    p.add_argument("--optimize-every", type=int, default=10,
+                   help="Cartographer optimize_every_n_nodes (default 10; Cartographer's is 90)")
+    p.add_argument("--free", action="store_true",
+                   help="free landmarks (Cartographer's default) instead of frozen ones")
     p.add_argument("--out", default="out/demo")
     p.add_argument("--print-every", type=float, default=2.0,
                    help="seconds between progress lines when not on a terminal")
@@ -357,7 +365,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     for fig in s.get("figures", []):
         print(f"plot: {fig}")
     print(f"logs: {s['logs']}; wall time {s['wall_time_s']} s")
-    print("the full evaluation (lockstep, 10 seeds, Table I + plots):\n"
+    print("the full evaluation (lockstep, 10 seeds, Table I + plots; add --frozen "
+          "--optimize-every 10 for the demo's settings):\n"
           "  .venv/bin/uwb-carto evaluate --scenario paper-corridor --seeds 10 --out out/eval")
     print(json.dumps(s, default=str))
     return 0 if s["ok"] else 1
