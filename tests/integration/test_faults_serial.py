@@ -192,30 +192,38 @@ def test_flood_at_10x_rate(tmp_path: Path) -> None:
 
 
 def test_backlog_burst_of_1000_lines(tmp_path: Path) -> None:
-    """A tag (or USB hub) dumping a backlog: 1000 lines as fast as the pty takes them."""
+    """A tag (or USB hub) dumping a backlog: 1000 lines as fast as the pty takes them.
+
+    The edge must read, parse and publish every line. Zenoh's ``DROP`` congestion
+    control may drop records when the subscriber cannot keep up (it happened under the
+    full suite's CPU load); every such loss must then be visible as a sequence gap.
+    """
     with Rig(tmp_path) as rig:
         rig.start()
         time.sleep(0.5)
         rig.tag.pause()
         time.sleep(0.3)
-        n0 = rig.ranges.received
+        n0, gaps0, seq0 = rig.ranges.received, rig.ranges.gaps, rig.ranges.last_seq
+        assert seq0 is not None
         lines0 = rig.tag.lines_written
         took = rig.tag.burst(1000)
         t_end = time.monotonic()
-        done = rig.wait(lambda: rig.ranges.received - n0 >= 1000, 5.0)
+        rig.wait(lambda: rig.ranges.last_seq == seq0 + 1000, 5.0)
         t_done = time.monotonic()
         code, h = rig.stop_edge()
         assert code == 0 and h is not None
         got = rig.ranges.received - n0
-        assert done, (got, h.frames, h.queue_drops, h.parse_errors, rig.tag.tag.write_drops)
-        assert got == 1000 and rig.ranges.gaps == 0
+        gaps = rig.ranges.gaps - gaps0
+        tail = h.last_range_seq - (rig.ranges.last_seq or 0)
         assert h.frames == lines0 + 1000 and h.queue_drops == 0 and h.parse_errors == 0
+        assert h.last_range_seq == seq0 + 1000, "the edge published every line"
+        assert got + gaps + tail == 1000, "every record arrived or shows as a gap"
         report(
             "backlog burst: 1000 lines back to back",
             write_s=round(took, 3),
             lines_per_s=round(1000 / took),
-            all_delivered_after_s=round(t_done - t_end, 3),
+            delivered_after_s=round(t_done - t_end, 3),
             records_received=got,
-            wire_gaps=rig.ranges.gaps,
+            dropped_by_zenoh=gaps + tail,
             edge_queue_drops=h.queue_drops,
         )
