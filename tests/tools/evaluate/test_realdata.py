@@ -109,3 +109,26 @@ def test_labyrinth_development_run(datasets: Path, tmp_path: Path) -> None:
     assert e["smoother"]["rmse"] < 0.1
     assert e["uwb_frozen"]["rmse"] <= e["dead_reckoning"]["rmse"]
     assert (tmp_path / "labyrinth.png").is_file() and (tmp_path / "labyrinth" / "uwb.tum").is_file()
+
+
+def test_plaza1_loads_and_calibration_matches_the_dataset_readme(datasets: Path) -> None:
+    rec = R.load_plaza(datasets / "plaza" / "Plaza1.mat")
+    assert set(rec.anchors) == {"b0", "b1", "b5", "b6"} and rec.range_t.size > 3000
+    # Dead reckoning ends ~37 m off (dataset README).
+    end = np.hypot(*(rec.local[-1, :2] - rec.truth_at(rec.t[-1:])[0]))
+    assert 30.0 < end < 45.0
+    cal = R.fit_calibration(rec, 0.0)
+    for sc, off in cal.values():
+        assert sc == pytest.approx(0.934, abs=0.01) and abs(off) < 0.3
+
+
+def test_hanyang_los_flags(datasets: Path, tmp_path: Path) -> None:
+    doc = R.evaluate_hanyang(datasets, tmp_path, held_out=False)
+    assert "NLOS (held out)" not in doc
+    rows = doc["LOS"]["anchors"]
+    assert {r["anchor"] for r in rows} == {"A3", "A5", "A9", "A12"}
+    for r in rows:
+        assert 0 <= r["large_flagged"] <= r["large_errors"] and r["robust_sigma_m"] < 0.5
+    o = doc["LOS"]["overall"]
+    # Almost every ordinary range passes unflagged.
+    assert o["small_flagged"] < 0.01 * o["small"]
