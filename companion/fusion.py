@@ -21,6 +21,9 @@ One cycle (``step``):
    ``pose_glitch`` (a non-adjacent zone jump is being rejected), ``degenerate_geometry``
    (the pose is within ``min_bearing_distance_m`` of the anchor horizontally, bearing
    undefined),
+   ``ambiguous_geometry`` (the geometry guard: the range allows either side of the anchor
+   along the corridor and the side tracker cannot tell which; the status then carries the
+   factors, with ``geometry = 0``, and weight 0),
    ``bad_pose`` (non-finite pose) and ``pose_out_of_order`` (stamp not after the previous
    pose; the cycle's state is left untouched and ``features`` is None);
 3. drift (eq. 2) and drift velocity (eq. 3) with the horizontal range (``companion.drift``),
@@ -57,6 +60,29 @@ them (the tracking-frame residual couples to the heading), and with a free landm
 (Cartographer's default) the landmark position absorbs the first observations. Keep the
 weight modest (σ of the range, not lower), and let the drift and distance factors shrink
 it when pose and range disagree.
+
+The mirror ambiguity, and the geometry guard. Along a corridor one range-only anchor
+allows two positions, ``anchor ± sqrt(r_h² − across²)``. The bearing predicted from the
+pose picks the pose's side, which is wrong exactly when the pose has drifted past the
+anchor (or not yet reached it while the robot has): the observation then pulls the pose
+to the right range on the wrong side, and each optimization pushes it further
+(measured: in the simulator's ``anchor-outage`` and ``two-laps`` the paper's rule ends
+worse than no landmarks at all). The side comes from ``companion.drift.SideTracker``
+instead: the along offset between the pose and the last well-conditioned fix, carried
+forward with an uncertainty that grows with the travel since (``side_drift_rate``) and
+with every pose jump. ``fusion.side = "tracked"`` picks the side the tracker predicts;
+when that is the other side than the pose's, the entry is predicted from the pose moved
+along the corridor to the fix (``mirrored_observation``: same across coordinate and
+heading), so it says "the anchor is behind me" when the robot is past it. It wins on
+anchor-outage and hard-slip at cadence 90, but once the tracker locks onto the wrong
+side (NLOS, a jump it mis-attributes) the flipped entries and the re-fixes confirm each
+other and the pose runs away (two-laps at cadence 20: 14.8 m mean, 50 m max), so the
+default is ``fusion.side = "pose"``, the paper's bearing, guarded. Either way the
+geometry factor
+(``companion.weights.geometry_factor``) ramps the weight from 0 to 1 as the predicted
+distance to the anchor exceeds the tracker's uncertainty, and a cycle with factor 0 is
+refused (``ambiguous_geometry``). A fix updates the tracker only when the factor is 1 and
+it agrees with the prediction within the uncertainty plus ``drift_bound_m``.
 """
 
 from __future__ import annotations

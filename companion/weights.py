@@ -18,18 +18,19 @@
 
 The drift factor has three forms (``FusionConfig.drift_factor``):
 
-* ``paper``: ``1 − drift / drift_scale_m`` with eq. 2's drift. It lowers the weight when
-  the pose has drifted, i.e. exactly when a correction is needed; measured in closed loop
-  it makes the correction run away once a wrong-side observation has pushed the pose
-  (``tools/evaluate/fusion_sweep.py``). Kept for comparison;
-* ``consistency`` (default): Huber-like on the *inconsistency*, the along-corridor
+* ``paper`` (default): ``1 − drift / drift_scale_m`` with eq. 2's drift. It lowers the
+  weight when the pose has drifted, i.e. when a correction is needed; but with the
+  geometry guard in place, closed-loop sweeps (``tools/evaluate/fusion_sweep.py``, seeds
+  100–101) found neither alternative better overall, so it stays the default;
+* ``consistency``: Huber-like on the *inconsistency*, the along-corridor
   distance between the UWB fix and where the side tracker predicts the robot
   (``companion.drift.SideTracker``). Up to ``bound = uncertainty + drift_bound_m`` (what
   the robot could have accumulated since the last fix, plus range noise) the factor is 1;
   beyond it ``bound / inconsistency``: a fix that disagrees with everything the robot
   could have done is down-weighted (an NLOS or spike the anomaly detector missed), a
   large but plausible drift is corrected at full weight. Without a tracker prediction it
-  falls back to eq. 2's drift against ``drift_bound_m``;
+  falls back to eq. 2's drift against ``drift_bound_m``. Measured: ties with ``paper``
+  (better on hard-slip at cadence 90, worse on two-laps at 90);
 * ``none``: 1.
 
 Every factor is finite and non-negative after clamping (a NaN factor input becomes its

@@ -167,7 +167,7 @@ class FusionConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         feature_cycles_cap: ``cycles_since_switch`` is capped at this in the features.
         min_bearing_distance_m: Below this horizontal pose-to-anchor distance the
             bearing is undefined and no landmark is produced.
-        drift_factor: ``paper`` (``1 - drift / drift_scale_m``, eq. 4), ``consistency``
+        drift_factor: ``paper`` (default: ``1 - drift / drift_scale_m``, eq. 4), ``consistency``
             (1 while the UWB fix agrees with the side tracker's prediction within its
             uncertainty plus ``drift_bound_m``, then ``bound / inconsistency``, Huber-like)
             or ``none`` (always 1). See ``companion.weights``.
@@ -176,8 +176,10 @@ class FusionConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         geometry_guard: Apply the geometry factor (mirror ambiguity of a single
             range-only anchor along the corridor) and refuse ``ambiguous_geometry``.
         side: Which side of the anchor the landmark's bearing assumes: ``pose`` (the
-            side of the Cartographer pose, the paper's predicted bearing) or
-            ``tracked`` (the side predicted from the last well-conditioned fixes).
+            side of the Cartographer pose, the paper's predicted bearing; default) or
+            ``tracked`` (the side predicted from the last well-conditioned fixes; better on
+            some runs, but it can run away when the tracker locks onto the wrong side,
+            see ``companion.fusion``).
         side_u0_m: Along-corridor uncertainty of a fresh well-conditioned fix (m).
         side_drift_rate: Along-corridor drift the pose may accumulate per metre
             travelled since the last fix (m/m); grows the side tracker's uncertainty.
@@ -204,10 +206,10 @@ class FusionConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     ai_window: int = 10
     feature_cycles_cap: int = 100
     min_bearing_distance_m: float = 0.05
-    drift_factor: str = "consistency"
+    drift_factor: str = "paper"
     drift_bound_m: float = 0.5
     geometry_guard: bool = True
-    side: str = "tracked"
+    side: str = "pose"
     side_u0_m: float = 0.3
     side_drift_rate: float = 0.2
     geometry_margin_m: float = 0.5

@@ -390,7 +390,7 @@ def test_mirror_case_pose_side_weight_ramps_down() -> None:
 def test_mirror_case_tracked_side_points_the_bearing_the_right_way() -> None:
     # With the side tracked from the earlier (well-conditioned) fixes the same situation
     # gives a landmark that says "the anchor is behind me": the truth is past it.
-    s = site()
+    s = site(side="tracked")
     truth, est = shortened_track(90)
     outs = drive(FusionCycle(s, "uwb"), s, truth, est)
     flipped = 0

@@ -19,6 +19,7 @@ from shared.config import FusionConfig
 
 CFG = FusionConfig()
 PAPER = FusionConfig(drift_factor="paper")
+CONS = FusionConfig(drift_factor="consistency")
 
 
 def w(cfg: FusionConfig = CFG, **kw: object) -> tuple[float, object]:
@@ -107,16 +108,16 @@ def test_weight_never_leaves_bounds(
 
 def test_consistency_drift_factor() -> None:
     # Huber-like: full weight while the fix is within what the robot could have drifted.
-    assert drift_factor(CFG, 3.0, inconsistency_m=2.0, uncertainty_m=1.6) == 1.0
-    bound = 1.6 + CFG.drift_bound_m
-    assert drift_factor(CFG, 3.0, inconsistency_m=-4.2, uncertainty_m=1.6) == pytest.approx(
+    assert drift_factor(CONS, 3.0, inconsistency_m=2.0, uncertainty_m=1.6) == 1.0
+    bound = 1.6 + CONS.drift_bound_m
+    assert drift_factor(CONS, 3.0, inconsistency_m=-4.2, uncertainty_m=1.6) == pytest.approx(
         bound / 4.2
     )
-    assert drift_factor(CFG, 0.0, inconsistency_m=1e6, uncertainty_m=0.0) == CFG.min_factor
+    assert drift_factor(CONS, 0.0, inconsistency_m=1e6, uncertainty_m=0.0) == CONS.min_factor
     # Without a tracker prediction: eq. 2's drift against the fixed bound.
-    assert drift_factor(CFG, 0.4) == 1.0
-    assert drift_factor(CFG, 1.0) == pytest.approx(CFG.drift_bound_m / 1.0)
-    assert drift_factor(CFG, math.nan) == CFG.min_factor
+    assert drift_factor(CONS, 0.4) == 1.0
+    assert drift_factor(CONS, 1.0) == pytest.approx(CONS.drift_bound_m / 1.0)
+    assert drift_factor(CONS, math.nan) == CONS.min_factor
     # The paper's form lowers the weight for any drift; ``none`` never does.
     assert drift_factor(PAPER, 2.0) == pytest.approx(0.6)
     assert drift_factor(FusionConfig(drift_factor="none"), 40.0) == 1.0
