@@ -96,21 +96,27 @@ def render(rep: dict[str, Any]) -> str:
     a("The rule's parameters were **not hand-picked**: each candidate of a small family drove")
     a("the real fusion cycle in closed loop (its label injected through")
     a("`FusionCycle.step(boost_override=...)`) on the search seeds "
-      f"{seeds['search']} of every scenario; the lowest mean-true-error ratio to `uwb` won.")
+      f"{seeds['search']} of every scenario, paired with `uwb` on the same worlds; the lowest")
+    a("**median** of the per-episode mean-error ratios won (a single diverging episode")
+    a("would decide a mean alone).")
     a("")
-    a("| candidate | mean err / uwb | mean (m) | max (m) | RMSE (m) |")
-    a("|---|---|---|---|---|")
+    a("| candidate | median ratio | mean ratio | better in | mean (m) | max (m) | RMSE (m) |")
+    a("|---|---|---|---|---|---|---|")
     for name, row in rep["expert_search"].items():
-        a(f"| {name} | {_f(row['ratio_to_uwb'], 3)} | {_f(row['mean_m'])} | {_f(row['max_m'])} "
-          f"| {_f(row['rmse_m'])} |")
+        pr = row.get("paired") or {}
+        med = _f(pr["ratio_median"], 3) if pr else "1"
+        wins = f"{pr['wins']}/{pr['n']}" if pr else "-"
+        a(f"| {name} | {med} | {_f(row['ratio_to_uwb'], 3)} | {wins} | {_f(row['mean_m'])} | "
+          f"{_f(row['max_m'])} | {_f(row['rmse_m'])} |")
     a("")
     a(f"Chosen: **{ex['name']}**: `{json.dumps(ex)}`")
     a("")
     chk = rep["expert_check_val"]
-    verdict = "beats" if chk["ratio_to_uwb"] < 1.0 else "does NOT beat"
+    med = (chk.get("paired") or {}).get("ratio_median", chk["ratio_to_uwb"])
+    verdict = "beats" if med < 1.0 else "does NOT beat"
     a(f"Check on the held-out validation seeds {seeds['val']}: the expert {verdict} `uwb` "
       f"(mean true error {_f(chk['expert']['mean_m'])} m vs {_f(chk['uwb']['mean_m'])} m, "
-      f"paired ratio {_f(chk['ratio_to_uwb'], 3)}).")
+      f"paired ratio mean {_f(chk['ratio_to_uwb'], 3)}, median {_f(med, 3)}).")
     a("")
     a("## Data")
     a("")
@@ -146,15 +152,18 @@ def render(rep: dict[str, Any]) -> str:
     a("True position error of Cartographer's published pose against ground truth, lockstep")
     a("simulation (`tools/sim`), mean over the test seeds of each episode's mean / max / RMSE:")
     a("")
-    a("| scenario | uwb mean | uwb max | uwb RMSE | ai mean | ai max | ai RMSE | expert mean "
-      "| expert max | expert RMSE | ai vs uwb (mean) |")
-    a("|---|---|---|---|---|---|---|---|---|---|---|")
+    a("| scenario | baseline mean | uwb mean | uwb max | uwb RMSE | ai mean | ai max | ai RMSE "
+      "| expert mean | expert max | expert RMSE | ai vs uwb (mean) |")
+    a("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    base = cl.get("baseline", {})
     for sc in cl["uwb"]:
         u, m, e = cl["uwb"][sc], cl["ai"][sc], cl["expert"][sc]
-        a(f"| {sc} | {_f(u['mean_m'])} | {_f(u['max_m'])} | {_f(u['rmse_m'])} | "
+        bm = _f(base[sc]["mean_m"]) if sc in base else "-"
+        a(f"| {sc} | {bm} | {_f(u['mean_m'])} | {_f(u['max_m'])} | {_f(u['rmse_m'])} | "
           f"{_f(m['mean_m'])} | {_f(m['max_m'])} | {_f(m['rmse_m'])} | {_f(e['mean_m'])} | "
           f"{_f(e['max_m'])} | {_f(e['rmse_m'])} | {_pct(m['mean_m'], u['mean_m'])} |")
-    a(f"| **all** | {_f(ov['uwb']['mean_m'])} | {_f(ov['uwb']['max_m'])} | "
+    bo = _f(ov["baseline"]["mean_m"]) if "baseline" in ov else "-"
+    a(f"| **all** | {bo} | {_f(ov['uwb']['mean_m'])} | {_f(ov['uwb']['max_m'])} | "
       f"{_f(ov['uwb']['rmse_m'])} | {_f(ov['ai']['mean_m'])} | {_f(ov['ai']['max_m'])} | "
       f"{_f(ov['ai']['rmse_m'])} | {_f(ov['expert']['mean_m'])} | {_f(ov['expert']['max_m'])} "
       f"| {_f(ov['expert']['rmse_m'])} | {_pct(ov['ai']['mean_m'], ov['uwb']['mean_m'])} |")

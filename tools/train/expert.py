@@ -116,8 +116,6 @@ class Expert:
 CANDIDATES: tuple[Expert, ...] = (
     # The paper's description: boost on drift with a good range, suppress bad ranges.
     Expert("paper"),
-    # The same, reacting to smaller errors.
-    Expert("paper-eager", pose_lo_m=0.05, pose_hi_m=0.4),
     # The same, softening the first sightings of a newly selected (free) landmark.
     Expert("paper-switch", switch_cycles=20, switch_boost=0.5),
     # Trust the range, nothing else: full gain whenever it is good, suppress when bad.
@@ -128,6 +126,8 @@ CANDIDATES: tuple[Expert, ...] = (
     Expert("gain-only", range_ok_m=100.0, range_bad_m=200.0),
     # Only ever suppress: 1.0 for a good range, low for a bad one.
     Expert("suppress-only", high=1.0),
+    # The same, distrusting smaller range errors (NLOS residue of 0.1-0.3 m).
+    Expert("suppress-eager", high=1.0, range_ok_m=0.08, range_bad_m=0.3),
     # No privileged information at all: always the largest gain. The control that tells
     # whether the truth-driven rules add anything beyond "more weight".
     Expert("max", constant=2.0),

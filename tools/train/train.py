@@ -211,7 +211,11 @@ def run(cfg: PipelineConfig) -> dict[str, object]:
             **overall(summarise(eps)),
         }
     search_rows["uwb"] = {"ratio_to_uwb": 1.0, **overall(summarise(uwb_search))}
-    teacher = min(cands, key=lambda c: float(search_rows[c.name]["ratio_to_uwb"]))  # type: ignore[arg-type]
+    for c in cands:
+        search_rows[c.name] |= {"paired": paired(cand_eps[c.name], uwb_search)}
+    # The median of the paired ratios, not their mean: a single diverging episode (the
+    # free-landmark graph can run away) would otherwise decide the teacher alone.
+    teacher = min(cands, key=lambda c: search_rows[c.name]["paired"]["ratio_median"])  # type: ignore[index]
     report["expert_search"] = search_rows
     report["expert"] = teacher.describe()
     print(f"teacher: {teacher.name} (ratio to uwb on search seeds "
@@ -229,6 +233,7 @@ def run(cfg: PipelineConfig) -> dict[str, object]:
         "uwb": overall(summarise(uwb_val)),
         "expert": overall(summarise(exp_val)),
         "ratio_to_uwb": ratio_score(exp_val, uwb_val),
+        "paired": paired(exp_val, uwb_val),
     }
     window = 10
     train_w = build_windows(exp_train + uwb_train, teacher, window, stride=cfg.stride)
@@ -243,6 +248,7 @@ def run(cfg: PipelineConfig) -> dict[str, object]:
 
     # 6a. test episodes of uwb and expert (also the test split for the equivalence check).
     uwb_test = generate(jobs("uwb", te_seeds), desc="test: uwb", **gen)
+    base_test = generate(jobs("baseline", te_seeds), desc="test: baseline", **gen)
     exp_test = generate(jobs("expert", te_seeds, teacher), desc="test: expert", **gen)
     test_w = build_windows(exp_test + uwb_test, teacher, window)
 
@@ -301,9 +307,10 @@ def run(cfg: PipelineConfig) -> dict[str, object]:
     # 6b. the shipped model in closed loop.
     ai_test = generate(jobs("ai", te_seeds, None, onnx_bytes), desc="test: ai", **gen)
     figs: dict[str, object] = {}
-    for mode, eps in (("uwb", uwb_test), ("ai", ai_test), ("expert", exp_test)):
+    for mode, eps in (("baseline", base_test), ("uwb", uwb_test), ("ai", ai_test),
+                      ("expert", exp_test)):
         figs[mode] = summarise(eps)
-    ov = {m: overall(figs[m]) for m in ("uwb", "ai", "expert")}  # type: ignore[arg-type]
+    ov = {m: overall(figs[m]) for m in ("baseline", "uwb", "ai", "expert")}  # type: ignore[arg-type]
     figs["overall"] = ov
     figs["ai_vs_uwb_mean_reduction_pct"] = 100.0 * (1 - ov["ai"]["mean_m"] / ov["uwb"]["mean_m"])
     figs["expert_vs_uwb_mean_reduction_pct"] = 100.0 * (
@@ -327,7 +334,8 @@ def run(cfg: PipelineConfig) -> dict[str, object]:
         "wall_s": time.monotonic() - t0,
         "sim_wall_s_total": float(
             sum(e.wall_s for group in (uwb_search, exp_train, uwb_train, exp_val, uwb_val,
-                                       uwb_test, exp_test, ai_test) for e in group)
+                                       uwb_test, base_test, exp_test, ai_test)
+            for e in group)
         ),
     }
     (work / "report.json").write_text(json.dumps(report, indent=2, default=str) + "\n")
