@@ -51,7 +51,8 @@ def cmd_evaluate(
     from tools.evaluate.plots import scenario_figures
 
     scenarios = list(scenarios) or ["paper-corridor"]
-    settings = corridor.Settings(frozen=frozen, optimize_every=optimize_every,
+    # Without --frozen the scenario decides (all shipped scenarios: free landmarks).
+    settings = corridor.Settings(frozen=True if frozen else None, optimize_every=optimize_every,
                                  weight_scale=weight_scale, model=model)
     command = "uwb-carto " + " ".join(sys.argv[1:]) if sys.argv else ""
     text_out = sys.stderr if as_json else sys.stdout

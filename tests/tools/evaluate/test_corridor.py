@@ -48,6 +48,7 @@ def test_document_shape_and_values(evaluated: tuple[Path, dict[str, Any]]) -> No
     assert doc["schema"] == corridor.SCHEMA
     sc = doc["scenarios"]["short-corridor"]
     assert sc["seeds"] == [0, 1] and sc["optimize_every_n_nodes"] == 30
+    assert sc["frozen_landmarks"] is False and doc["settings"]["frozen"] is None
     v = sc["variants"]
     assert set(v) == {"baseline", "uwb", "ai"}
     for m in v:
@@ -81,7 +82,7 @@ def test_evo_ape_agrees_with_reported_rmse(evaluated: tuple[Path, dict[str, Any]
 
     out, doc = evaluated
     v = doc["scenarios"]["short-corridor"]["variants"]
-    runs = out / "runs" / "short-corridor" / "free-nscn-w1"
+    runs = out / "runs" / "short-corridor" / "scn-nscn-w1"
     checked = 0
     for seed_row in range(2):
         d = runs / f"seed{seed_row}"
