@@ -187,6 +187,18 @@ def render(rep: dict[str, Any]) -> str:
     a("")
     a("## Known limits")
     a("")
+    pv = cl.get("paired_vs_uwb") or {}
+    if pv:
+        q, e = pv["ai"], pv["expert"]
+        a(f"- The effect is small: on {q['n']} test episodes the model is better than `uwb` in "
+          f"{q['wins']} (median ratio {_f(q['ratio_median'], 3)}), the privileged expert in "
+          f"{e['wins']}. Seed-to-seed differences are of the same order, so these figures show")
+        a("  a trend, not a significant result. Even the expert, which knows the truth, has")
+        a(f"  only {cl['expert_vs_uwb_mean_reduction_pct']:.1f} % less mean error than `uwb`: in "
+          "this simulator")
+        a("  the published pose's error is dominated by the optimisation cadence")
+        a("  (`optimize_every_n_nodes` = 90, corrections every ~18 m; design §5) and by occasional")
+        a("  divergent episodes of the free-landmark graph, which a gain in [0.3, 2.0] cannot fix.")
     a("- Trained and measured only in simulation (`tools/sim`): its radio, slip and")
     a("  Cartographer models are the whole world this model knows. Not validated on the real")
     a("  recordings; a real site should be re-checked with `uwb-carto sim`/evaluation tools and,")
