@@ -124,6 +124,12 @@ CANDIDATES: tuple[Expert, ...] = (
     Expert("spike-guard", pose_lo_m=-1.0, pose_hi_m=-0.5, range_ok_m=0.5, range_bad_m=1.0),
     # Boost on along-corridor pose error alone, whatever the range says.
     Expert("gain-only", range_ok_m=100.0, range_bad_m=200.0),
+    # ... reacting to smaller, or only to larger, along-corridor errors.
+    Expert("gain-eager", range_ok_m=100.0, range_bad_m=200.0, pose_lo_m=0.05, pose_hi_m=0.4),
+    Expert("gain-late", range_ok_m=100.0, range_bad_m=200.0, pose_lo_m=0.5, pose_hi_m=2.0),
+    # ... softening the first sightings after an anchor switch.
+    Expert("gain-switch", range_ok_m=100.0, range_bad_m=200.0, switch_cycles=20,
+           switch_boost=0.5),
     # Only ever suppress: 1.0 for a good range, low for a bad one.
     Expert("suppress-only", high=1.0),
     # The same, distrusting smaller range errors (NLOS residue of 0.1-0.3 m).
