@@ -49,3 +49,11 @@ def test_uwb_episode(short_scenario: Path) -> None:
     assert (ep.boost == 1.0).all()
     m = ep.metrics()
     assert 0 <= m["mean_m"] <= m["max_m"] and m["rmse_m"] >= m["mean_m"]
+
+
+def test_episodes_are_reproducible(short_scenario: Path) -> None:
+    e = Expert("t")
+    a = simulate(Job(str(short_scenario), 9, "expert", e))
+    b = simulate(Job(str(short_scenario), 9, "expert", e))
+    assert np.array_equal(a.features, b.features, equal_nan=True)
+    assert np.array_equal(a.pose_err, b.pose_err) and np.array_equal(a.boost, b.boost)
