@@ -220,7 +220,12 @@ def test_decode_failures_and_sequence_gaps_are_counted_not_fatal(world: World) -
         world.edge_token(True)
         k = keys.ranges(ROBOT)
         now = time.time_ns()
-        world.edge.put(k, b"\x00garbage")
+        # Under load the app's subscriber may not be matched yet: repeat one bad
+        # record until it is counted, then count from there.
+        assert wait_for(
+            lambda: world.edge.put(k, b"\x00garbage") or app.counters()["decode_errors"] >= 1
+        )
+        base = app.counters()["decode_errors"]
         world.edge.put(k, b"")
         world.edge.put(k, encode(CompanionStatus(
             SCHEMA_VERSION, 1, 1, "uwb", "", None, None, 0.0, 0.0, 0.0, 0.0, 0.0, None, "off", 0
@@ -230,7 +235,7 @@ def test_decode_failures_and_sequence_gaps_are_counted_not_fatal(world: World) -
             world.edge.put(k, encode(world.range_update(now + seq)))
         assert wait_for(lambda: app.counters()["ranges"] == 5)
         c = app.counters()
-        assert c["decode_errors"] == 3
+        assert c["decode_errors"] == base + 2
         assert c["seq_gaps"] == 5
         # an edge restart (sequence back to 1) is not a gap
         world.seq = 0
@@ -245,7 +250,9 @@ def test_decode_failures_and_sequence_gaps_are_counted_not_fatal(world: World) -
         world.start_ranges()
         world.start_poses("tf")
         assert nonempty_after(world, 0.0)
-        assert wait_for(lambda: bool(world.statuses) and world.statuses[-1].decode_errors == 3)
+        assert wait_for(
+            lambda: bool(world.statuses) and world.statuses[-1].decode_errors == base + 2
+        )
         assert world.statuses[-1].seq_gaps == 5
         assert app.counters()["cycle_errors"] == 0
     finally:
