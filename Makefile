@@ -26,6 +26,12 @@ test: lint
 demo: $(STAMP)
 	$(BIN)/python -m tools.demo
 
+# Regenerates companion/models/drift_predictor.onnx and its card. torch is pinned
+# to the CPU build (a plain `torch` would pull a multi-GB GPU build).
+train: $(STAMP)
+	$(BIN)/python -c "import torch" 2>/dev/null || $(BIN)/python -m pip install --quiet 'torch==2.13.0'
+	$(BIN)/python -m tools.train
+
 bench: $(STAMP)
 	@for b in tools/bench/*.py; do echo "== $$b"; $(BIN)/python $$b || exit 1; done
 
