@@ -352,26 +352,41 @@ def main(argv: Sequence[str] | None = None) -> int:
               f"p50 {statistics.median(cpu) * 1e3:.1f} us, p99 {cpu_p99 * 1e3:.1f} us; "
               f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs")
 
-        # --- one ONNX step
+        # --- one ONNX step: the shipped model, and (for the torch comparison) an
+        # in-bench LSTM of the same shape whose weights the torch module shares.
         so = ort.SessionOptions()
         so.intra_op_num_threads = 1
         so.inter_op_num_threads = 1
-        sess = ort.InferenceSession(str(model_path), so, providers=["CPUExecutionProvider"])
         x = np.random.default_rng(2).normal(size=(1, window, n)).astype(np.float32)
-        out_name = sess.get_outputs()[0].name
-        for _ in range(200):
-            sess.run([out_name], {INPUT_NAME: x})
-        onnx_t = []
-        for _ in range(args.steps):
-            t_a = perf()
-            y_onnx = sess.run([out_name], {INPUT_NAME: x})[0]
-            onnx_t.append((perf() - t_a) / 1e3)
+
+        def onnx_steps(path: Path) -> tuple[list[float], Any]:
+            sess = ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
+            out_name = sess.get_outputs()[0].name
+            for _ in range(200):
+                sess.run([out_name], {INPUT_NAME: x})
+            times = []
+            y = None
+            for _ in range(args.steps):
+                t_a = perf()
+                y = sess.run([out_name], {INPUT_NAME: x})[0]
+                times.append((perf() - t_a) / 1e3)
+            return times, y
+
+        onnx_t, y_onnx = onnx_steps(model_path)
         onnx_p50 = statistics.median(onnx_t)
-        print(f"onnx step: p50 {onnx_p50:.1f} us, p99 {_percentile(onnx_t, 99.0):.1f} us")
+        print(f"onnx step ({model_path.name}): p50 {onnx_p50:.1f} us, "
+              f"p99 {_percentile(onnx_t, 99.0):.1f} us")
+        twin_p50 = onnx_p50
+        if torch_mod is not None and model_path == MODEL_PATH:
+            twin_path = Path(tmp) / "twin.onnx"
+            twin_path.write_bytes(lstm_onnx(n, window, weights=onnx_weights_from_torch(torch_mod)))
+            twin_t, y_onnx = onnx_steps(twin_path)
+            twin_p50 = statistics.median(twin_t)
+            print(f"onnx step (in-bench twin of the torch LSTM): p50 {twin_p50:.1f} us")
 
     torch_p50: float | None = None
     ratio: float | None = None
-    if torch_mod is not None and torch is not None and not MODEL_PATH.is_file():
+    if torch_mod is not None and torch is not None:
         xt = torch.from_numpy(x)
         with torch.inference_mode():
             y_torch = torch_mod(xt).numpy()
@@ -388,13 +403,11 @@ def main(argv: Sequence[str] | None = None) -> int:
                 torch_mod(xt)
                 tt.append((perf() - t_a) / 1e3)
         torch_p50 = statistics.median(tt)
-        ratio = torch_p50 / onnx_p50
+        ratio = torch_p50 / twin_p50
         print(f"torch eager step: p50 {torch_p50:.1f} us, p99 {_percentile(tt, 99.0):.1f} us "
               f"-> torch/onnx {ratio:.1f}x")
-    elif torch_mod is None:
-        print("torch not installed: no eager comparison")
     else:
-        print("shipped model: no torch twin with the same weights, no eager comparison")
+        print("torch not installed: no eager comparison")
 
     targets = {
         "cycle_p50<=0.5ms": cycle_p50 <= 0.5,
