@@ -225,6 +225,7 @@ def test_decode_failures_and_sequence_gaps_are_counted_not_fatal(world: World) -
         assert wait_for(
             lambda: world.edge.put(k, b"\x00garbage") or app.counters()["decode_errors"] >= 1
         )
+        time.sleep(0.5)  # let warm-up records still in flight be counted too
         base = app.counters()["decode_errors"]
         world.edge.put(k, b"")
         world.edge.put(k, encode(CompanionStatus(
