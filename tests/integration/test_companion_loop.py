@@ -22,7 +22,6 @@ import math
 import os
 import random
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -33,28 +32,13 @@ from typing import Any
 import pytest
 
 from tests.conftest import REPO
+from tools.faults.procs import free_port, wait_port
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(60)]
 
 ROBOT = "loop"
 POSE = (30.0, 1.27)  # zone A (18..36 m): the landmark must be anchor "A" (device 9280)
 TAG_Z = 0.3
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def wait_port(port: int, timeout: float) -> bool:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        with socket.socket() as s:
-            if s.connect_ex(("127.0.0.1", port)) == 0:
-                return True
-        time.sleep(0.05)
-    return False
 
 
 class Proc:

@@ -6,7 +6,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -17,28 +16,13 @@ from typing import Any
 import pytest
 
 from tests.conftest import REPO, SITE_EXAMPLE
+from tools.faults.procs import free_port, wait_port
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(90)]
 
 ROBOT = "simlive"
 SCALE = 3.0
 SIM_S = 30.0
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def wait_port(port: int, timeout: float) -> bool:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        with socket.socket() as s:
-            if s.connect_ex(("127.0.0.1", port)) == 0:
-                return True
-        time.sleep(0.05)
-    return False
 
 
 class Proc:
