@@ -96,7 +96,7 @@ import msgspec
 from companion.drift import DriftVelocity, SideTracker, compute_drift, horizontal_range
 from companion.features import FeatureBuilder
 from companion.weights import compute_weight, geometry_factor
-from companion.zones import ZoneTracker
+from companion.zones import ZoneSelector, ZoneTracker
 from shared.config import AnchorConfig, FusionConfig, SiteConfig
 from shared.errors import ConfigError
 from shared.records import SCHEMA_VERSION, AnchorRange, CompanionStatus, RangeFlag, RangeUpdate
@@ -309,6 +309,7 @@ class FusionCycle:
         site: SiteConfig,
         mode: Mode,
         predictor: DriftPredictor | None = None,
+        zones: ZoneSelector | None = None,
     ) -> None:
         """Create the cycle.
 
@@ -318,6 +319,8 @@ class FusionCycle:
             predictor: The drift predictor for ``ai`` mode; None makes ``ai`` fall back
                 to ai_boost = 1 with ``ai_source = "fallback:no_model"`` unless
                 ``step`` gets a ``boost_override``. Ignored in the other modes.
+            zones: The zone selector; None = ``ZoneTracker(site)`` (the corridor zones).
+                A site that is not a corridor passes its own (see ``ZoneSelector``).
 
         Raises:
             ValueError: unknown mode.
@@ -338,7 +341,7 @@ class FusionCycle:
         self._anchors = {a.id: a for a in site.anchors}
         self._tag_h = site.robot.tag_height_m
         self._max_age_ns = self._cfg.max_range_age_s * 1e9
-        self._zones = ZoneTracker(site)
+        self._zones: ZoneSelector = ZoneTracker(site) if zones is None else zones
         self._features = FeatureBuilder(site)
         self._drift_vel = DriftVelocity(
             self._cfg.drift_velocity_window, self._cfg.drift_velocity_max_span_s

@@ -28,6 +28,7 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass
+from typing import Protocol
 
 from shared.config import SiteConfig
 
@@ -228,3 +229,38 @@ class ZoneTracker:
             switches=self._switches,
             cooldown=cooldown,
         )
+
+
+class AlongAxis(Protocol):
+    """What the fusion needs from a zone map: the corridor axis and the projection on it."""
+
+    @property
+    def axis(self) -> str:
+        """``"x"`` or ``"y"``: the map axis along the corridor."""
+        ...
+
+    def along(self, x: float, y: float) -> float:
+        """The along-corridor coordinate of a map point (m)."""
+        ...
+
+
+class ZoneSelector(Protocol):
+    """What ``FusionCycle`` needs from a zone selector.
+
+    ``ZoneTracker`` is the corridor one; a site that is not a corridor passes its own
+    (e.g. nearest anchor with hysteresis) to ``FusionCycle(..., zones=...)``.
+    """
+
+    @property
+    def map(self) -> AlongAxis:
+        """The map the selector locates poses on."""
+        ...
+
+    @property
+    def current(self) -> Zone | None:
+        """The active zone, or None before the first update."""
+        ...
+
+    def update(self, along: float) -> ZoneState:
+        """Advance one cycle at this along-corridor coordinate."""
+        ...

@@ -405,3 +405,35 @@ def test_mirror_case_tracked_side_points_the_bearing_the_right_way() -> None:
             assert lm.x < 0.0
             assert math.hypot(lm.x, lm.y) == pytest.approx(o.status.horizontal_range_m)
     assert flipped > 0
+
+
+def test_custom_zone_selector_is_used() -> None:
+    # A non-corridor site passes its own selector; the cycle must consult it, not a
+    # private default (the Plaza evaluation relies on this).
+    from companion.zones import ZoneState, ZoneTracker
+
+    s = site()
+
+    class Spy:
+        def __init__(self) -> None:
+            self.inner = ZoneTracker(s)
+            self.calls = 0
+
+        @property
+        def map(self):  # type: ignore[no-untyped-def]
+            return self.inner.map
+
+        @property
+        def current(self):  # type: ignore[no-untyped-def]
+            return self.inner.current
+
+        def update(self, along: float) -> ZoneState:
+            self.calls += 1
+            return self.inner.update(along)
+
+    spy = Spy()
+    fc = FusionCycle(s, "uwb", zones=spy)
+    fc.on_ranges(update(stamp(0) - 10_000_000, {"B": true_range(s, "B", 10.0, 1.27)}))
+    out = fc.step(pose(0, 10.0))
+    assert spy.calls == 1
+    assert [lm.id for lm in out.landmarks] == ["B"]

@@ -127,9 +127,8 @@ class NearestAnchorFusion(FusionCycle):
 
     def __init__(self, site: SiteConfig, mode: str, hysteresis_m: float = 2.0,
                  predictor: Any = None) -> None:
-        super().__init__(site, mode, predictor)  # type: ignore[arg-type]
         self._nearest = NearestAnchorTracker(site, hysteresis_m)
-        self._zones = self._nearest  # type: ignore[assignment]
+        super().__init__(site, mode, predictor, zones=self._nearest)  # type: ignore[arg-type]
 
     def step(self, pose: Pose2D, boost_override: float | None = None) -> Any:
         """One cycle (the zone tracker sees the 2D pose)."""
