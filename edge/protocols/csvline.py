@@ -10,7 +10,6 @@ from __future__ import annotations
 import re
 
 from edge.protocols.base import (
-    DEFAULT_MAX_BUFFER,
     Event,
     Frame,
     LineParser,
@@ -32,9 +31,6 @@ class CsvParser(LineParser):
     """``anchor_id,range_m[,rx_power_dbm]`` lines."""
 
     name = "csv"
-
-    def __init__(self, max_buffer: int = DEFAULT_MAX_BUFFER) -> None:
-        super().__init__(max_buffer)
 
     def parse_line(self, text: str, raw: bytes) -> list[Event]:
         """Events for one line: a one-range frame, nothing, or a ``bad_line`` event."""

@@ -17,7 +17,6 @@ from __future__ import annotations
 import re
 
 from edge.protocols.base import (
-    DEFAULT_MAX_BUFFER,
     NUMBER_RE,
     Event,
     Frame,
@@ -59,9 +58,6 @@ class Dw1000RangingParser(LineParser):
     """arduino-dw1000 ``DW1000Ranging`` example prints, one range per line."""
 
     name = "dw1000-ranging"
-
-    def __init__(self, max_buffer: int = DEFAULT_MAX_BUFFER) -> None:
-        super().__init__(max_buffer)
 
     def parse_line(self, text: str, raw: bytes) -> list[Event]:
         """Events for one printed line (see the module docstring)."""

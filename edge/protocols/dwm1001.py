@@ -75,9 +75,6 @@ class Dwm1001LecParser(LineParser):
 
     name = "dwm1001-lec"
 
-    def __init__(self, max_buffer: int = DEFAULT_MAX_BUFFER) -> None:
-        super().__init__(max_buffer)
-
     def parse_line(self, text: str, raw: bytes) -> list[Event]:
         """Events for one shell line (see the module docstring)."""
         events: list[Event] = []

@@ -29,7 +29,6 @@ naming); other roles are ``R<role>-<id>``.
 from __future__ import annotations
 
 from edge.protocols.base import (
-    DEFAULT_MAX_BUFFER,
     BinaryParser,
     Event,
     Frame,
@@ -113,9 +112,6 @@ class LinkTrackParser(BinaryParser):
 
     name = "linktrack"
     garbage_detail = "bytes skipped looking for 0x55"
-
-    def __init__(self, max_buffer: int = DEFAULT_MAX_BUFFER) -> None:
-        super().__init__(max_buffer)
 
     def _drain(self, events: list[Event], final: bool) -> None:
         buf = self._buf

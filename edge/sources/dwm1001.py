@@ -74,19 +74,8 @@ def from_marker(chunks: Sequence[Chunk], marker: bytes) -> list[Chunk] | None:
 
     The marker may straddle chunk boundaries.
     """
-    joined = b"".join(c.data for c in chunks)
-    idx = joined.find(marker)
-    if idx < 0:
-        return None
-    out: list[Chunk] = []
-    pos = 0
-    for c in chunks:
-        end = pos + len(c.data)
-        if end > idx:
-            start = max(0, idx - pos)
-            out.append(Chunk(c.stamp_ns, c.data[start:]) if start else c)
-        pos = end
-    return out
+    idx = b"".join(c.data for c in chunks).find(marker)
+    return None if idx < 0 else _after(chunks, idx)
 
 
 async def _collect_until(
