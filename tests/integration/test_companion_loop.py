@@ -32,60 +32,13 @@ from typing import Any
 import pytest
 
 from tests.conftest import REPO
-from tools.faults.procs import free_port, wait_port
+from tools.faults.procs import Proc, free_port, wait_port
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(60)]
 
 ROBOT = "loop"
 POSE = (30.0, 1.27)  # zone A (18..36 m): the landmark must be anchor "A" (device 9280)
 TAG_Z = 0.3
-
-
-class Proc:
-    """A subprocess with its output in a file (or collected line by line)."""
-
-    def __init__(self, name: str, cmd: list[str], tmp: Path, lines: bool = False) -> None:
-        env = {**os.environ, "PYTHONPATH": str(REPO), "PYTHONUNBUFFERED": "1"}
-        env.pop("NOTIFY_SOCKET", None)
-        self.name = name
-        self.log = tmp / f"{name}.log"
-        self._log = self.log.open("w")
-        self.lines: list[tuple[float, dict[str, Any]]] = []
-        self.lock = threading.Lock()
-        self.proc = subprocess.Popen(
-            cmd, cwd=REPO, env=env, stdout=subprocess.PIPE if lines else self._log,
-            stderr=self._log if lines else subprocess.STDOUT, text=True,
-        )
-        if lines:
-            threading.Thread(target=self._read, daemon=True).start()
-
-    def _read(self) -> None:
-        assert self.proc.stdout is not None
-        for line in self.proc.stdout:
-            try:
-                obj = json.loads(line)
-            except ValueError:
-                continue
-            with self.lock:
-                self.lines.append((obj["t"], obj))
-
-    def stop(self, timeout: float = 10.0) -> int:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-        try:
-            return self.proc.wait(timeout)
-        finally:
-            self._log.close()
-
-    def kill(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.kill()
-            self.proc.wait()
-        if not self._log.closed:
-            self._log.close()
-
-    def output(self) -> str:
-        return self.log.read_text()
 
 
 @pytest.mark.parametrize("bridge", ["ros2dds", "rmw_zenoh"])
@@ -126,12 +79,12 @@ def test_edge_to_companion_to_cartographer_and_degrade_when_edge_stops(
         carto = Proc("carto", [
             sys.executable, "-m", "tests.integration.test_companion_loop", "fake-cartographer",
             "--connect", ep, "--x", str(POSE[0]), "--y", str(POSE[1]), "--bridge", bridge,
-        ], tmp_path, lines=True)  # fmt: skip
+        ], tmp_path, json_lines=True)  # fmt: skip
         procs.append(carto)
 
         def lists(after: float = 0.0) -> list[dict[str, Any]]:
             with carto.lock:
-                return [o for t, o in carto.lines if t >= after]
+                return [o for o in carto.lines if o["t"] >= after]
 
         # Before the edge exists Cartographer already gets a steady stream: empty lists.
         end = time.monotonic() + 20.0
@@ -192,8 +145,9 @@ def test_edge_to_companion_to_cartographer_and_degrade_when_edge_stops(
         end = t_stop + 3.0
         first_empty = None
         while time.monotonic() < end and first_empty is None:
-            first_empty = next((t for t, o in list(carto.lines) if t >= t_stop and not o["ids"]),
-                               None)
+            first_empty = next(
+                (o["t"] for o in list(carto.lines) if o["t"] >= t_stop and not o["ids"]), None
+            )
             time.sleep(0.01)
         assert first_empty is not None, comp.output()
         assert first_empty - t_stop < 0.5, first_empty - t_stop

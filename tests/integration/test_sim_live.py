@@ -4,70 +4,20 @@
 from __future__ import annotations
 
 import json
-import os
-import signal
-import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
-from typing import Any
 
 import pytest
 
-from tests.conftest import REPO, SITE_EXAMPLE
-from tools.faults.procs import free_port, wait_port
+from tests.conftest import SITE_EXAMPLE
+from tools.faults.procs import Proc, free_port, wait_port
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(90)]
 
 ROBOT = "simlive"
 SCALE = 3.0
 SIM_S = 30.0
-
-
-class Proc:
-    def __init__(self, name: str, cmd: list[str], tmp: Path, lines: bool = False) -> None:
-        env = {**os.environ, "PYTHONPATH": str(REPO), "PYTHONUNBUFFERED": "1"}
-        env.pop("NOTIFY_SOCKET", None)
-        self.log = tmp / f"{name}.log"
-        self._log = self.log.open("w")
-        self.lines: list[dict[str, Any]] = []
-        self.proc = subprocess.Popen(
-            cmd, cwd=REPO, env=env, stdout=subprocess.PIPE if lines else self._log,
-            stderr=self._log if lines else subprocess.STDOUT, text=True,
-        )
-        self._reader = None
-        if lines:
-            self._reader = threading.Thread(target=self._read, daemon=True)
-            self._reader.start()
-
-    def _read(self) -> None:
-        assert self.proc.stdout is not None
-        for line in self.proc.stdout:
-            try:
-                self.lines.append(json.loads(line))
-            except ValueError:
-                continue
-
-    def stop(self, timeout: float = 10.0) -> int:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-        try:
-            return self.proc.wait(timeout)
-        finally:
-            if self._reader is not None:
-                self._reader.join(2.0)
-            self._log.close()
-
-    def kill(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.kill()
-            self.proc.wait()
-        if not self._log.closed:
-            self._log.close()
-
-    def output(self) -> str:
-        return self.log.read_text()
 
 
 def test_live_loop_landmarks_reach_the_virtual_cartographer(tmp_path: Path) -> None:
@@ -92,7 +42,7 @@ def test_live_loop_landmarks_reach_the_virtual_cartographer(tmp_path: Path) -> N
             sys.executable, "-m", "tools.sim.virtual_cartographer", "--scenario", "paper-corridor",
             "--seed", "1", "--connect", ep, "--tag", str(link), "--time-scale", str(SCALE),
             "--duration", str(SIM_S), "--optimize-every", "30",
-        ], tmp_path, lines=True)  # fmt: skip
+        ], tmp_path, json_lines=True)  # fmt: skip
         procs.append(sim)
         end = time.monotonic() + 20.0
         while time.monotonic() < end and not link.exists():

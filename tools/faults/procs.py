@@ -7,14 +7,17 @@ CPU time of a pid from ``/proc`` (Linux only).
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 REPO = Path(__file__).resolve().parents[2]
 """Repository root (the processes run with it as cwd and on PYTHONPATH)."""
@@ -51,10 +54,17 @@ class Proc:
         cmd: Command line.
         log_dir: Where the log goes.
         env: Extra environment variables (``NOTIFY_SOCKET`` is removed unless given).
+        json_lines: Read stdout instead of logging it and collect every line that is a
+            JSON object into ``lines`` (under ``lock``); stderr still goes to the log.
     """
 
     def __init__(
-        self, name: str, cmd: Sequence[str], log_dir: Path, env: dict[str, str] | None = None
+        self,
+        name: str,
+        cmd: Sequence[str],
+        log_dir: Path,
+        env: dict[str, str] | None = None,
+        json_lines: bool = False,
     ) -> None:
         full_env = {**os.environ, "PYTHONPATH": str(REPO), "PYTHONUNBUFFERED": "1"}
         if "NOTIFY_SOCKET" not in (env or {}):
@@ -65,9 +75,31 @@ class Proc:
         self.log = log_dir / f"{name}.log"
         self._log = self.log.open("a")
         self.started = time.monotonic()
+        self.lines: list[dict[str, Any]] = []
+        self.lock = threading.Lock()
         self.proc = subprocess.Popen(
-            self.cmd, cwd=REPO, env=full_env, stdout=self._log, stderr=subprocess.STDOUT
+            self.cmd,
+            cwd=REPO,
+            env=full_env,
+            stdout=subprocess.PIPE if json_lines else self._log,
+            stderr=self._log if json_lines else subprocess.STDOUT,
+            text=True,
         )
+        self._reader: threading.Thread | None = None
+        if json_lines:
+            self._reader = threading.Thread(target=self._read, daemon=True)
+            self._reader.start()
+
+    def _read(self) -> None:
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            try:
+                obj = json.loads(line)
+            except ValueError:
+                continue
+            if isinstance(obj, dict):
+                with self.lock:
+                    self.lines.append(obj)
 
     @property
     def pid(self) -> int:
@@ -85,6 +117,8 @@ class Proc:
         try:
             return self.proc.wait(timeout)
         finally:
+            if self._reader is not None:
+                self._reader.join(2.0)
             self._log.close()
 
     def kill(self) -> None:
