@@ -13,8 +13,6 @@ import json
 import os
 import signal
 import socket
-import subprocess
-import sys
 import threading
 import time
 from collections.abc import Iterator
@@ -25,7 +23,7 @@ import pytest
 
 from shared import keys
 from shared.records import EdgeHealth, RangeUpdate, decode
-from tests.conftest import REPO
+from tools.faults.procs import Proc, edge_cmd
 from tools.virtual_tag import VirtualTag, site_toml
 
 zenoh = pytest.importorskip("zenoh")
@@ -98,7 +96,7 @@ class Received:
         self.session.close()
 
 
-class Daemon:
+class Daemon(Proc):
     """``uwb-edge run`` as a subprocess (the console script's module, same venv)."""
 
     def __init__(self, tmp: Path, source: str, port: int, env: dict[str, str] | None = None):
@@ -108,36 +106,11 @@ class Daemon:
         site.write_text(site_toml())
         if REAL_PORT and os.environ.get("UWB_TEST_SITE"):
             site = Path(os.environ["UWB_TEST_SITE"])
-        self.log = tmp / "daemon.log"
-        cmd = [
-            sys.executable, "-m", "edge.cli", "run",
-            "--site", str(site), "--source", source, "--robot", ROBOT,
-            "--connect", f"tcp/127.0.0.1:{port}", "--mode", "peer", "--no-scouting",
-        ]  # fmt: skip
-        full_env = {**os.environ, "PYTHONPATH": str(REPO), **(env or {})}
-        if "NOTIFY_SOCKET" not in (env or {}):
-            full_env.pop("NOTIFY_SOCKET", None)  # never talk to a real systemd from a test
-        self._log = self.log.open("w")
-        self.proc = subprocess.Popen(
-            cmd, cwd=REPO, env=full_env, stdout=self._log, stderr=subprocess.STDOUT
-        )
+        cmd = edge_cmd(site, source, ROBOT, [f"tcp/127.0.0.1:{port}"])
+        super().__init__("daemon", cmd, tmp, env)
 
     def stop(self, sig: int = signal.SIGTERM, timeout: float = 8.0) -> int:
-        if self.proc.poll() is None:
-            self.proc.send_signal(sig)
-        try:
-            return self.proc.wait(timeout)
-        finally:
-            self._log.close()
-
-    def kill(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.kill()
-            self.proc.wait()
-        self._log.close()
-
-    def output(self) -> str:
-        return self.log.read_text()
+        return super().stop(sig, timeout)
 
 
 @pytest.fixture
