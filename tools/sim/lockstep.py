@@ -39,12 +39,8 @@ from edge.pipeline import RangePipeline
 from edge.protocols import get_parser
 from edge.protocols.base import Frame
 from shared.records import CompanionStatus
-from tools.sim.cartographer import (
-    Observation,
-    OptimizationRecord,
-    VirtualCartographer,
-    frozen_anchor_positions,
-)
+from tools.sim.backend import Backend, Kind, VirtualBackend
+from tools.sim.cartographer import Observation, OptimizationRecord, VirtualCartographer
 from tools.sim.metrics import Stats, position_errors, stats, write_tum
 from tools.sim.radio import RadioTrace, simulate_radio, tag_positions, true_ranges
 from tools.sim.scenario import LoadedScenario, load_scenario, with_overrides
@@ -170,7 +166,10 @@ class Summary(msgspec.Struct, frozen=True):
         smoother_wall_time_s: Wall time of the reference smoother.
         realtime_factor: Simulated time / lockstep wall time.
         odometry_scale_error: The run's odometry scale error.
-        along_gain: The run's scan-matcher along-corridor gain.
+        along_gain: The run's scan-matcher along-corridor gain (virtual backend only).
+        cartographer: Which Cartographer ran: ``virtual`` or ``real``.
+        upstream_commit: The real library's upstream commit (None for virtual).
+        overrides: Cartographer option overrides given to the real library.
     """
 
     scenario: str
@@ -197,6 +196,9 @@ class Summary(msgspec.Struct, frozen=True):
     realtime_factor: float
     odometry_scale_error: float
     along_gain: float
+    cartographer: str = "virtual"
+    upstream_commit: str | None = None
+    overrides: dict[str, float | int | bool | str] = msgspec.field(default_factory=dict)
 
 
 @dataclass
@@ -235,7 +237,7 @@ class Episode:
         world: Truth, odometry and radio.
         mode: Fusion mode.
         records: One record per cycle.
-        cartographer: The virtual Cartographer after the run.
+        backend: The Cartographer backend after the run.
         smoother: The reference smoother, None when not run.
         wall_time_s: Wall time of the lockstep loop.
         smoother_wall_time_s: Wall time of the smoother.
@@ -244,7 +246,7 @@ class Episode:
     world: World
     mode: Mode
     records: list[CycleRecord]
-    cartographer: VirtualCartographer
+    backend: Backend
     smoother: SmootherResult | None
     wall_time_s: float
     smoother_wall_time_s: float
@@ -253,6 +255,13 @@ class Episode:
     def anchors(self) -> tuple[str, ...]:
         """Site anchor ids, the order of every per-anchor tuple."""
         return self.world.radio.anchors
+
+    @property
+    def cartographer(self) -> VirtualCartographer:
+        """The virtual Cartographer after the run (virtual backend only)."""
+        if not isinstance(self.backend, VirtualBackend):
+            raise AttributeError("this episode ran the real Cartographer; see .backend")
+        return self.backend.carto
 
     @property
     def optimizations(self) -> list[OptimizationRecord]:
@@ -313,6 +322,8 @@ class Episode:
         if self.smoother is not None:
             sm_stats = stats(position_errors(self.smoother.at(a["t"]), a["true_xy"]))
         sim = float(a["t"][-1] - a["t"][0]) if len(a["t"]) else 0.0
+        bs = self.backend.stats()
+        real = self.backend.kind == "real"
         return Summary(
             scenario=sc.name,
             mode=self.mode,
@@ -330,14 +341,17 @@ class Episode:
             smoother=sm_stats,
             landmarks_sent=int(a["landmark"].sum()),
             reasons=reasons,
-            optimizations=len(self.cartographer.optimizations),
-            nodes=len(self.cartographer.nodes),
-            landmark_factors=self.cartographer.landmark_factors,
+            optimizations=bs.optimizations,
+            nodes=bs.nodes,
+            landmark_factors=bs.landmark_factors,
             wall_time_s=self.wall_time_s,
             smoother_wall_time_s=self.smoother_wall_time_s,
             realtime_factor=sim / self.wall_time_s if self.wall_time_s > 0 else math.inf,
             odometry_scale_error=self.world.odometry.scale_error,
-            along_gain=self.world.odometry.along_gain,
+            along_gain=math.nan if real else self.world.odometry.along_gain,
+            cartographer=self.backend.kind,
+            upstream_commit=self.backend.upstream_commit,
+            overrides=dict(getattr(self.backend, "overrides", {})),
         )
 
     def write(self, out: Path) -> Summary:
@@ -375,6 +389,8 @@ def run_episode(
     boost_policy: BoostPolicy | None = None,
     with_smoother: bool | None = None,
     world: World | None = None,
+    cartographer: Kind = "virtual",
+    overrides: dict[str, float | int | bool | str] | None = None,
 ) -> Episode:
     """Run one lockstep episode.
 
@@ -391,6 +407,14 @@ def run_episode(
         with_smoother: Run the reference smoother (default: the scenario's setting).
         world: A world made earlier by ``make_world`` for the same scenario and seed
             (lets several modes share one generated world).
+        cartographer: ``virtual`` (the modelled local SLAM and the GTSAM pose graph)
+            or ``real`` (wheel odometry and simulated LiDAR scans into the real
+            Cartographer library; ``tools.sim.real_backend``).
+        overrides: Cartographer option overrides for ``real`` (Lua paths such as
+            ``POSE_GRAPH.optimize_every_n_nodes``; see ``tools.sim.real_backend``).
+
+    Raises:
+        tools.sim.real_backend.NotBuiltError: ``real`` asked for but not built.
 
     Returns:
         The episode.
@@ -413,7 +437,7 @@ def run_episode(
     parser = get_parser("dwm1001-lec")
     pipeline = RangePipeline(site)
     fusion = FusionCycle(site, mode, predictor)
-    carto = VirtualCartographer(sc.cartographer, frozen_anchor_positions(site))
+    backend = make_backend(cartographer, loaded, truth, odo, overrides)
     # True ranges at the pose times, for the per-cycle truth.
     tag = tag_positions(truth, truth.t, site.robot.tag_height_m)
     rng_true = true_ranges(site, tag)
@@ -445,9 +469,8 @@ def run_episode(
                         nlos[j] = bool(radio.nlos[u, j])
                         last_t[j] = float(radio.t[u])
             u += 1
-        carto.add_local_pose(t, float(odo.local_x[k]), float(odo.local_y[k]),
-                             float(odo.local_yaw[k]))
-        ex, ey, eyaw = carto.published_pose()
+        backend.advance(k, t)
+        ex, ey, eyaw = backend.published_pose()
         ctx = CycleTruth(
             t=t, stamp_ns=stamp,
             x=float(truth.x[k]), y=float(truth.y[k]), yaw=float(truth.yaw[k]),
@@ -464,12 +487,13 @@ def run_episode(
         boost = boost_policy(ctx) if boost_policy is not None else None
         out = fusion.step(Pose2D(stamp, ex, ey, eyaw), boost_override=boost)
         if out.landmarks:
-            carto.add_landmarks(t, [
+            backend.add_landmarks(t, [
                 Observation(t, lm.id, (lm.x, lm.y, lm.z), lm.translation_weight)
                 for lm in out.landmarks
             ])
         records.append(CycleRecord(ctx, out.status, out.features, out.landmarks, boost,
-                                   carto.map_to_odom))
+                                   backend.map_to_odom))
+    backend.finish()
     wall = time.perf_counter() - wall0
 
     sm: SmootherResult | None = None
@@ -479,4 +503,23 @@ def run_episode(
         w0 = time.perf_counter()
         sm = smooth(loaded, truth, odo, radio)
         sm_wall = time.perf_counter() - w0
-    return Episode(world, mode, records, carto, sm, wall, sm_wall)
+    return Episode(world, mode, records, backend, sm, wall, sm_wall)
+
+
+def make_backend(kind: Kind, loaded: LoadedScenario, truth: Truth, odometry: Odometry,
+                 overrides: dict[str, float | int | bool | str] | None = None) -> Backend:
+    """The Cartographer backend ``kind`` for one run.
+
+    Raises:
+        tools.sim.real_backend.NotBuiltError: ``real`` asked for but not built.
+        ValueError: an unknown kind, or overrides for the virtual backend.
+    """
+    if kind == "virtual":
+        if overrides:
+            raise ValueError("Cartographer overrides need the real backend (--cartographer real)")
+        return VirtualBackend(loaded, truth, odometry)
+    if kind == "real":
+        from tools.sim.real_backend import RealBackend
+
+        return RealBackend(loaded, truth, odometry, overrides or {})
+    raise ValueError(f"unknown cartographer backend {kind!r}: virtual or real")

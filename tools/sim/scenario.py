@@ -247,6 +247,58 @@ class CartographerConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True
     optimization_delay_s: float = 0.0
 
 
+class LidarFeature(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """A sparse structure the simulated LiDAR sees on a corridor wall.
+
+    Attributes:
+        kind: ``recess`` (a door recess: an opening in the wall with a box behind
+            it), ``pillar`` or ``cabinet`` (a box standing against the wall and
+            protruding into the corridor; a pillar is a short one, a cabinet a long one).
+        x_m: Along-corridor centre of the feature (map x).
+        side: Wall it is on: ``left`` (y = corridor width, left of +x) or ``right`` (y = 0).
+        width_m: Its extent along the corridor.
+        depth_m: How far a recess goes into the wall, or a box protrudes into the corridor.
+    """
+
+    kind: Literal["recess", "pillar", "cabinet"]
+    x_m: float
+    side: Literal["left", "right"] = "left"
+    width_m: float = 1.0
+    depth_m: float = 0.3
+
+
+class LidarConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """The simulated 2D LiDAR (``tools.sim.lidar``) that drives the real Cartographer.
+
+    The scan is ray-cast from the true pose at each ray's own time (a rotating
+    scanner sweeps while the robot moves), so Cartographer must unwarp it like a
+    real one. Rays that hit nothing within ``max_range_m`` return nothing, as
+    cartographer_ros drops out-of-range LaserScan readings.
+
+    Attributes:
+        rate_hz: Scans per second (one revolution per scan).
+        angular_resolution_deg: Angle between consecutive rays.
+        fov_deg: Field of view, centred on the robot's heading (360 = all around).
+        min_range_m: Readings closer than this are dropped.
+        max_range_m: Readings beyond this are dropped (no return).
+        range_sigma_m: Gaussian range noise σ.
+        dropout_probability: Chance that a single ray returns nothing.
+        end_margin_m: The end walls stand this far beyond the corridor's ends
+            (the path runs to the very ends of the corridor).
+        features: Door recesses, pillars and cabinets on the walls.
+    """
+
+    rate_hz: float = 10.0
+    angular_resolution_deg: float = 1.0
+    fov_deg: float = 360.0
+    min_range_m: float = 0.15
+    max_range_m: float = 12.0
+    range_sigma_m: float = 0.02
+    dropout_probability: float = 0.0
+    end_margin_m: float = 1.0
+    features: list[LidarFeature] = msgspec.field(default_factory=list)
+
+
 class SmootherConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """The non-causal reference smoother.
 
@@ -279,6 +331,7 @@ class Scenario(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         scan_matching: Local-SLAM scan-matching model.
         radio: UWB radio model.
         cartographer: Virtual Cartographer settings.
+        lidar: The simulated 2D LiDAR (used with the real Cartographer).
         smoother: Reference smoother settings.
     """
 
@@ -294,6 +347,7 @@ class Scenario(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     scan_matching: ScanMatchingConfig = msgspec.field(default_factory=ScanMatchingConfig)
     radio: RadioConfig = msgspec.field(default_factory=RadioConfig)
     cartographer: CartographerConfig = msgspec.field(default_factory=CartographerConfig)
+    lidar: LidarConfig = msgspec.field(default_factory=LidarConfig)
     smoother: SmootherConfig = msgspec.field(default_factory=SmootherConfig)
 
 
@@ -331,6 +385,10 @@ def _check(s: Scenario, site: SiteConfig) -> None:
         "cartographer.between_sigma_along_m": c.between_sigma_along_m,
         "cartographer.between_sigma_across_m": c.between_sigma_across_m,
         "cartographer.between_sigma_yaw_rad": c.between_sigma_yaw_rad,
+        "lidar.rate_hz": s.lidar.rate_hz,
+        "lidar.angular_resolution_deg": s.lidar.angular_resolution_deg,
+        "lidar.fov_deg": s.lidar.fov_deg,
+        "lidar.max_range_m": s.lidar.max_range_m,
     }
     for name, value in positive.items():
         if not (math.isfinite(value) and value > 0):
@@ -342,6 +400,7 @@ def _check(s: Scenario, site: SiteConfig) -> None:
         "odometry.turnaround_slip_probability": o.turnaround_slip_probability,
         "scan_matching.along_quality": s.scan_matching.along_quality,
         "scan_matching.along_quality_near_ends": s.scan_matching.along_quality_near_ends,
+        "lidar.dropout_probability": s.lidar.dropout_probability,
     }
     for name, value in probabilities.items():
         if not 0.0 <= value <= 1.0:
@@ -363,6 +422,7 @@ def _check(s: Scenario, site: SiteConfig) -> None:
             raise ConfigError(f"motion.stops[{i}].x_m must lie between start_x_m and far_x_m")
         if st.duration_s < 0:
             raise ConfigError(f"motion.stops[{i}].duration_s must be >= 0")
+    _check_lidar(s, site)
     for table, keys in (("radio.offsets_m", r.offsets_m), ("radio.device_ids", r.device_ids)):
         for k in keys:
             if k not in ids:
@@ -372,6 +432,37 @@ def _check(s: Scenario, site: SiteConfig) -> None:
             raise ConfigError(f"radio.outages[{i}].anchor names unknown anchor {out.anchor!r}")
         if not out.start_s < out.end_s:
             raise ConfigError(f"radio.outages[{i}]: start_s must be < end_s")
+
+
+def _check_lidar(s: Scenario, site: SiteConfig) -> None:
+    li = s.lidar
+    if li.fov_deg > 360.0:
+        raise ConfigError(f"lidar.fov_deg must be <= 360, got {li.fov_deg}")
+    for name, value in (("lidar.min_range_m", li.min_range_m),
+                        ("lidar.range_sigma_m", li.range_sigma_m),
+                        ("lidar.end_margin_m", li.end_margin_m)):
+        if not (math.isfinite(value) and value >= 0):
+            raise ConfigError(f"{name} must be >= 0, got {value}")
+    if li.min_range_m >= li.max_range_m:
+        raise ConfigError("lidar.min_range_m must be < lidar.max_range_m")
+    corridor = site.corridor
+    x0, x1, width = corridor.origin_m, corridor.origin_m + corridor.length_m, corridor.width_m
+    spans: dict[str, list[tuple[float, float, int]]] = {"left": [], "right": []}
+    for i, f in enumerate(li.features):
+        where = f"lidar.features[{i}]"
+        if not (f.width_m > 0 and f.depth_m > 0):
+            raise ConfigError(f"{where}: width_m and depth_m must be > 0")
+        a, b = f.x_m - f.width_m / 2.0, f.x_m + f.width_m / 2.0
+        if not (x0 <= a and b <= x1):
+            raise ConfigError(f"{where}: x_m ± width_m/2 must lie within the corridor "
+                              f"[{x0:g}, {x1:g}] m")
+        if f.kind != "recess" and f.depth_m >= width / 2.0:
+            raise ConfigError(f"{where}: a {f.kind} must protrude less than half the corridor "
+                              f"width ({width / 2.0:g} m)")
+        for a2, b2, j in spans[f.side]:
+            if a < b2 and a2 < b:
+                raise ConfigError(f"{where} overlaps lidar.features[{j}] on the {f.side} wall")
+        spans[f.side].append((a, b, i))
 
 
 def _resolve_site(s: Scenario, base: Path | None, source: str) -> SiteConfig:
