@@ -12,7 +12,7 @@ from shared.errors import UwbCartoError
 
 app = typer.Typer(
     name="uwb-carto",
-    help="UWB landmarks for Cartographer: fusion companion, simulator and evaluation.",
+    help="UWB landmarks for Cartographer: the fusion companion (run, status, record, replay).",
     no_args_is_help=True,
     add_completion=False,
 )
@@ -20,7 +20,7 @@ app = typer.Typer(
 
 @app.callback()
 def _root() -> None:
-    """UWB landmarks for Cartographer: fusion companion, simulator and evaluation."""
+    """UWB landmarks for Cartographer: the fusion companion (run, status, record, replay)."""
 
 
 @app.command("check-config")
@@ -34,7 +34,7 @@ def check_config(
     typer.echo(f"site {s.name!r}: {len(s.anchors)} anchors, {len(s.zones)} zones: ok")
 
 
-# --- run / status / record / replay (engineer E; heavy imports inside the commands) ---
+# --- run / status / record / replay (heavy imports inside the commands) ---
 if TYPE_CHECKING:
     import threading
 
@@ -272,87 +272,6 @@ def replay_cmd(
         f"{summary.recorded_lists} lists ({summary.recorded_nonempty} non-empty)"
     )
     typer.echo(msgspec.json.encode(summary).decode())
-
-
-# --- sim (engineer F): the simulator's sub-app. tools/sim/cli.py imports only typer at
-# module level (gtsam & co. load inside its commands); __import__ keeps mypy --strict on
-# companion/ from following into tools/ (ruff-checked, not mypy'd).
-app.add_typer(__import__("tools.sim.cli", fromlist=["app"]).app, name="sim")
-
-
-# --- train (engineer H): regenerate the shipped drift predictor. Options are passed through
-# to ``python -m tools.train`` (see its --help); torch loads only inside the command.
-@app.command(
-    "train",
-    context_settings={"allow_extra_args": True, "ignore_unknown_options": True},
-    add_help_option=False,
-)
-def train_cmd(ctx: typer.Context) -> None:
-    """Regenerate companion/models/drift_predictor.onnx and its card (needs the train extra).
-
-    Options as ``python -m tools.train --help``.
-    """
-    rc = __import__("tools.train.train", fromlist=["main"]).main(list(ctx.args))
-    raise typer.Exit(int(rc))
-
-
-# --- evaluate / evaluate-dataset (engineer I): bodies in tools/evaluate/commands.py, loaded
-# inside the commands through __import__ (mypy --strict on companion/ does not follow it).
-@app.command("evaluate")
-def evaluate_cmd(
-    out: Annotated[Path, typer.Option("--out", help="output directory (plots, JSON, TUM)")],
-    scenario: Annotated[
-        list[str] | None, typer.Option("--scenario", help="scenario file or name (repeatable)")
-    ] = None,
-    seeds: Annotated[int, typer.Option("--seeds", help="seeds 0..N-1 per scenario")] = 10,
-    as_json: Annotated[bool, typer.Option("--json", help="print the JSON document")] = False,
-    frozen: Annotated[bool, typer.Option("--frozen", help="frozen landmarks")] = False,
-    optimize_every: Annotated[
-        int | None, typer.Option("--optimize-every", help="optimize_every_n_nodes")
-    ] = None,
-    weight_scale: Annotated[float, typer.Option("--weight-scale")] = 1.0,
-    jobs: Annotated[int, typer.Option("--jobs", help="worker processes")] = 2,
-    sweep: Annotated[bool, typer.Option("--sweep", help="also sweep cadence x frozen x w")] = False,
-    sweep_seeds: Annotated[int, typer.Option("--sweep-seeds")] = 3,
-    sweep_cadences: Annotated[str, typer.Option("--sweep-cadences")] = "90,30,10",
-    sweep_weights: Annotated[str, typer.Option("--sweep-weights")] = "0.5,1,2",
-    sweep_mode: Annotated[str, typer.Option("--sweep-mode", help="uwb|ai")] = "ai",
-    model: Annotated[str | None, typer.Option("--model", help="ONNX model for ai")] = None,
-    no_plots: Annotated[bool, typer.Option("--no-plots")] = False,
-) -> None:
-    """Table I on simulated scenarios: baseline, uwb, ai and the reference smoother."""
-    from shared.errors import ConfigError
-
-    try:
-        cadences = [int(v) for v in sweep_cadences.split(",") if v.strip()]
-        weights = [float(v) for v in sweep_weights.split(",") if v.strip()]
-    except ValueError as err:
-        raise ConfigError(f"--sweep-cadences/--sweep-weights: {err}") from err
-    if seeds < 1 or jobs < 1 or sweep_seeds < 1:
-        raise ConfigError("--seeds, --sweep-seeds and --jobs must be >= 1")
-    if sweep_mode not in ("uwb", "ai"):
-        raise ConfigError(f"--sweep-mode must be uwb or ai, not {sweep_mode!r}")
-    cmd = __import__("tools.evaluate.commands", fromlist=["cmd_evaluate"]).cmd_evaluate
-    rc = cmd(
-        scenario or [], seeds, out, as_json=as_json, frozen=frozen,
-        optimize_every=optimize_every, weight_scale=weight_scale, jobs=jobs, sweep=sweep,
-        sweep_seeds=sweep_seeds, sweep_cadences=cadences, sweep_weights=weights,
-        sweep_mode=sweep_mode, model=model, plots=not no_plots,
-    )
-    raise typer.Exit(int(rc))
-
-
-@app.command("evaluate-dataset")
-def evaluate_dataset_cmd(
-    name: Annotated[str, typer.Argument(help="plaza|labyrinth|trolley|walker|hanyang")],
-    out: Annotated[Path, typer.Option("--out", help="output directory")] = Path("out/datasets"),
-    datasets: Annotated[
-        Path | None, typer.Option("--datasets", help="default ../shared/datasets")
-    ] = None,
-) -> None:
-    """Real recordings (../shared/datasets): pose graph vs dead reckoning, edge filter, flags."""
-    cmd = __import__("tools.evaluate.commands", fromlist=["x"]).cmd_evaluate_dataset
-    raise typer.Exit(int(cmd(name, out, datasets)))
 
 
 def main() -> None:

@@ -367,7 +367,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"logs: {s['logs']}; wall time {s['wall_time_s']} s")
     print("the full evaluation (lockstep, 10 seeds, Table I + plots; add --frozen "
           "--optimize-every 10 for the demo's settings):\n"
-          "  .venv/bin/uwb-carto evaluate --scenario paper-corridor --seeds 10 --out out/eval")
+          "  .venv/bin/uwb-carto-dev evaluate --scenario paper-corridor --seeds 10 --out out/eval")
     print(json.dumps(s, default=str))
     return 0 if s["ok"] else 1
 

@@ -45,3 +45,38 @@ def test_importing_fusion_does_not_load_onnxruntime() -> None:
         [sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, check=True
     )
     assert out.stdout.split() == ["False", "False"]
+
+
+def test_the_product_imports_nothing_from_tools() -> None:
+    # Every companion/shared/edge module, at any depth (lazy imports inside functions too):
+    # the product CLI must run from a wheel without the development tools.
+    offenders = []
+    for pkg in ("companion", "shared", "edge"):
+        for path in (REPO / pkg).rglob("*.py"):
+            tree = ast.parse(path.read_text())
+            for node in ast.walk(tree):
+                mods: list[str] = []
+                if isinstance(node, ast.Import):
+                    mods = [a.name for a in node.names]
+                elif isinstance(node, ast.ImportFrom) and node.module and not node.level:
+                    mods = [node.module]
+                elif (isinstance(node, ast.Call) and isinstance(node.func, ast.Name)
+                      and node.func.id == "__import__"):
+                    mods = ["__import__"]
+                offenders += [f"{path.relative_to(REPO)}: {m}" for m in mods
+                              if m.split(".")[0] in ("tools", "tests", "__import__")]
+    assert offenders == []
+
+
+def test_every_uwb_carto_command_loads_without_tools() -> None:
+    code = (
+        "import sys; from typer.testing import CliRunner; from companion.cli import app;"
+        "r = CliRunner();"
+        "[r.invoke(app, [c, '--help']) for c in ('run', 'status', 'record', 'replay',"
+        " 'check-config')];"
+        "print(sorted(m for m in sys.modules if m.split('.')[0] == 'tools'))"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, check=True
+    )
+    assert out.stdout.strip() == "[]"

@@ -64,7 +64,7 @@ def test_demo_live_loop_short(tmp_path: Path) -> None:
     assert all(code == 0 for code in s["exit_codes"].values()), s["exit_codes"]
     assert not [pid for pid in s["pids"] if _alive(pid)]
     assert (tmp_path / "out" / "demo-drift.png").stat().st_size > 10_000
-    assert "== demo summary ==" in out and "uwb-carto evaluate" in out
+    assert "== demo summary ==" in out and "uwb-carto-dev evaluate" in out
 
 
 def test_demo_ctrl_c_stops_every_process(tmp_path: Path) -> None:

@@ -1,4 +1,4 @@
-"""The bodies of ``uwb-carto evaluate`` and ``uwb-carto evaluate-dataset`` (cli.py stays thin)."""
+"""The bodies of ``uwb-carto-dev evaluate`` and ``evaluate-dataset`` (tools/cli.py stays thin)."""
 
 from __future__ import annotations
 
@@ -54,7 +54,7 @@ def cmd_evaluate(
     # Without --frozen the scenario decides (all shipped scenarios: free landmarks).
     settings = corridor.Settings(frozen=True if frozen else None, optimize_every=optimize_every,
                                  weight_scale=weight_scale, model=model)
-    command = "uwb-carto " + " ".join(sys.argv[1:]) if sys.argv else ""
+    command = "uwb-carto-dev " + " ".join(sys.argv[1:]) if sys.argv else ""
     text_out = sys.stderr if as_json else sys.stdout
     doc, results = corridor.evaluate(scenarios, seeds, settings, out, jobs, progress,
                                      first_seed, command)

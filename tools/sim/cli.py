@@ -1,4 +1,4 @@
-"""``uwb-carto sim ...``: the simulator's typer sub-app (heavy imports inside the commands)."""
+"""``uwb-carto-dev sim ...``: the simulator's typer sub-app (heavy imports inside the commands)."""
 
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
 """Regenerate the shipped drift predictor from scratch: expert search, data, training, export.
 
-``python -m tools.train`` (or ``uwb-carto train``) runs, on simulated time:
+``python -m tools.train`` (or ``uwb-carto-dev train``) runs, on simulated time:
 
 1. **expert search**: every member of ``tools.train.expert.CANDIDATES`` drives the fusion
    in closed loop (``ai`` mode, its label injected each cycle through

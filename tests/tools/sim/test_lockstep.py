@@ -83,7 +83,7 @@ def test_write_files(tmp_path: Path) -> None:
 
 
 def test_cli_run(tmp_path: Path) -> None:
-    from companion.cli import app
+    from tools.cli import app
 
     scen = tmp_path / "short.toml"
     repo = Path(__file__).resolve().parents[3]
