@@ -34,6 +34,37 @@ def check_config(
     typer.echo(f"site {s.name!r}: {len(s.anchors)} anchors, {len(s.zones)} zones: ok")
 
 
+@app.command("anchors-pbstream")
+def anchors_pbstream(
+    site: Annotated[
+        Path | None, typer.Option("--site", help="site TOML file (with --out)")
+    ] = None,
+    out: Annotated[
+        Path | None, typer.Option("--out", help="pbstream to write (name ends in .pbstream)")
+    ] = None,
+    check: Annotated[
+        Path | None, typer.Option("--check", help="decode this pbstream and print its landmarks")
+    ] = None,
+) -> None:
+    """Write the site's anchors as frozen Cartographer landmarks (load_state_filename)."""
+    from companion.pbstream import describe, read_pbstream, write_site_pbstream
+    from shared.config import load_site
+    from shared.errors import ConfigError
+
+    if check is not None:
+        if site is not None or out is not None:
+            raise ConfigError("--check takes no --site/--out")
+        for line in describe(read_pbstream(check)):
+            typer.echo(line)
+        return
+    if site is None or out is None:
+        raise ConfigError("give --site SITE.toml --out FILE.pbstream, or --check FILE")
+    pb = write_site_pbstream(load_site(site), out)
+    typer.echo(f"wrote {out}")
+    for line in describe(pb):
+        typer.echo(line)
+
+
 # --- run / status / record / replay (heavy imports inside the commands) ---
 if TYPE_CHECKING:
     import threading

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
 import msgspec
 
@@ -21,8 +21,8 @@ class AnchorConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
 
     Attributes:
         id: Anchor id as the tag reports it (e.g. ``"022E"``) or a site name (``"A"``).
-        x: Map-frame x (m).
-        y: Map-frame y (m).
+        x: Site-frame x (m).
+        y: Site-frame y (m).
         z: Height above the floor (m).
         min_range_m: Shortest range accepted as valid.
         max_range_m: Longest range accepted as valid.
@@ -65,7 +65,7 @@ class CorridorConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     Attributes:
         length_m: Corridor length.
         width_m: Corridor width.
-        axis: Map axis that runs along the corridor.
+        axis: Site-frame axis that runs along the corridor.
         origin_m: Axis coordinate of the corridor's start.
         turnaround_m: Length of the turnaround area at each end.
     """
@@ -77,16 +77,58 @@ class CorridorConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     turnaround_m: float = 4.0
 
 
+_LeverM = Annotated[float, msgspec.Meta(ge=-10.0, le=10.0)]
+_SiteM = Annotated[float, msgspec.Meta(ge=-1e6, le=1e6)]
+
+
 class RobotConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
-    """Robot limits the filters rely on.
+    """Robot limits the filters rely on, and where the tag sits on the robot.
 
     Attributes:
         max_speed_mps: Top speed; bounds the plausible range rate.
-        tag_height_m: Height of the UWB tag above the floor.
+        tag_height_m: Height of the UWB tag (its antenna) above the floor.
+        tag_offset_m: The tag's position (x forward, y left, z up) in the tracking
+            frame (``fusion.tracking_frame``, Cartographer's ``tracking_frame``). The
+            horizontal part moves the point the range is measured from; z only says how
+            high the tracking frame is: it sits ``tag_height_m - z`` above the floor,
+            so the anchors' z in the tracking (and map) frame is
+            ``anchor.z - tag_height_m + z`` (``companion.frames.landmark_z``).
     """
 
     max_speed_mps: float = 1.5
     tag_height_m: float = 0.3
+    tag_offset_m: tuple[_LeverM, _LeverM, _LeverM] = (0.0, 0.0, 0.0)
+
+
+class DockConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """The robot's start pose (its tracking frame) in the site frame: a dock.
+
+    Cartographer holds its first submap at identity, so its ``map`` frame is this pose;
+    ``companion.frames`` converts between the two with it.
+
+    Attributes:
+        x_m: Site-frame x of the start pose (m).
+        y_m: Site-frame y of the start pose (m).
+        yaw_deg: Site-frame heading of the start pose (degrees, counter-clockwise from +x).
+    """
+
+    x_m: _SiteM
+    y_m: _SiteM
+    yaw_deg: Annotated[float, msgspec.Meta(ge=-360.0, le=360.0)] = 0.0
+
+
+class FrameConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """The site's survey frame and where the robot starts in it.
+
+    Attributes:
+        name: Name of the survey frame the anchors, zones and corridor are given in
+            (labels status output and TUM files).
+        dock: The robot's start pose in that frame; None = the robot starts at the
+            frame's origin facing +x (map frame = site frame).
+    """
+
+    name: Annotated[str, msgspec.Meta(min_length=1, pattern=r"^[A-Za-z0-9_./-]+$")] = "site"
+    dock: DockConfig | None = None
 
 
 class EdgeFilterConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -226,6 +268,7 @@ class SiteConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         robot: Robot limits.
         edge: Edge chain tuning.
         fusion: Companion fusion tuning.
+        frame: The survey frame and the robot's start pose in it.
     """
 
     name: str
@@ -235,6 +278,7 @@ class SiteConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     robot: RobotConfig = msgspec.field(default_factory=RobotConfig)
     edge: EdgeFilterConfig = msgspec.field(default_factory=EdgeFilterConfig)
     fusion: FusionConfig = msgspec.field(default_factory=FusionConfig)
+    frame: FrameConfig = msgspec.field(default_factory=FrameConfig)
 
     def anchor(self, anchor_id: str) -> AnchorConfig | None:
         """The anchor with this id (or device id), or None."""
