@@ -79,6 +79,13 @@ _ZenohCfg = Annotated[
 _Connect = Annotated[list[str] | None, typer.Option("--connect", help="endpoint to connect to")]
 _Listen = Annotated[list[str] | None, typer.Option("--listen", help="endpoint to listen on")]
 _NoScout = Annotated[bool, typer.Option("--no-scouting", help="disable multicast/gossip scouting")]
+_Insecure = Annotated[
+    bool,
+    typer.Option(
+        "--insecure",
+        help="without --zenoh: allow plain endpoints off loopback (no TLS, no ACL)",
+    ),
+]
 _ZMode = Annotated[
     str | None, typer.Option("--zenoh-mode", help="peer|client (client for an rmw_zenohd router)")
 ]
@@ -93,7 +100,7 @@ _Distro = Annotated[str, typer.Option("--distro", help="humble|jazzy")]
 
 def _session(
     zenoh_cfg: Path | None, connect: list[str] | None, listen: list[str] | None,
-    no_scouting: bool, zmode: str | None,
+    no_scouting: bool, zmode: str | None, insecure: bool = False,
 ) -> zenoh.Session:
     from shared.errors import ConfigError
     from shared.zenoh_session import open_session, options_from_env
@@ -106,6 +113,7 @@ def _session(
         listen=tuple(listen or ()),
         mode=zmode,  # type: ignore[arg-type]
         scouting=False if no_scouting else None,
+        insecure=insecure,
     )
     return open_session(opts)
 
@@ -155,6 +163,7 @@ def run(
     listen: _Listen = None,
     no_scouting: _NoScout = False,
     zenoh_mode: _ZMode = None,
+    insecure: _Insecure = False,
     namespace: _Ns = "",
     domain: _Domain = 0,
     distro: _Distro = "jazzy",
@@ -194,7 +203,7 @@ def run(
         raise ConfigError(f"run options: {err}") from err
     cfg = msgspec.structs.replace(cfg, bridge=_bridge_config(bridge, namespace, domain, distro))
     stop = _stop_event()
-    session = _session(zenoh_cfg, connect, listen, no_scouting, zenoh_mode)
+    session = _session(zenoh_cfg, connect, listen, no_scouting, zenoh_mode, insecure)
     try:
         counters = run_companion(
             session, s, cfg, stop, model=model, record=str(record) if record else None,
@@ -213,6 +222,7 @@ def status(
     listen: _Listen = None,
     no_scouting: _NoScout = False,
     zenoh_mode: _ZMode = None,
+    insecure: _Insecure = False,
     once: Annotated[bool, typer.Option("--once", help="print one record and exit")] = False,
     timeout: Annotated[
         float | None, typer.Option("--timeout", help="give up after N s without a record")
@@ -222,7 +232,7 @@ def status(
     from companion.app import watch_status
 
     stop = _stop_event()
-    session = _session(zenoh_cfg, connect, listen, no_scouting, zenoh_mode)
+    session = _session(zenoh_cfg, connect, listen, no_scouting, zenoh_mode, insecure)
     try:
         st = watch_status(session, robot, stop, once=once, timeout_s=timeout)
     finally:
@@ -244,6 +254,7 @@ def record_cmd(
     listen: _Listen = None,
     no_scouting: _NoScout = False,
     zenoh_mode: _ZMode = None,
+    insecure: _Insecure = False,
     duration: Annotated[
         float | None, typer.Option("--duration", help="stop after this many seconds")
     ] = None,
@@ -254,7 +265,7 @@ def record_cmd(
 
     bcfg = _bridge_config(bridge, namespace, domain, distro)
     stop = _stop_event()
-    session = _session(zenoh_cfg, connect, listen, no_scouting, zenoh_mode)
+    session = _session(zenoh_cfg, connect, listen, no_scouting, zenoh_mode, insecure)
     try:
         rec = record_live(session, robot, bcfg, out, get_codec(bcfg.distro), stop, duration)
     finally:

@@ -55,6 +55,7 @@ def _run(args: argparse.Namespace) -> int:
         listen=tuple(args.listen),
         mode=args.mode,
         scouting=False if args.no_scouting else None,
+        insecure=args.insecure,
     )
     return run_daemon(
         site, args.source, args.robot, opts, health_period_s=args.health_period
@@ -90,6 +91,12 @@ def _add_daemon_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser
     p.add_argument("--mode", choices=("peer", "client", "router"), help="Zenoh mode")
     p.add_argument(
         "--no-scouting", action="store_true", help="disable multicast and gossip scouting"
+    )
+    p.add_argument(
+        "--insecure",
+        action="store_true",
+        help="without --zenoh: allow plain endpoints off loopback (no TLS, no ACL; "
+        "default: loopback only, scouting off)",
     )
     p.add_argument("--health-period", type=float, default=1.0, help="health period (s)")
     p.add_argument(

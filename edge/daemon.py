@@ -483,9 +483,11 @@ def run_daemon(
         ConfigError: Zenoh cannot be opened.
     """
     from edge.sources import create_source
+    from shared.zenoh_session import build_config
 
     keys.check_robot(robot)
     source = create_source(source_url)
+    build_config(zenoh)  # config mistakes (file, TLS paths, open endpoints) fail here, at once
     daemon = EdgeDaemon(
         site,
         source,

@@ -1,17 +1,36 @@
 """The one place that builds a Zenoh config from a file, the environment and flags.
 
-Precedence, lowest to highest: Zenoh defaults, the JSON5 file (``--zenoh`` or
-``UWBCARTO_ZENOH_CONFIG``), then explicit overrides (mode, endpoints,
-scouting). Tests and the loopback demo pass explicit endpoints and turn
-scouting off so nothing leaves the machine.
+Precedence, lowest to highest: the project's safe defaults (or Zenoh's own, with
+``insecure``), the JSON5 file (``--zenoh`` or ``UWBCARTO_ZENOH_CONFIG``), then
+explicit overrides (mode, endpoints, scouting).
+
+Secure by default. Zenoh's own defaults are a peer listening with plain TCP on
+every interface and multicast scouting; a new user who forgets ``--zenoh`` would
+then send ranges unencrypted, with no access control, to the whole network. So,
+with no config file:
+
+* scouting (multicast and gossip) is off, and a peer or router listens on
+  ``tcp/127.0.0.1:0`` (loopback, any free port) unless ``--listen`` is given;
+* every ``--listen``/``--connect`` endpoint must be on loopback (``127.0.0.0/8``,
+  ``::1``, ``localhost``) or a Unix socket; anything else is refused with an
+  error that names the endpoint and the two ways out: a secure config file
+  (``deploy/zenoh-*.json5``, mutual TLS) or ``insecure=True`` (``--insecure``),
+  which restores Zenoh's defaults and logs a warning.
+
+A config file is the operator's explicit choice and is used as written; its
+TLS certificate and key files are checked up front, so a missing one is named
+with the path it was expected at instead of surfacing as a handshake failure.
 """
 
 from __future__ import annotations
 
+import ipaddress
 import json
+import logging
 import os
+import re
 from pathlib import Path
-from typing import TYPE_CHECKING, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import msgspec
 
@@ -20,8 +39,26 @@ from shared.errors import ConfigError
 if TYPE_CHECKING:  # zenoh is an optional (edge/companion) dependency
     import zenoh
 
+log = logging.getLogger("uwb-carto.zenoh")
+
 ENV_CONFIG = "UWBCARTO_ZENOH_CONFIG"
 """Environment variable naming a Zenoh JSON5 config file."""
+
+LOOPBACK_LISTEN = "tcp/127.0.0.1:0"
+"""Where a peer listens when neither a config file nor ``--listen`` says otherwise."""
+
+TLS_FILE_KEYS = (
+    "root_ca_certificate",
+    "listen_certificate",
+    "listen_private_key",
+    "connect_certificate",
+    "connect_private_key",
+)
+"""Keys of ``transport/link/tls`` that name files."""
+
+# Zenoh's error strings end with the Rust source location of the check
+# (" at /.../zenoh-config/src/lib.rs:1486."): noise for an operator.
+_RUST_LOCATION = re.compile(r"\s+at\s+\S+\.rs:\d+\.?\s*$")
 
 
 class ZenohOptions(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -32,7 +69,10 @@ class ZenohOptions(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         mode: ``peer``, ``client`` or ``router``; None keeps the file's (or default) mode.
         connect: Endpoints to connect to (e.g. ``tcp/127.0.0.1:7447``).
         listen: Endpoints to listen on.
-        scouting: Enable multicast scouting; None keeps the file's setting.
+        scouting: Enable multicast scouting; None keeps the file's setting (off
+            without a file unless ``insecure``).
+        insecure: Without a config file, allow plain endpoints off loopback and
+            Zenoh's default (all interfaces, scouting on).
     """
 
     config_file: str | None = None
@@ -40,6 +80,7 @@ class ZenohOptions(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     connect: tuple[str, ...] = ()
     listen: tuple[str, ...] = ()
     scouting: bool | None = None
+    insecure: bool = False
 
 
 def options_from_env(
@@ -48,6 +89,7 @@ def options_from_env(
     listen: tuple[str, ...] = (),
     mode: Literal["peer", "client", "router"] | None = None,
     scouting: bool | None = None,
+    insecure: bool = False,
 ) -> ZenohOptions:
     """Merge CLI values with the environment (``UWBCARTO_ZENOH_CONFIG``)."""
     return ZenohOptions(
@@ -56,25 +98,116 @@ def options_from_env(
         connect=connect,
         listen=listen,
         scouting=scouting,
+        insecure=insecure,
     )
+
+
+def clean_zenoh_error(err: BaseException) -> str:
+    """Zenoh's error text without the trailing Rust source location."""
+    return _RUST_LOCATION.sub("", str(err)).strip()
+
+
+def is_local_endpoint(endpoint: str) -> bool:
+    """True if a Zenoh endpoint stays on this machine (loopback address or Unix socket).
+
+    ``tcp/127.0.0.1:7447``, ``tls/[::1]:7447``, ``tcp/localhost:0`` and
+    ``unixsock-stream//tmp/z.sock`` are local; ``tcp/0.0.0.0:7447``,
+    ``tcp/[::]:7447`` and ``tcp/robot1.local:7447`` are not.
+    """
+    proto, sep, rest = endpoint.partition("/")
+    if not sep:
+        return False
+    if proto.startswith("unixsock") or proto == "unixpipe":
+        return True
+    addr = re.split(r"[?#]", rest, maxsplit=1)[0]
+    host = addr.rsplit(":", 1)[0] if ":" in addr else addr
+    host = host.strip("[]")
+    if host.lower() == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def _check_default_endpoints(opts: ZenohOptions) -> None:
+    for what, eps in (("--listen", opts.listen), ("--connect", opts.connect)):
+        for ep in eps:
+            if not is_local_endpoint(ep):
+                raise ConfigError(
+                    f"refusing {what} {ep}: without a Zenoh config file only loopback "
+                    f"endpoints are allowed (plain TCP, no authentication, no access "
+                    f"control). Pass a secure config (--zenoh deploy/zenoh-edge.json5 or "
+                    f"zenoh-companion.json5: mutual TLS and the router's ACL; or "
+                    f"${ENV_CONFIG}), or --insecure to accept an open network"
+                )
+
+
+def _check_tls_files(conf: Any, path: Path) -> None:
+    """Every TLS file the config names must exist and be readable."""
+    try:
+        tls = json.loads(conf.get_json("transport/link/tls"))
+    except Exception:  # no TLS section in this Zenoh build: nothing to check
+        return
+    if not isinstance(tls, dict):
+        return
+    for key in TLS_FILE_KEYS:
+        value = tls.get(key)
+        if not isinstance(value, str) or not value:
+            continue
+        f = Path(value)
+        if not f.is_file():
+            raise ConfigError(
+                f"{path}: transport/link/tls/{key}: file {f} not found "
+                f"(install this machine's credentials from `python -m tools.certs`)"
+            )
+        if not os.access(f, os.R_OK):
+            raise ConfigError(
+                f"{path}: transport/link/tls/{key}: file {f} is not readable by this user "
+                f"(uid {os.getuid()})"
+            )
 
 
 def build_config(opts: ZenohOptions) -> zenoh.Config:
     """Build a ``zenoh.Config`` from the options.
 
     Raises:
-        ConfigError: the file is missing or Zenoh rejects a value.
+        ConfigError: the file is missing, malformed or names missing TLS files
+            (the message names the file); Zenoh rejects a value; or, without a
+            file and without ``insecure``, an endpoint is not on loopback.
     """
     import zenoh
 
+    where = "Zenoh options"
     try:
         if opts.config_file:
             path = Path(opts.config_file)
+            where = str(path)
             if not path.is_file():
                 raise ConfigError(f"{path}: Zenoh config file not found")
-            conf = zenoh.Config.from_file(str(path))
+            try:
+                conf = zenoh.Config.from_file(str(path))
+            except Exception as err:
+                raise ConfigError(
+                    f"{path}: invalid Zenoh config: {clean_zenoh_error(err)}"
+                ) from err
+            _check_tls_files(conf, path)
         else:
             conf = zenoh.Config()
+            if opts.insecure:
+                log.warning(
+                    "INSECURE Zenoh session (--insecure, no config file): plain TCP, no "
+                    "authentication, no access control%s",
+                    "" if opts.listen or opts.connect else ", listening on every interface "
+                    "with multicast scouting",
+                )
+            else:
+                _check_default_endpoints(opts)
+                if opts.mode != "client" and not opts.listen:
+                    conf.insert_json5("listen/endpoints", json.dumps([LOOPBACK_LISTEN]))
+                if opts.scouting is None:
+                    conf.insert_json5("scouting/multicast/enabled", "false")
+                    conf.insert_json5("scouting/gossip/enabled", "false")
         if opts.mode is not None:
             conf.insert_json5("mode", json.dumps(opts.mode))
         if opts.connect:
@@ -87,7 +220,8 @@ def build_config(opts: ZenohOptions) -> zenoh.Config:
     except ConfigError:
         raise
     except Exception as err:  # zenoh raises ZError for bad values
-        raise ConfigError(f"invalid Zenoh configuration: {err}") from err
+        why = clean_zenoh_error(err)
+        raise ConfigError(f"{where}: invalid Zenoh configuration: {why}") from err
     return conf
 
 
@@ -103,4 +237,5 @@ def open_session(opts: ZenohOptions) -> zenoh.Session:
     try:
         return zenoh.open(conf)
     except Exception as err:
-        raise ConfigError(f"cannot open Zenoh session: {err}") from err
+        src = f"{opts.config_file}: " if opts.config_file else ""
+        raise ConfigError(f"{src}cannot open Zenoh session: {clean_zenoh_error(err)}") from err

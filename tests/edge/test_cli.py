@@ -140,3 +140,29 @@ def test_replay_binary_tlv_capture_is_stamped_at_the_nominal_rate(
     assert [(o["t"], o["anchor"], o["raw"]) for o in objs] == [
         (t, a, r) for t in (0.0, 0.2, 0.4) for a, r in (("2F2F", 2.21), ("2C9D", 2.39))
     ]
+
+
+def test_run_refuses_an_open_network_without_a_zenoh_config(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    pytest.importorskip("zenoh")
+    monkeypatch.delenv("UWBCARTO_ZENOH_CONFIG", raising=False)
+    capture = tmp_path / "c.log"
+    capture.write_bytes(LEC)
+    args = ["run", "--site", str(SITE_EXAMPLE), "--source", f"replay://{capture}"]
+    assert main([*args, "--connect", "tcp/192.168.1.20:7447"]) == 2
+    err = capsys.readouterr().err
+    assert "refusing --connect tcp/192.168.1.20:7447" in err
+    assert "--insecure" in err
+
+
+def test_run_names_a_missing_zenoh_config(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    pytest.importorskip("zenoh")
+    capture = tmp_path / "c.log"
+    capture.write_bytes(LEC)
+    missing = tmp_path / "nope.json5"
+    args = ["run", "--site", str(SITE_EXAMPLE), "--source", f"replay://{capture}"]
+    assert main([*args, "--zenoh", str(missing)]) == 2
+    assert f"{missing}: Zenoh config file not found" in capsys.readouterr().err
