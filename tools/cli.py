@@ -10,6 +10,7 @@ from typing import Annotated
 import typer
 
 from shared.errors import UwbCartoError
+from tools.sim.cli import CartographerKind, parse_overrides
 from tools.sim.cli import app as sim_app
 
 app = typer.Typer(
@@ -99,6 +100,16 @@ def evaluate_cmd(
         Path | None, typer.Option("--model", help="drift predictor ONNX for ai (default: shipped)")
     ] = None,
     no_plots: Annotated[bool, typer.Option("--no-plots", help="skip the figures")] = False,
+    cartographer: Annotated[
+        CartographerKind,
+        typer.Option("--cartographer", help="virtual (fast model) or real (the library with "
+                     "simulated LiDAR; needs `make cartographer`)"),
+    ] = CartographerKind.virtual,
+    set_: Annotated[
+        list[str] | None,
+        typer.Option("--set", help="real only: Cartographer option KEY=VALUE (Lua path), "
+                     "repeatable"),
+    ] = None,
 ) -> None:
     """Table I on simulated scenarios: baseline, uwb, ai and the reference smoother."""
     from shared.errors import ConfigError
@@ -116,7 +127,8 @@ def evaluate_cmd(
         optimize_every=optimize_every, weight_scale=weight_scale, jobs=jobs, sweep=sweep,
         sweep_seeds=sweep_seeds, sweep_cadences=cadences, sweep_weights=weights,
         sweep_mode=sweep_mode.value, model=None if model is None else str(model),
-        plots=not no_plots,
+        plots=not no_plots, cartographer=cartographer.value,
+        overrides=parse_overrides(set_),
     )
     raise typer.Exit(int(rc))
 

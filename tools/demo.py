@@ -261,6 +261,8 @@ def run_demo(args: argparse.Namespace) -> dict[str, Any]:
             sim_cmd += ["--optimize-every", str(args.optimize_every)]
         if not args.free:
             sim_cmd += ["--frozen"]
+        if args.cartographer != "virtual":
+            sim_cmd += ["--cartographer", args.cartographer]
         sim = Child("virtual_cartographer", sim_cmd, tmp, json_lines=True)
         children.append(sim)
         end = time.monotonic() + 30.0
@@ -340,11 +342,22 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--free", action="store_true",
                    help="free landmarks (Cartographer's default) instead of frozen ones")
     p.add_argument("--out", default="out/demo")
+    p.add_argument("--cartographer", choices=("virtual", "real"), default="virtual",
+                   help="virtual pose graph (default) or the real library with simulated LiDAR "
+                        "(needs `make cartographer`)")
     p.add_argument("--print-every", type=float, default=2.0,
                    help="seconds between progress lines when not on a terminal")
     args = p.parse_args(argv)
     if args.time_scale <= 0:
         p.error("--time-scale must be > 0")
+    if args.cartographer == "real":
+        from tools.sim.real_backend import NotBuiltError, require
+
+        try:
+            require()
+        except NotBuiltError as err:
+            print(f"demo: error: {err}", file=sys.stderr)
+            return 2
     t0 = time.monotonic()
     try:
         s = run_demo(args)

@@ -44,7 +44,8 @@ def cmd_evaluate(
     jobs: int = 2, sweep: bool = False, sweep_seeds: int = 3,
     sweep_cadences: Sequence[int] = (90, 30, 10), sweep_weights: Sequence[float] = (0.5, 1.0, 2.0),
     sweep_mode: str = "ai", model: str | None = None, first_seed: int = 0,
-    plots: bool = True, progress: bool = True,
+    plots: bool = True, progress: bool = True, cartographer: str = "virtual",
+    overrides: dict[str, float | int | bool | str] | None = None,
 ) -> int:
     """Run the Table I evaluation (and optionally the sweep); print, plot, write JSON."""
     from tools.evaluate import corridor
@@ -52,8 +53,14 @@ def cmd_evaluate(
 
     scenarios = list(scenarios) or ["paper-corridor"]
     # Without --frozen the scenario decides (all shipped scenarios: free landmarks).
+    if cartographer == "real":
+        from tools.sim.real_backend import require
+
+        require()  # NotBuiltError (exit 2, "run `make cartographer`") before any work
+    ov = tuple(sorted((overrides or {}).items()))
     settings = corridor.Settings(frozen=True if frozen else None, optimize_every=optimize_every,
-                                 weight_scale=weight_scale, model=model)
+                                 weight_scale=weight_scale, model=model,
+                                 cartographer=cartographer, overrides=ov)
     command = "uwb-carto-dev " + " ".join(sys.argv[1:]) if sys.argv else ""
     text_out = sys.stderr if as_json else sys.stdout
     doc, results = corridor.evaluate(scenarios, seeds, settings, out, jobs, progress,
@@ -71,7 +78,8 @@ def cmd_evaluate(
         doc["figures"] = figs
         print("figures: " + ", ".join(figs), file=text_out)
     if sweep:
-        grid = corridor.sweep_settings(sweep_cadences, (False, True), sweep_weights, model)
+        grid = corridor.sweep_settings(sweep_cadences, (False, True), sweep_weights, model,
+                                       cartographer, ov)
         rows = corridor.sweep(scenarios, sweep_seeds, grid, sweep_mode, jobs, progress,
                               first_seed)
         doc["sweep"] = rows

@@ -48,12 +48,17 @@ class Settings:
             ``max_weight`` (the overall trust in UWB against the pose graph).
         model: ONNX drift predictor for ``ai`` (None: the shipped one; a missing file
             makes ``ai`` fall back to ai_boost 1.0, which the result records).
+        cartographer: ``virtual`` (the GTSAM model) or ``real`` (the library with
+            simulated LiDAR, ``tools.sim.real_backend``).
+        overrides: ``real`` only: Cartographer option overrides as (Lua path, value) pairs.
     """
 
     frozen: bool | None = None
     optimize_every: int | None = None
     weight_scale: float = 1.0
     model: str | None = None
+    cartographer: str = "virtual"
+    overrides: tuple[tuple[str, float | int | bool | str], ...] = ()
 
     def tag(self) -> str:
         """A short directory-safe name of these settings."""
@@ -62,6 +67,10 @@ class Settings:
             f"n{self.optimize_every}" if self.optimize_every else "nscn",
             f"w{self.weight_scale:g}",
         ]
+        if self.cartographer != "virtual":
+            parts.append(self.cartographer)
+        if self.overrides:
+            parts.append(hashlib.sha256(repr(self.overrides).encode()).hexdigest()[:8])
         return "-".join(parts)
 
 
@@ -168,7 +177,9 @@ def run_job(job: Job) -> JobResult:
     for k, mode in enumerate(job.modes):
         pred = _predictor(site, st.model) if mode == "ai" else None
         ep = run_episode(loaded, mode, world=world, predictor=pred,  # type: ignore[arg-type]
-                         with_smoother=job.smoother and k == 0)
+                         with_smoother=job.smoother and k == 0,
+                         cartographer=st.cartographer,  # type: ignore[arg-type]
+                         overrides=dict(st.overrides) or None)
         a = ep.arrays()
         summ = msgspec.to_builtins(ep.summary())
         sources: dict[str, int] = {}
@@ -317,6 +328,14 @@ def _git_dirty() -> list[str]:
     return [ln[3:] for ln in out.splitlines() if ln.strip()]
 
 
+def _upstream(kind: str) -> str | None:
+    if kind != "real":
+        return None
+    from tools.sim.real_backend import upstream_commit
+
+    return upstream_commit()
+
+
 def seed_list(seeds: int, first: int = 0) -> list[int]:
     """Seeds ``first .. first + seeds - 1``."""
     if seeds < 1:
@@ -342,6 +361,8 @@ def evaluate(
         "git_dirty": _git_dirty(),
         "model": model_info(settings.model),
         "settings": asdict(settings),
+        "cartographer": settings.cartographer,
+        "upstream_commit": _upstream(settings.cartographer),
         "jobs": n_jobs,
         "wall_time_s": time.perf_counter() - w0,
         "scenarios": aggregate(results),
@@ -353,9 +374,13 @@ def evaluate(
 
 
 def sweep_settings(cadences: Sequence[int], frozen: Sequence[bool],
-                   weights: Sequence[float], model: str | None) -> list[Settings]:
+                   weights: Sequence[float], model: str | None,
+                   cartographer: str = "virtual",
+                   overrides: tuple[tuple[str, float | int | bool | str], ...] = ()) -> (
+        list[Settings]):
     """The grid cadence × free/frozen × weight scale."""
-    return [Settings(frozen=f, optimize_every=c, weight_scale=w, model=model)
+    return [Settings(frozen=f, optimize_every=c, weight_scale=w, model=model,
+                     cartographer=cartographer, overrides=overrides)
             for c in cadences for f in frozen for w in weights]
 
 
@@ -413,9 +438,13 @@ def format_table(doc: dict[str, Any], paper: bool = True) -> str:
         v = sc["variants"]
         modes = [m for m in MODES if m in v]
         st = sc["settings"]
+        kind = st.get("cartographer", "virtual")
         lines.append(
             f"\n== {name}: {len(sc['seeds'])} seeds ({sc['seeds'][0]}..{sc['seeds'][-1]}), "
-            f"landmarks {'frozen' if sc['frozen_landmarks'] else 'free'}"
+            f"{kind} Cartographer"
+            + (f" (upstream {doc.get('upstream_commit')}, overrides "
+               f"{dict(st.get('overrides') or ())})" if kind == "real" else "")
+            + f", landmarks {'frozen' if sc['frozen_landmarks'] else 'free'}"
             f", optimize_every_n_nodes {sc['optimize_every_n_nodes']}, "
             f"weight scale {st['weight_scale']:g} =="
         )

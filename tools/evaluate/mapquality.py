@@ -69,7 +69,7 @@ def rasterize(segments: np.ndarray, resolution: float = 0.05, pad: float = 2.0,
     """
     x0, y0 = segments[:, [0, 2]].min() - pad, segments[:, [1, 3]].min() - pad
     x1, y1 = segments[:, [0, 2]].max() + pad, segments[:, [1, 3]].max() + pad
-    cols, rows = int(math.ceil((x1 - x0) / resolution)), int(math.ceil((y1 - y0) / resolution))
+    cols, rows = math.ceil((x1 - x0) / resolution), math.ceil((y1 - y0) / resolution)
     prob = np.full((rows, cols), np.nan)
     gx = x0 + (np.arange(cols) + 0.5) * resolution
     gy = y0 + (np.arange(rows) + 0.5) * resolution
@@ -176,7 +176,7 @@ def site_raster(grid: OccupancyGrid, site_from_map: tuple[float, float, float],
     x, y, p = grid.cells_site(site_from_map)
     r = grid.resolution
     x0, x1, y0, y1 = box
-    cols, rows = int(math.ceil((x1 - x0) / r)), int(math.ceil((y1 - y0) / r))
+    cols, rows = math.ceil((x1 - x0) / r), math.ceil((y1 - y0) / r)
     j, i = ((x - x0) / r).astype(int), ((y - y0) / r).astype(int)
     ok = (i >= 0) & (i < rows) & (j >= 0) & (j < cols)
     out = np.full(rows * cols, -1.0)

@@ -60,6 +60,11 @@ class Backend(Protocol):
         """The current map→odom (local-to-global) transform."""
         ...
 
+    @property
+    def odom_to_base(self) -> tuple[float, float, float]:
+        """This cycle's odom→base (published pose = map→odom ∘ odom→base)."""
+        ...
+
     def add_landmarks(self, t: float, observations: Sequence[Observation]) -> None:
         """One LandmarkList's entries, stamped ``t``."""
 
@@ -102,6 +107,11 @@ class VirtualBackend:
     def map_to_odom(self) -> tuple[float, float, float]:
         """The current map→odom."""
         return self.carto.map_to_odom
+
+    @property
+    def odom_to_base(self) -> tuple[float, float, float]:
+        """The local-SLAM pose of the current cycle (the virtual odom frame is local SLAM's)."""
+        return self.carto.local_pose
 
     def add_landmarks(self, t: float, observations: Sequence[Observation]) -> None:
         """Buffered for the next global optimization."""

@@ -270,6 +270,11 @@ class VirtualCartographer:
         """The currently published map→odom (local-to-global) transform."""
         return _pose_tuple(self._map_odom)
 
+    @property
+    def local_pose(self) -> tuple[float, float, float]:
+        """The latest local-SLAM pose fed in."""
+        return _pose_tuple(self._last_local)
+
     def published_pose(self) -> tuple[float, float, float]:
         """map→odom ⊕ the latest local pose: what Cartographer publishes on /tf."""
         return _pose_tuple(self._map_odom.compose(self._last_local))

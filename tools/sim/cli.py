@@ -17,6 +17,43 @@ app = typer.Typer(
 )
 
 
+class CartographerKind(StrEnum):
+    """Which Cartographer runs in the loop."""
+
+    virtual = "virtual"
+    real = "real"
+
+
+def parse_overrides(items: list[str] | None) -> dict[str, float | int | bool | str]:
+    """``KEY=VALUE`` Cartographer option overrides (Lua paths), values typed as Lua would.
+
+    Raises:
+        shared.errors.ConfigError: an item without ``=``.
+    """
+    from shared.errors import ConfigError
+
+    out: dict[str, float | int | bool | str] = {}
+    for item in items or []:
+        key, sep, raw = item.partition("=")
+        if not sep or not key.strip():
+            raise ConfigError(f"--set {item!r}: expected KEY=VALUE, e.g. "
+                              "POSE_GRAPH.optimize_every_n_nodes=10")
+        v = raw.strip()
+        value: float | int | bool | str
+        if v in ("true", "false"):
+            value = v == "true"
+        else:
+            try:
+                value = int(v)
+            except ValueError:
+                try:
+                    value = float(v)
+                except ValueError:
+                    value = v
+        out[key.strip()] = value
+    return out
+
+
 class SimMode(StrEnum):
     """Fusion modes."""
 
@@ -46,9 +83,32 @@ def run(
     smoother: Annotated[
         bool, typer.Option("--smoother/--no-smoother", help="run the reference smoother")
     ] = True,
+    cartographer: Annotated[
+        CartographerKind,
+        typer.Option("--cartographer", help="virtual (fast model) or real (the library, "
+                     "driven with simulated LiDAR; needs `make cartographer`)"),
+    ] = CartographerKind.virtual,
+    set_: Annotated[
+        list[str] | None,
+        typer.Option("--set", help="real only: Cartographer option KEY=VALUE (Lua path), "
+                     "repeatable"),
+    ] = None,
+    map_: Annotated[
+        bool, typer.Option("--map", help="real only: final optimization, then write the "
+                           "occupancy grid (map.png) and its map quality (map.json)")
+    ] = False,
 ) -> None:
     """Run one lockstep episode and write estimate.tum, truth.tum, status.jsonl, summary.json."""
     from tools.sim.lockstep import run_episode
+
+    overrides = parse_overrides(set_)
+    if cartographer is CartographerKind.real:
+        from tools.sim.real_backend import require
+
+        require()  # exit 2 with "run `make cartographer`" before any work
+    elif overrides or map_:
+        typer.echo("--set and --map need --cartographer real", err=True)
+        raise typer.Exit(2)
 
     predictor = None
     if mode is SimMode.ai:
@@ -65,10 +125,19 @@ def run(
         optimize_every=optimize_every,
         predictor=predictor,
         with_smoother=smoother,
+        cartographer=cartographer.value,  # type: ignore[arg-type]
+        overrides=overrides or None,
+        want_map=map_,
     )
     s = ep.write(out)
+    if map_:
+        from tools.sim.real_backend import write_map
+
+        write_map(ep, out)
+    real = f" upstream {s.upstream_commit}" if s.cartographer == "real" else ""
     typer.echo(
-        f"{s.scenario} mode={s.mode} seed={s.seed} frozen={s.frozen_landmarks} "
+        f"{s.scenario} mode={s.mode} seed={s.seed} cartographer={s.cartographer}{real} "
+        f"frozen={s.frozen_landmarks} "
         f"optimize_every={s.optimize_every_n_nodes}: {s.cycles} cycles, "
         f"{s.sim_duration_s:.1f} s simulated in {s.wall_time_s:.2f} s "
         f"({s.realtime_factor:.0f}x real time)"
@@ -83,7 +152,8 @@ def run(
             f"reference smoother: true error mean {s.smoother.mean:.2f} max {s.smoother.max:.2f} "
             f"rmse {s.smoother.rmse:.2f} m"
         )
-    typer.echo(f"wrote {out}/estimate.tum truth.tum status.jsonl summary.json")
+    typer.echo(f"wrote {out}/estimate.tum truth.tum status.jsonl summary.json"
+               + (" map.png map.json" if map_ else ""))
 
 
 @app.command(

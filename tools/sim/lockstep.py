@@ -391,6 +391,7 @@ def run_episode(
     world: World | None = None,
     cartographer: Kind = "virtual",
     overrides: dict[str, float | int | bool | str] | None = None,
+    want_map: bool = False,
 ) -> Episode:
     """Run one lockstep episode.
 
@@ -412,6 +413,8 @@ def run_episode(
             Cartographer library; ``tools.sim.real_backend``).
         overrides: Cartographer option overrides for ``real`` (Lua paths such as
             ``POSE_GRAPH.optimize_every_n_nodes``; see ``tools.sim.real_backend``).
+        want_map: ``real`` only: after the run, Cartographer's final optimization and
+            its occupancy grid (``Episode.backend.grid``).
 
     Raises:
         tools.sim.real_backend.NotBuiltError: ``real`` asked for but not built.
@@ -437,7 +440,7 @@ def run_episode(
     parser = get_parser("dwm1001-lec")
     pipeline = RangePipeline(site)
     fusion = FusionCycle(site, mode, predictor)
-    backend = make_backend(cartographer, loaded, truth, odo, overrides)
+    backend = make_backend(cartographer, loaded, truth, odo, overrides, want_map)
     # True ranges at the pose times, for the per-cycle truth.
     tag = tag_positions(truth, truth.t, site.robot.tag_height_m)
     rng_true = true_ranges(site, tag)
@@ -507,7 +510,8 @@ def run_episode(
 
 
 def make_backend(kind: Kind, loaded: LoadedScenario, truth: Truth, odometry: Odometry,
-                 overrides: dict[str, float | int | bool | str] | None = None) -> Backend:
+                 overrides: dict[str, float | int | bool | str] | None = None,
+                 want_map: bool = False) -> Backend:
     """The Cartographer backend ``kind`` for one run.
 
     Raises:
@@ -515,11 +519,12 @@ def make_backend(kind: Kind, loaded: LoadedScenario, truth: Truth, odometry: Odo
         ValueError: an unknown kind, or overrides for the virtual backend.
     """
     if kind == "virtual":
-        if overrides:
-            raise ValueError("Cartographer overrides need the real backend (--cartographer real)")
+        if overrides or want_map:
+            raise ValueError("Cartographer overrides and maps need the real backend "
+                             "(--cartographer real)")
         return VirtualBackend(loaded, truth, odometry)
     if kind == "real":
         from tools.sim.real_backend import RealBackend
 
-        return RealBackend(loaded, truth, odometry, overrides or {})
+        return RealBackend(loaded, truth, odometry, overrides or {}, want_map=want_map)
     raise ValueError(f"unknown cartographer backend {kind!r}: virtual or real")

@@ -1,13 +1,69 @@
 """The real Cartographer as a lockstep backend: wheel odometry and simulated LiDAR in, /tf out.
 
-See ``RealBackend``. The library and its driver come from ``tools.cartographer``
-(built by ``make cartographer``); without them every entry point raises
-``NotBuiltError``, which the commands turn into exit status 2.
+``RealBackend`` drives the upstream library through ``tools.cartographer`` (built by
+``make cartographer``) the way cartographer_ros would on the robot:
+
+* sensors: the wheel odometry of ``tools.sim.world`` (``Odometry.x/y/yaw``, with its
+  scale error and slips; the odom frame starts at the start pose) every cycle, the
+  simulated LiDAR's scans (``tools.sim.lidar``: ray-cast from the true pose, per-ray
+  times) at their own rate, and every LandmarkList the real fusion produced (an empty
+  one too, as the companion publishes every cycle);
+* options: Cartographer's own Lua defaults, with ``TRAJECTORY_BUILDER_2D.use_imu_data =
+  false`` (the robot has no IMU; local SLAM would never start otherwise), the
+  scenario's ``[cartographer]`` table mapped onto the pose graph and the motion filter
+  (``optimize_every_n_nodes``, ``huber_scale``, node distance/angle/time), plus the
+  caller's overrides (dotted Lua paths); frozen landmarks load a landmark-only
+  pbstream (``companion.pbstream``) of the surveyed anchors before the trajectory starts;
+* the pose a ROS user reads: ``map→odom = local_to_global ∘ L(t_s) ∘ O(t_s)⁻¹`` from the
+  newest local-SLAM result ``L`` at its scan time ``t_s`` and the odometry ``O`` at that
+  time (cartographer_ros with ``provide_odom_frame = false`` and ``published_frame =
+  odom``), then ``map→base = map→odom ∘ O(t)``. cartographer_ros also extrapolates the
+  local pose to the wall-clock "now" it publishes at; in lockstep now is the scan time,
+  so that step is left out;
+* frames: Cartographer's map frame is the robot's pose when the trajectory started. The
+  site←map transform is the run's true start pose (what a deployment surveys as its
+  ``[frame.dock]``); the fusion gets site-frame poses and the frozen landmarks are
+  written in the map frame (``companion.pbstream`` with that dock).
+
+Runs are reproducible: the driver waits until Cartographer's background work for each
+piece of data is done before simulated time advances (``deterministic=True``).
+
+``run_real(scenario, seed, mode, overrides)`` is the one-call Python entry point.
 """
 
 from __future__ import annotations
 
+import math
+import tempfile
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import msgspec
+import numpy as np
+
 from shared.errors import UwbCartoError
+from tools.sim.backend import BackendStats, Kind
+from tools.sim.cartographer import Observation
+from tools.sim.lidar import LidarTrace, simulate_lidar
+from tools.sim.scenario import LoadedScenario
+from tools.sim.world import Odometry, Truth
+
+if TYPE_CHECKING:
+    from tools.evaluate.mapquality import OccupancyGrid
+    from tools.sim.lockstep import Episode, Mode
+
+Pose2 = tuple[float, float, float]
+OptionValue = float | int | bool | str
+
+LIDAR_STREAM = 0x4C494441
+"""Mixed into the seed for the LiDAR's noise stream (independent of odometry and radio)."""
+
+DEPLOYMENT_OPTIONS: dict[str, OptionValue] = {
+    # No IMU on the robot; with the default (true) local SLAM waits for IMU data forever.
+    "TRAJECTORY_BUILDER_2D.use_imu_data": False,
+}
+"""What a deployment must change from Cartographer's 2D defaults (and nothing else)."""
 
 
 class NotBuiltError(UwbCartoError):
@@ -18,18 +74,262 @@ NOT_BUILT = ("the real Cartographer is not built: run `make cartographer` "
              "(or use --cartographer virtual)")
 
 
-def require() -> None:
-    """Raise ``NotBuiltError`` unless the real Cartographer can be used."""
+def _api() -> Any:
     try:
-        import tools.cartographer as api  # noqa: F401
+        import tools.cartographer as api
     except ImportError as err:
         raise NotBuiltError(f"{NOT_BUILT} ({err})") from err
+    if not api.available():
+        raise NotBuiltError(NOT_BUILT)
+    return api
+
+
+def require() -> None:
+    """Raise ``NotBuiltError`` unless the real Cartographer can be used."""
+    _api()
+
+
+def upstream_commit() -> str | None:
+    """The upstream commit the driver is built from (None when not built)."""
+    try:
+        return str(_api().UPSTREAM_COMMIT)
+    except NotBuiltError:
+        return None
+
+
+def _compose(a: Pose2, b: Pose2) -> Pose2:
+    c, s = math.cos(a[2]), math.sin(a[2])
+    yaw = a[2] + b[2]
+    return (a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1],
+            math.atan2(math.sin(yaw), math.cos(yaw)))
+
+
+def _inverse(a: Pose2) -> Pose2:
+    c, s = math.cos(a[2]), math.sin(a[2])
+    return (-c * a[0] - s * a[1], s * a[0] - c * a[1], -a[2])
+
+
+def site_from_map(truth: Truth) -> Pose2:
+    """The run's site←map transform: the true start pose (where Cartographer's map begins)."""
+    return (float(truth.x[0]), float(truth.y[0]), float(truth.yaw[0]))
+
+
+def scenario_options(loaded: LoadedScenario) -> dict[str, OptionValue]:
+    """The scenario's ``[cartographer]`` table as Cartographer option overrides."""
+    c = loaded.scenario.cartographer
+    mf = "TRAJECTORY_BUILDER_2D.motion_filter"
+    return {
+        "POSE_GRAPH.optimize_every_n_nodes": int(c.optimize_every_n_nodes),
+        "POSE_GRAPH.optimization_problem.huber_scale": float(c.huber_scale),
+        f"{mf}.max_distance_meters": float(c.node_distance_m),
+        f"{mf}.max_angle_radians": float(c.node_angle_rad),
+        f"{mf}.max_time_seconds": float(c.node_time_s),
+    }
+
+
+def write_frozen_pbstream(loaded: LoadedScenario, tf: Pose2, path: Path) -> Path:
+    """The surveyed anchors as a landmark-only pbstream in this run's map frame."""
+    from companion.pbstream import write_site_pbstream
+    from shared.config import DockConfig
+
+    # The pbstream writer moves the anchors into the map frame through the site's dock.
+    dock = DockConfig(x_m=tf[0], y_m=tf[1], yaw_deg=math.degrees(tf[2]))
+    site = loaded.site
+    write_site_pbstream(msgspec.structs.replace(
+        site, frame=msgspec.structs.replace(site.frame, dock=dock)), path)
+    return path
 
 
 class RealBackend:
-    """Placeholder until ``tools.cartographer`` is on main: construction raises."""
+    """The real Cartographer library in the lockstep loop (see the module docstring).
 
-    def __init__(self, *args: object, **kwargs: object) -> None:
-        """Raise ``NotBuiltError`` (the driver is not available)."""
-        require()
-        raise NotBuiltError(NOT_BUILT)
+    Attributes:
+        overrides: Every option override given to the library (deployment, scenario,
+            caller), for the run's summary.
+        site_from_map: The run's site←map transform.
+        scans: The simulated LiDAR scans of the run.
+        grid: The occupancy grid after ``finish`` (None unless ``want_map``).
+    """
+
+    kind: Kind = "real"
+
+    def __init__(self, loaded: LoadedScenario, truth: Truth, odometry: Odometry,
+                 overrides: Mapping[str, OptionValue] | None = None, *,
+                 want_map: bool = False, scans: LidarTrace | None = None) -> None:
+        """Start one trajectory of the real library.
+
+        Args:
+            loaded: The scenario (LiDAR, corridor, ``[cartographer]`` settings, anchors).
+            truth: The true trajectory (the LiDAR is cast from it).
+            odometry: The wheel odometry fed to Cartographer.
+            overrides: Cartographer option overrides on top of the deployment's and the
+                scenario's (dotted Lua paths).
+            want_map: Run the final optimization at ``finish`` and keep the grid.
+            scans: Precomputed scans (default: simulated from the truth with the seed's
+                LiDAR noise stream).
+
+        Raises:
+            NotBuiltError: the library or its driver is not built.
+        """
+        api = _api()
+        self.upstream_commit: str | None = str(api.UPSTREAM_COMMIT)
+        self.overrides: dict[str, OptionValue] = {
+            **DEPLOYMENT_OPTIONS, **scenario_options(loaded), **dict(overrides or {})}
+        self.site_from_map = site_from_map(truth)
+        self._map_from_site = _inverse(self.site_from_map)
+        self.scans = scans if scans is not None else simulate_lidar(
+            loaded, truth, np.random.default_rng([loaded.scenario.seed, LIDAR_STREAM]))
+        # Odometry in its own frame, starting at identity (the odom frame is the start pose).
+        o0 = (float(odometry.x[0]), float(odometry.y[0]), float(odometry.yaw[0]))
+        inv0 = _inverse(o0)
+        self._odom = [
+            _compose(inv0, (float(x), float(y), float(th)))
+            for x, y, th in zip(odometry.x, odometry.y, odometry.yaw, strict=True)
+        ]
+        self._t = truth.t
+        self._want_map = want_map
+        self.grid: OccupancyGrid | None = None
+        self._tmp: tempfile.TemporaryDirectory[str] | None = None
+        load_state = None
+        if loaded.scenario.cartographer.frozen_landmarks:
+            self._tmp = tempfile.TemporaryDirectory(prefix="uwb-carto-real-")
+            load_state = str(write_frozen_pbstream(
+                loaded, self.site_from_map, Path(self._tmp.name) / "anchors.pbstream"))
+        self._carto = api.RealCartographer(self.overrides, load_state=load_state,
+                                           deterministic=True)
+        self._scan_i = 0
+        self._k = -1
+        self._map_to_odom: Pose2 = (0.0, 0.0, 0.0)
+        self._last_l2g: Pose2 | None = None
+        self._optimizations = 0
+        self._pose: Pose2 = self.site_from_map
+
+    def __getstate__(self) -> dict[str, object]:
+        """Pickle support: the library handle and the scans are dropped."""
+        state = self.__dict__.copy()
+        state["_carto"] = None
+        state["_tmp"] = None
+        state["scans"] = None
+        return state
+
+    def _odom_at(self, t: float) -> Pose2:
+        i = int(np.searchsorted(self._t, t - 1e-9))
+        i = min(max(i, 0), len(self._odom) - 1)
+        return self._odom[i]
+
+    def advance(self, k: int, t: float) -> None:
+        """Feed cycle ``k``'s odometry and the scans that ended by ``t``; read /tf."""
+        c = self._carto
+        self._k = k
+        odom = self._odom[k]
+        c.add_odometry(t, *odom)
+        sc = self.scans
+        while self._scan_i < sc.count and sc.t[self._scan_i] <= t + 1e-9:
+            ts, pts, offs = sc.scan(self._scan_i)
+            if pts.shape[0]:
+                c.add_scan(ts, pts, offs)
+            self._scan_i += 1
+        local = c.local_slam_pose()
+        if local is not None:
+            t_s, pose_l = local
+            l2g = tuple(float(v) for v in c.local_to_map())
+            if self._last_l2g is None or max(abs(a - b) for a, b in zip(
+                    l2g, self._last_l2g, strict=True)) > 1e-9:
+                if self._last_l2g is not None:
+                    self._optimizations += 1
+                self._last_l2g = l2g  # type: ignore[assignment]
+            assert self._last_l2g is not None
+            self._map_to_odom = _compose(_compose(self._last_l2g, pose_l),
+                                         _inverse(self._odom_at(t_s)))
+        self._pose = _compose(self.site_from_map, _compose(self._map_to_odom, odom))
+
+    def published_pose(self) -> Pose2:
+        """map→odom ∘ odom→base of this cycle, in the site frame."""
+        return self._pose
+
+    @property
+    def map_to_odom(self) -> Pose2:
+        """site←map ∘ map→odom (the odom frame in the site frame)."""
+        return _compose(self.site_from_map, self._map_to_odom)
+
+    @property
+    def odom_to_base(self) -> Pose2:
+        """This cycle's wheel odometry (odom frame = the start pose)."""
+        return self._odom[max(self._k, 0)]
+
+    def add_landmarks(self, t: float, observations: Sequence[Observation]) -> None:
+        """One LandmarkList (possibly empty) stamped ``t``."""
+        self._carto.add_landmarks(t, [
+            (ob.landmark, ob.point, ob.weight, 0.0) for ob in observations])
+
+    def finish(self) -> None:
+        """With ``want_map``: Cartographer's final optimization, then keep the grid."""
+        if self._want_map:
+            self._carto.run_final_optimization()
+            self.grid = self.occupancy_grid()
+        if self._tmp is not None:
+            self._tmp.cleanup()
+            self._tmp = None
+
+    def occupancy_grid(self, resolution: float = 0.05) -> OccupancyGrid:
+        """The grid of all submaps in the map frame."""
+        from tools.evaluate.mapquality import OccupancyGrid
+
+        g = self._carto.occupancy_grid(resolution)
+        return OccupancyGrid(np.asarray(g.prob, dtype=float), float(g.resolution),
+                             float(g.x0), float(g.y0))
+
+    def stats(self) -> BackendStats:
+        """Map updates seen, nodes and landmark observations in the graph."""
+        if self._carto is None:
+            return BackendStats(self._optimizations, 0, 0)
+        nodes = self._carto.node_poses()
+        lms = self._carto.landmark_nodes()
+        return BackendStats(self._optimizations, len(nodes.t),
+                            sum(int(v.observations) for v in lms.values()))
+
+
+def run_real(scenario: LoadedScenario | str | Path, seed: int, mode: Mode = "uwb",
+             overrides: Mapping[str, OptionValue] | None = None, *,
+             frozen: bool | None = None, optimize_every: int | None = None,
+             predictor: Any = None, with_smoother: bool = False) -> Episode:
+    """One lockstep run on the real Cartographer (the Python entry point of this backend).
+
+    Args:
+        scenario: A loaded scenario, a scenario file, or a shipped scenario's name.
+        seed: The run's seed.
+        mode: ``baseline``, ``uwb`` or ``ai``.
+        overrides: Cartographer option overrides (dotted Lua paths).
+        frozen: Load the surveyed anchors as frozen landmarks (a pbstream).
+        optimize_every: ``POSE_GRAPH.optimize_every_n_nodes``.
+        predictor: Drift predictor for ``ai``.
+        with_smoother: Also run the reference smoother.
+
+    Raises:
+        NotBuiltError: the library or its driver is not built.
+    """
+    from tools.sim.lockstep import run_episode
+
+    return run_episode(scenario, mode, seed=seed, frozen=frozen, optimize_every=optimize_every,
+                       predictor=predictor, with_smoother=with_smoother, cartographer="real",
+                       overrides=dict(overrides or {}))
+
+
+def write_map(ep: Episode, out: Path) -> dict[str, Any]:
+    """Write a real run's occupancy grid as ``map.png`` and its map quality as ``map.json``."""
+    import json
+
+    from tools.evaluate.mapquality import fig5, map_quality
+    from tools.sim.lidar import corridor_segments
+
+    backend = ep.backend
+    if not isinstance(backend, RealBackend) or backend.grid is None:
+        raise ValueError("write_map needs a real run with want_map=True")
+    loaded = ep.world.scenario
+    q = map_quality(backend.grid, backend.site_from_map, loaded.site.corridor,
+                    loaded.scenario.lidar)
+    fig5({ep.mode: (backend.grid, backend.site_from_map)}, corridor_segments(loaded),
+         out / "map.png", title=f"{loaded.scenario.name} seed {loaded.scenario.seed} "
+         f"{ep.mode}: real Cartographer occupancy grid")
+    (out / "map.json").write_text(json.dumps(q, indent=1) + "\n")
+    return q

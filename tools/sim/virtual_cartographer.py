@@ -38,8 +38,9 @@ from typing import Any
 
 import numpy as np
 
-from tools.sim.cartographer import Observation, VirtualCartographer, frozen_anchor_positions
-from tools.sim.lockstep import make_world
+from tools.sim.backend import VirtualBackend
+from tools.sim.cartographer import Observation
+from tools.sim.lockstep import make_backend, make_world
 from tools.sim.metrics import position_errors, stats
 from tools.sim.scenario import load_scenario, with_overrides
 
@@ -64,9 +65,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--bridge", choices=("ros2dds", "rmw_zenoh"), default="ros2dds")
     p.add_argument("--namespace", default="")
     p.add_argument("--distro", choices=("humble", "jazzy"), default="jazzy")
+    p.add_argument("--cartographer", choices=("virtual", "real"), default="virtual",
+                   help="virtual pose graph, or the real library fed with wheel odometry and "
+                        "simulated LiDAR (needs `make cartographer`)")
     args = p.parse_args(argv)
     if args.time_scale <= 0:
         p.error("--time-scale must be > 0")
+    if args.cartographer == "real":
+        from tools.sim.real_backend import NotBuiltError, require
+
+        try:
+            require()
+        except NotBuiltError as err:
+            print(f"virtual_cartographer: error: {err}", file=sys.stderr)
+            return 2
 
     from companion.ros.bridge import BridgeConfig, plan
     from companion.ros.messages import Transform, get_codec
@@ -77,9 +89,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         optimize_every=args.optimize_every,
     )
     world = make_world(loaded)
-    sc, site = loaded.scenario, loaded.site
+    site = loaded.site
     truth, odo, radio = world.truth, world.odometry, world.radio
-    carto = VirtualCartographer(sc.cartographer, frozen_anchor_positions(site))
+    # The real backend publishes /tf in the site frame (site←map ∘ map→odom): the site
+    # the companion runs on names no dock, so its map frame is the site frame.
+    carto = make_backend(args.cartographer, loaded, truth, odo)
     frame = site.fusion.tracking_frame
 
     codec = get_codec(args.distro)
@@ -125,6 +139,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     t_sim: list[float] = []
     est: list[tuple[float, float]] = []
     last_print = -1
+    last_lm_t = -math.inf
+    n_factors = n_opt = 0
     try:
         for k in range(truth.t.size):
             t = float(truth.t[k])
@@ -153,15 +169,17 @@ def main(argv: Sequence[str] | None = None) -> int:
                 n_lists += 1
                 if lst.landmarks:
                     n_nonempty += 1
-                    ts = (lst.stamp_ns - wall0) / 1e9 * scale
+                if lst.landmarks or args.cartographer == "real":
+                    # Real: every list, empty ones too (the library's landmark sensor).
+                    ts = max((lst.stamp_ns - wall0) / 1e9 * scale, last_lm_t)
+                    last_lm_t = ts
                     carto.add_landmarks(ts, [
                         Observation(ts, e.id, (e.x, e.y, e.z), e.translation_weight)
                         for e in lst.landmarks
                     ])
-            carto.add_local_pose(t, float(odo.local_x[k]), float(odo.local_y[k]),
-                                 float(odo.local_yaw[k]))
+            carto.advance(k, t)
             mx, my, myaw = carto.map_to_odom
-            lx, ly, lyaw = float(odo.local_x[k]), float(odo.local_y[k]), float(odo.local_yaw[k])
+            lx, ly, lyaw = carto.odom_to_base
             stamp = time.time_ns()
             payload = codec.encode_tf([
                 Transform(stamp, "map", "odom", mx, my, 0.0, *_quat_z(myaw)),
@@ -179,13 +197,16 @@ def main(argv: Sequence[str] | None = None) -> int:
             est.append((ex, ey))
             if int(t) != last_print:
                 last_print = int(t)
+                bs = carto.stats()
+                n_factors, n_opt = bs.landmark_factors, bs.optimizations
                 _emit({"kind": "progress", "t": round(t, 2), "true_x": round(float(truth.x[k]), 3),
                        "est_x": round(ex, 3), "lists": n_lists, "nonempty": n_nonempty,
-                       "landmark_factors": carto.landmark_factors,
-                       "optimizations": len(carto.optimizations)})
+                       "landmark_factors": n_factors, "optimizations": n_opt})
         # Observations still queued take part in a final optimization, like
         # Cartographer's RunFinalOptimization at the end of a trajectory.
-        carto.optimize()
+        if isinstance(carto, VirtualBackend):
+            carto.carto.optimize()
+        carto.finish()
     finally:
         sub.undeclare()
         session.close()
@@ -194,12 +215,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     ts_arr = np.array(t_sim)
     err = stats(position_errors(np.array(est).reshape(-1, 2), np.stack(
         [np.interp(ts_arr, truth.t, truth.x), np.interp(ts_arr, truth.t, truth.y)], axis=1)))
+    st = carto.stats()
+    lms = carto.carto.landmark_poses() if isinstance(carto, VirtualBackend) else {}
     _emit({"kind": "final", "t": round(t_sim[-1], 2) if t_sim else 0.0, "lists": n_lists,
-           "nonempty": n_nonempty, "bad": n_bad, "landmark_factors": carto.landmark_factors,
-           "optimizations": len(carto.optimizations), "nodes": len(carto.nodes),
+           "nonempty": n_nonempty, "bad": n_bad, "landmark_factors": st.landmark_factors,
+           "optimizations": st.optimizations, "nodes": st.nodes,
+           "cartographer": carto.kind, "upstream_commit": carto.upstream_commit,
            "tag_lines": tag.lines_written if tag is not None else 0,
            "error_mean_m": err.mean, "error_max_m": err.max,
-           "landmarks": {k: list(v) for k, v in carto.landmark_poses().items()}})
+           "landmarks": {k: list(v) for k, v in lms.items()}})
     return 0
 
 
