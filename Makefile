@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: all venv lint test demo bench train clean
+.PHONY: all venv lint test demo bench train clean cartographer
 
 all: test
 
@@ -31,6 +31,12 @@ demo: $(STAMP)
 train: $(STAMP)
 	$(BIN)/python -c "import torch" 2>/dev/null || $(BIN)/python -m pip install --quiet 'torch==2.13.0'
 	$(BIN)/python -m tools.train
+
+# The real Cartographer (upstream library from ../shared/third_party + our driver), built into
+# ${XDG_CACHE_HOME:-~/.cache}/uwb-carto/; a warm cache takes seconds. See tools/cartographer/.
+# The extension is built for $(PY), the interpreter the venv is made from.
+cartographer:
+	PYTHON="$(PY)" tools/cartographer/build.sh all
 
 bench: $(STAMP)
 	@for b in tools/bench/*.py; do echo "== $$b"; $(BIN)/python $$b || exit 1; done
