@@ -209,8 +209,8 @@ def fig5(grids: Mapping[str, tuple[OccupancyGrid, tuple[float, float, float]]],
     panel_in = (yhi - ylo) * width_in / span
     fig, axes = plt.subplots(n, 1, figsize=(width_in, 0.9 + n * (panel_in + 0.35)),
                              squeeze=False)
-    cmap = plt.get_cmap("gray_r").copy()
-    cmap.set_bad("#9fb7c9")  # unknown: pale blue, so free (white) and unknown differ
+    # Unknown cells pale blue, so free (white) and unknown differ.
+    cmap = plt.get_cmap("gray_r").with_extremes(bad="#9fb7c9")
     row = 0
     for mode, (grid, tf) in grids.items():
         img = site_raster(grid, tf, (xlo, xhi, ylo, yhi))

@@ -1,7 +1,7 @@
 """Calibration check: baseline drift over N seeds against the paper, plus uwb and the smoother.
 
 Usage: ``python -m tools.sim.calibrate [--scenario paper-corridor] [--seeds 10]
-[--modes baseline,uwb] [--frozen] [--optimize-every N]``.
+[--modes baseline,uwb] [--frozen] [--optimize-every N] [--cartographer real [--set K=V]]``.
 Prints one line per seed, the averages, and as its last line one JSON object.
 """
 
@@ -28,7 +28,13 @@ def main() -> None:
     ap.add_argument("--modes", default="baseline,uwb")
     ap.add_argument("--frozen", action="store_true", help="frozen landmarks")
     ap.add_argument("--optimize-every", type=int, default=None)
+    ap.add_argument("--cartographer", choices=("virtual", "real"), default="virtual")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="real only: Cartographer option override (Lua path)")
     args = ap.parse_args()
+    from tools.sim.cli import parse_overrides
+
+    overrides = parse_overrides(args.set) or None
     loaded = with_overrides(load_scenario(args.scenario), frozen=args.frozen or None,
                             optimize_every=args.optimize_every)
     modes = args.modes.split(",")
@@ -40,7 +46,8 @@ def main() -> None:
         world = make_world(ls)
         parts = [f"seed {seed:3d}"]
         for i, mode in enumerate(modes):
-            ep = run_episode(ls, mode, world=world, with_smoother=(i == 0))  # type: ignore[arg-type]
+            ep = run_episode(ls, mode, world=world, with_smoother=(i == 0),  # type: ignore[arg-type]
+                             cartographer=args.cartographer, overrides=overrides)
             s = ep.summary()
             rows[mode].append([s.drift.mean, s.drift.max, s.error.mean, s.error.max, s.error.rmse])
             parts.append(
@@ -57,6 +64,7 @@ def main() -> None:
         "scenario": loaded.scenario.name, "seeds": args.seeds,
         "frozen": loaded.scenario.cartographer.frozen_landmarks,
         "optimize_every_n_nodes": loaded.scenario.cartographer.optimize_every_n_nodes,
+        "cartographer": args.cartographer, "overrides": overrides or {},
     }
     for mode, r in rows.items():
         a = np.mean(np.array(r), axis=0)

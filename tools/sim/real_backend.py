@@ -79,8 +79,10 @@ def _api() -> Any:
         import tools.cartographer as api
     except ImportError as err:
         raise NotBuiltError(f"{NOT_BUILT} ({err})") from err
-    if not api.available():
-        raise NotBuiltError(NOT_BUILT)
+    try:
+        api.require()
+    except api.NotBuiltError as err:
+        raise NotBuiltError(f"{err} (or use --cartographer virtual)") from err
     return api
 
 
@@ -193,21 +195,23 @@ class RealBackend:
         load_state = None
         if loaded.scenario.cartographer.frozen_landmarks:
             self._tmp = tempfile.TemporaryDirectory(prefix="uwb-carto-real-")
-            load_state = str(write_frozen_pbstream(
+            load_state = (write_frozen_pbstream(
                 loaded, self.site_from_map, Path(self._tmp.name) / "anchors.pbstream"))
+        self._api = api
         self._carto = api.RealCartographer(self.overrides, load_state=load_state,
                                            deterministic=True)
         self._scan_i = 0
         self._k = -1
         self._map_to_odom: Pose2 = (0.0, 0.0, 0.0)
-        self._last_l2g: Pose2 | None = None
-        self._optimizations = 0
+        self._final_stats = BackendStats(0, 0, 0)
+        self._finished = False
         self._pose: Pose2 = self.site_from_map
 
     def __getstate__(self) -> dict[str, object]:
         """Pickle support: the library handle and the scans are dropped."""
         state = self.__dict__.copy()
         state["_carto"] = None
+        state["_api"] = None
         state["_tmp"] = None
         state["scans"] = None
         return state
@@ -229,17 +233,12 @@ class RealBackend:
             if pts.shape[0]:
                 c.add_scan(ts, pts, offs)
             self._scan_i += 1
-        local = c.local_slam_pose()
+        local = c.local_pose()
         if local is not None:
             t_s, pose_l = local
-            l2g = tuple(float(v) for v in c.local_to_map())
-            if self._last_l2g is None or max(abs(a - b) for a, b in zip(
-                    l2g, self._last_l2g, strict=True)) > 1e-9:
-                if self._last_l2g is not None:
-                    self._optimizations += 1
-                self._last_l2g = l2g  # type: ignore[assignment]
-            assert self._last_l2g is not None
-            self._map_to_odom = _compose(_compose(self._last_l2g, pose_l),
+            # map→odom as a robot with its own odometry publishes it: the newest local
+            # SLAM pose at its scan time, through the pose graph, minus the odometry then.
+            self._map_to_odom = _compose(_compose(c.map_to_odom, pose_l),
                                          _inverse(self._odom_at(t_s)))
         self._pose = _compose(self.site_from_map, _compose(self._map_to_odom, odom))
 
@@ -259,11 +258,16 @@ class RealBackend:
 
     def add_landmarks(self, t: float, observations: Sequence[Observation]) -> None:
         """One LandmarkList (possibly empty) stamped ``t``."""
+        data = self._api.LandmarkObservationData
         self._carto.add_landmarks(t, [
-            (ob.landmark, ob.point, ob.weight, 0.0) for ob in observations])
+            data(id=ob.landmark, translation=ob.point, rotation=(1.0, 0.0, 0.0, 0.0),
+                 translation_weight=ob.weight, rotation_weight=0.0)
+            for ob in observations])
 
     def finish(self) -> None:
         """With ``want_map``: Cartographer's final optimization, then keep the grid."""
+        self._final_stats = self.stats()
+        self._finished = True
         if self._want_map:
             self._carto.run_final_optimization()
             self.grid = self.occupancy_grid()
@@ -276,17 +280,16 @@ class RealBackend:
         from tools.evaluate.mapquality import OccupancyGrid
 
         g = self._carto.occupancy_grid(resolution)
-        return OccupancyGrid(np.asarray(g.prob, dtype=float), float(g.resolution),
-                             float(g.x0), float(g.y0))
+        return OccupancyGrid(np.asarray(g.probability, dtype=float), float(g.resolution),
+                             float(g.origin[0]), float(g.origin[1]))
 
     def stats(self) -> BackendStats:
         """Map updates seen, nodes and landmark observations in the graph."""
-        if self._carto is None:
-            return BackendStats(self._optimizations, 0, 0)
-        nodes = self._carto.node_poses()
-        lms = self._carto.landmark_nodes()
-        return BackendStats(self._optimizations, len(nodes.t),
-                            sum(int(v.observations) for v in lms.values()))
+        if self._finished or self._carto is None:
+            return self._final_stats
+        c = self._carto
+        return BackendStats(c.num_optimizations, len(c.node_poses()),
+                            sum(int(v.observations) for v in c.landmark_nodes().values()))
 
 
 def run_real(scenario: LoadedScenario | str | Path, seed: int, mode: Mode = "uwb",
