@@ -7,7 +7,8 @@ Model (constant velocity in range, white-noise acceleration)::
     R = σ_r²        P₀ = diag(σ_r², v_max²)
 
 filterpy defines the model: every (re-)initialisation builds a genuine
-``filterpy.kalman.KalmanFilter`` (``new_filter``) and the state is read out of it,
+``filterpy.kalman.KalmanFilter`` (``new_filter``; loaded without scipy by
+``edge.pipeline.filterpy_lite``) and the state is read out of it,
 and Q is filterpy's ``Q_discrete_white_noise``. Each Q entry is a monomial in dt
 (dt⁴, dt³, dt²), so the filter evaluates ``Q_discrete_white_noise`` once at dt = 1
 and scales the entries by the powers of the actual dt (a test checks this against
@@ -26,8 +27,8 @@ to 1e-9).
 from __future__ import annotations
 
 import numpy as np
-from filterpy.common import Q_discrete_white_noise
-from filterpy.kalman import KalmanFilter
+
+from edge.pipeline.filterpy_lite import KalmanFilter, Q_discrete_white_noise
 
 
 class RangeRateKalman:
