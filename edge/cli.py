@@ -154,7 +154,7 @@ def _parse_capture(args: argparse.Namespace) -> int:
         if not _write_line(enc.encode(obj).decode()):
             return 0
     print(f"uwb-edge parse: {frames} frames, {errors} parse errors", file=sys.stderr)
-    return 0
+    return _nothing_processed("parse", args.file, frames)
 
 
 def _replay_capture(args: argparse.Namespace) -> int:
@@ -222,7 +222,19 @@ def _replay_capture(args: argparse.Namespace) -> int:
             f"last confidence {h.confidence_pm / 1000:.3f}",
             file=sys.stderr,
         )
-    return 0
+    return _nothing_processed("replay", args.file, frames)
+
+
+def _nothing_processed(command: str, file: str, frames: int) -> int:
+    """Exit code 1 (with a message) when a capture gave no frame: nothing was processed."""
+    if frames:
+        return 0
+    print(
+        f"uwb-edge {command}: error: {file}: no valid frame in the "
+        f"capture (empty, or not in the --protocol given)",
+        file=sys.stderr,
+    )
+    return 1
 
 
 def _add_capture_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:

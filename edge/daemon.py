@@ -2,6 +2,12 @@
 
 One asyncio ``TaskGroup`` runs:
 
+* the **network task**: opens the Zenoh session (in a worker thread) and
+  retries with capped exponential backoff while the router is absent,
+  refuses the certificate or the TLS handshake fails; once open it watches
+  the link (a router or peer connected) every second. Zenoh itself
+  re-establishes a lost link (router restart); meanwhile the state is
+  ``down``;
 * the **source task**: opens the source (retrying with capped exponential
   backoff while the tag is absent), feeds each stamped chunk to the sans-I/O
   parser and each frame to ``RangePipeline``, and puts the ``RangeUpdate`` on a
@@ -9,7 +15,9 @@ One asyncio ``TaskGroup`` runs:
   closes, reports ``reopening`` and reopens, with a fresh parser;
 * the **publisher task**: encodes and publishes records with Zenoh
   ``CongestionControl.DROP`` (and ``express``), so a slow network drops
-  records instead of stalling the loop;
+  records instead of stalling the loop; with no session or no link it still
+  takes every record off the queue and counts it as ``unsent``, so the tag
+  keeps being read while the network is away;
 * the **tick task** (4 Hz): advances the progress counter and publishes
   ``EdgeHealth`` every ``health_period_s`` and ``STATUS=`` when it changes;
 * the **watchdog task**: sends ``WATCHDOG=1`` every third of ``WATCHDOG_USEC``
@@ -19,9 +27,20 @@ One asyncio ``TaskGroup`` runs:
   ``STOPPING=1``, stops reading (closes the source), drains the queue to
   Zenoh, then the session is closed, all within ``shutdown_timeout_s``.
 
-The liveliness token ``keys.edge_alive(robot)`` is held from start to stop
-(also while the tag is unplugged: the edge is alive, its health says the
-source is down). ``READY=1`` is sent once Zenoh is up and the source is open.
+The liveliness token ``keys.edge_alive(robot)`` is held from the session's
+opening to stop (also while the tag is unplugged: the edge is alive, its health
+says the source is down).
+
+systemd: ``READY=1`` is sent once the source is open AND the network is ``up``
+(the daemon can publish). Before that the daemon is running, not failed: it
+sends ``STATUS=`` with what it waits for (``network connecting: ... attempt 7``)
+and ``EXTEND_TIMEOUT_USEC`` every few seconds, so ``TimeoutStartSec`` fires
+only if the loop stops (a daemon wedged during start-up). The watchdog pings
+whenever the loop makes progress, READY or not, so a daemon that only waits
+for its router is never killed. Repeated failures (no tag, no router) are
+logged when they start, every ``log_every_s`` while they last (with the
+device path or endpoint), and when they clear. A source that can never work
+(``replay://`` of a missing file) stops the daemon with exit code 1.
 
 Test hook: ``UWB_EDGE_TEST_WEDGE_AFTER_S=<s>`` makes the daemon block its own
 event loop after that many seconds (to demonstrate the systemd watchdog).
@@ -41,9 +60,11 @@ from typing import Any, Protocol
 
 from edge.errors import EdgeError, SourceError
 from edge.sdnotify import Notifier, watchdog_period_s
-from edge.sources import DropOldestQueue, QueueClosed, Source, SourceExhausted
+from edge.sources import DropOldestQueue, QueueClosed, Source, SourceExhausted, SourceFatal
 from shared import keys
 from shared.config import SiteConfig
+from shared.errors import UwbCartoError
+from shared.logs import Repeating
 from shared.records import SCHEMA_VERSION, EdgeHealth, RangeUpdate, encode
 from shared.zenoh_session import ZenohOptions
 
@@ -54,6 +75,12 @@ WEDGE_ENV = "UWB_EDGE_TEST_WEDGE_AFTER_S"
 
 TICK_S = 0.25
 """Period of the progress/health tick."""
+
+LINK_CHECK_S = 1.0
+"""Period of the network link check."""
+
+EXTEND_EVERY_S = 5.0
+"""Period of ``EXTEND_TIMEOUT_USEC`` while not READY (each extends by 3x this)."""
 
 
 class Publisher(Protocol):
@@ -67,6 +94,9 @@ class Publisher(Protocol):
 
     def close(self) -> None:
         """Release everything (token, publishers, session)."""
+
+    def connected(self) -> bool:
+        """True while at least one router or peer is linked (records can leave)."""
 
 
 class ZenohPublisher:
@@ -107,6 +137,11 @@ class ZenohPublisher:
         """Publish one encoded health record."""
         self._health.put(data)
 
+    def connected(self) -> bool:
+        """True while a router or a peer is linked to the session."""
+        info = self.session.info
+        return bool(info.routers_zid()) or bool(info.peers_zid())
+
     def close(self) -> None:
         """Undeclare the token and publishers, then close the session."""
         for what in (self._token, self._ranges, self._health):
@@ -130,6 +165,10 @@ class EdgeDaemon:
         backoff_max_s: Cap of the reopen delay (keeps replug recovery < 2 s).
         shutdown_timeout_s: Budget for the orderly shutdown.
         wedge_after_s: Test hook: block the loop after this many seconds.
+        net_backoff_initial_s: First retry delay of the Zenoh session.
+        net_backoff_max_s: Cap of that delay (a router that boots late is
+            reached at most this long after it is up).
+        log_every_s: Period of the repeated log message of a lasting failure.
     """
 
     def __init__(
@@ -144,6 +183,9 @@ class EdgeDaemon:
         backoff_max_s: float = 0.5,
         shutdown_timeout_s: float = 5.0,
         wedge_after_s: float | None = None,
+        net_backoff_initial_s: float = 0.5,
+        net_backoff_max_s: float = 5.0,
+        log_every_s: float = 10.0,
     ) -> None:
         from edge.pipeline import RangePipeline
 
@@ -156,6 +198,8 @@ class EdgeDaemon:
         self.backoff_max_s = backoff_max_s
         self.shutdown_timeout_s = shutdown_timeout_s
         self.wedge_after_s = wedge_after_s
+        self.net_backoff_initial_s = net_backoff_initial_s
+        self.net_backoff_max_s = net_backoff_max_s
         self.pipeline = RangePipeline(site)
         self.queue: DropOldestQueue[RangeUpdate] = DropOldestQueue(queue_size)
         self.publisher: Publisher | None = None
@@ -166,6 +210,11 @@ class EdgeDaemon:
         self.pipeline_errors = 0
         self.publish_errors = 0
         self.published = 0
+        self.unsent = 0
+        self.network = "connecting"
+        self.network_error = ""
+        self.network_attempts = 0
+        self.failed = False
         self.reopen_count = 0
         self.last_range_seq = -1
         self.health_seq = 0
@@ -176,6 +225,11 @@ class EdgeDaemon:
         self._last_status = ""
         self._clock_offset_ns = 0
         self._stopping = False
+        self._session_open = asyncio.Event()
+        self._first_try = asyncio.Event()
+        self._source_log = Repeating(log, f"source {source.url.text}", log_every_s)
+        self._net_log = Repeating(log, "Zenoh", log_every_s)
+        self._link_log = Repeating(log, "Zenoh link", log_every_s)
 
     # -- control -----------------------------------------------------------
     def request_stop(self, reason: str) -> None:
@@ -192,20 +246,14 @@ class EdgeDaemon:
     async def run(self) -> int:
         """Run until stopped; return the process exit code (0 after an orderly stop).
 
-        Raises:
-            ConfigError: Zenoh cannot be opened (before anything else starts).
+        Exit code 1 when a task failed or the source can never work (e.g. a
+        missing replay file); Zenoh being unreachable is waited out, not an error.
         """
         loop = asyncio.get_running_loop()
         for sig in (signal.SIGTERM, signal.SIGINT):
             with contextlib.suppress(NotImplementedError, RuntimeError):
                 loop.add_signal_handler(sig, self.request_stop, signal.Signals(sig).name)
-        self._set_status(f"starting: opening Zenoh, then {self.source.url.text}")
-        self.publisher = await asyncio.to_thread(self._publisher_factory)
-        # Everything imported so far (numpy, scipy via filterpy, zenoh) lives for
-        # the whole run: move it out of the collector's reach so a full
-        # collection costs microseconds instead of tens of ms of added latency.
-        gc.collect()
-        gc.freeze()
+        self._set_status(f"starting: opening Zenoh and {self.source.url.text}")
         code = 0
         try:
             async with asyncio.TaskGroup() as tg:
@@ -215,6 +263,7 @@ class EdgeDaemon:
                 others = [
                     tg.create_task(self._watchdog_loop(), name="watchdog"),
                     tg.create_task(self._tick_loop(), name="tick"),
+                    tg.create_task(self._network_loop(), name="network"),
                 ]
                 if self.wedge_after_s is not None:
                     others.append(tg.create_task(self._wedge(self.wedge_after_s), name="wedge"))
@@ -226,6 +275,8 @@ class EdgeDaemon:
             code = 1
         finally:
             await self._close_publisher()
+        if self.failed:
+            code = 1
             for sig in (signal.SIGTERM, signal.SIGINT):
                 with contextlib.suppress(NotImplementedError, RuntimeError):
                     loop.remove_signal_handler(sig)
@@ -287,10 +338,23 @@ class EdgeDaemon:
         backoff = self.backoff_initial_s
         opened_before = False
         src = self.source
+        # Start reading once the first Zenoh attempt is over, so that with the
+        # network there nothing is lost to the session's start-up (and the
+        # first record published is seq 0: how a companion tells a restart).
+        # A finite source (a replay) has no live device to keep up with: it
+        # waits for the session itself, so its beginning is not lost.
+        await self._wait_or_stop(self._session_open if not src.reopenable else self._first_try)
         while not self._stop.is_set():
             self.source_state = "reopening" if opened_before or self.last_error else "opening"
             try:
                 await src.open()
+            except SourceFatal as err:
+                log.error("source %s cannot work: %s", src.url.text, err)
+                self.last_error = str(err)
+                self.source_state = "error"
+                self.failed = True
+                self.request_stop(f"source cannot work: {err}")
+                return
             except SourceError as err:
                 self._source_failed(f"open failed: {err}")
                 await self._sleep_unless_stopped(backoff)
@@ -302,10 +366,9 @@ class EdgeDaemon:
             backoff = self.backoff_initial_s
             self.source_state = "open"
             self.last_error = ""
+            self._source_log.cleared("open")
             log.info("source open: %s (%s)", src.url.text, src.detail)
-            if not self.ready and not self._stopping:
-                self.ready = True
-                self.notifier.ready(self._status_text())
+            self._maybe_ready()
             self._set_status(self._status_text())
             parser = get_parser(src.protocol)
             try:
@@ -336,8 +399,7 @@ class EdgeDaemon:
             await self._sleep_unless_stopped(self.backoff_initial_s)
 
     def _source_failed(self, why: str) -> None:
-        if why != self.last_error:
-            log.warning("source %s: %s", self.source.url.text, why)
+        self._source_log.failed(why)
         self.last_error = why
         self.source_state = "reopening"
         self._set_status(self._status_text())
@@ -369,18 +431,26 @@ class EdgeDaemon:
                 update = await self.queue.get()
             except QueueClosed:
                 return
+            pub = self.publisher
+            if pub is None:
+                # No session: the record cannot leave. Counted, and the queue
+                # keeps moving so the tag is still read.
+                self.unsent += 1
+                continue
             try:
-                assert self.publisher is not None
-                self.publisher.put_range(encode(update))
+                pub.put_range(encode(update))
             except Exception as err:
                 self.publish_errors += 1
                 log.debug("publish failed: %r", err)
+                continue
+            if self.network != "up" and not self._link_up(pub):
+                self.unsent += 1  # put, but with no link it went nowhere
                 continue
             self.published += 1
             self.last_range_seq = update.seq
 
     async def _tick_loop(self) -> None:
-        next_health = time.monotonic()
+        next_health = next_extend = time.monotonic()
         while True:
             self.progress += 1
             now = time.monotonic()
@@ -388,7 +458,85 @@ class EdgeDaemon:
                 next_health = now + self.health_period_s
                 self._publish_health()
                 self._set_status(self._status_text())
+            if not self.ready and not self._stopping and now >= next_extend:
+                # Still starting (no tag or no network yet) but alive: keep
+                # systemd's start timeout from firing while the loop runs.
+                next_extend = now + EXTEND_EVERY_S
+                self.notifier.extend_timeout(3 * EXTEND_EVERY_S)
             await asyncio.sleep(TICK_S)
+
+    async def _network_loop(self) -> None:
+        backoff = self.net_backoff_initial_s
+        while self.publisher is None:
+            self.network_attempts += 1
+            opening = asyncio.ensure_future(asyncio.to_thread(self._publisher_factory))
+            try:
+                pub = await asyncio.shield(opening)
+            except asyncio.CancelledError:
+                # Stopped while the session was opening: close it once it is open.
+                opening.add_done_callback(_close_when_opened)
+                raise
+            except UwbCartoError as err:
+                self._first_try.set()
+                self.network = "connecting"
+                self.network_error = str(err)
+                self._net_log.failed(f"{err}; retrying in {backoff:g} s")
+                self._set_status(self._status_text())
+                await self._sleep_unless_stopped(backoff)
+                backoff = min(2 * backoff, self.net_backoff_max_s)
+                if self._stop.is_set():
+                    return
+                continue
+            if self._stop.is_set():
+                await asyncio.to_thread(pub.close)
+                return
+            self.publisher = pub
+            self._link_up(pub)
+            self._session_open.set()
+            self._first_try.set()
+            self._net_log.cleared("session open")
+            log.info("Zenoh session open (attempt %d)", self.network_attempts)
+            # Everything imported so far (numpy, filterpy, zenoh) lives for the
+            # whole run: move it out of the collector's reach so a full
+            # collection costs microseconds instead of tens of ms of latency.
+            gc.collect()
+            gc.freeze()
+        while True:
+            up = self.publisher is not None and self._link_up(self.publisher)
+            if up:
+                if self.network != "up":
+                    self._link_log.cleared("a router/peer is linked")
+                    self.network_error = ""
+                self.network = "up"
+                self._maybe_ready()
+            else:
+                self.network = "down"
+                self.network_error = "no router or peer linked (check the connect endpoints)"
+                self._link_log.failed(
+                    f"{self.network_error}; {self.unsent} records unsent so far"
+                )
+            self._set_status(self._status_text())
+            await asyncio.sleep(LINK_CHECK_S)
+
+    def _link_up(self, pub: Publisher) -> bool:
+        try:
+            up = pub.connected()
+        except Exception as err:  # a closing session: report, never die
+            self.network_error = repr(err)
+            return False
+        if up:
+            self.network = "up"
+        return up
+
+    def _maybe_ready(self) -> None:
+        if (
+            not self.ready
+            and not self._stopping
+            and self.source_state == "open"
+            and self.network == "up"
+        ):
+            self.ready = True
+            self.notifier.ready(self._status_text())
 
     def health(self) -> EdgeHealth:
         """The current health record (also published every ``health_period_s``)."""
@@ -406,14 +554,18 @@ class EdgeDaemon:
             reopen_count=self.reopen_count,
             anchors=self.pipeline.anchor_health(now, self.health_period_s),
             last_range_seq=self.last_range_seq,
+            network=self.network,
+            unsent=self.unsent,
         )
         return rec
 
     def _publish_health(self) -> None:
+        pub = self.publisher
+        if pub is None:
+            return  # no session yet: the state is in STATUS= and the log
         try:
             rec = self.health()
-            assert self.publisher is not None
-            self.publisher.put_health(encode(rec))
+            pub.put_health(encode(rec))
         except Exception as err:
             self.publish_errors += 1
             log.debug("health publish failed: %r", err)
@@ -440,6 +592,14 @@ class EdgeDaemon:
         time.sleep(3600)  # deliberately blocks the loop: the watchdog must fire
 
     # -- helpers -------------------------------------------------------------
+    async def _wait_or_stop(self, event: asyncio.Event) -> None:
+        waits = [asyncio.ensure_future(event.wait()), asyncio.ensure_future(self._stop.wait())]
+        try:
+            await asyncio.wait(waits, return_when=asyncio.FIRST_COMPLETED)
+        finally:
+            for w in waits:
+                w.cancel()
+
     async def _sleep_unless_stopped(self, seconds: float) -> None:
         with contextlib.suppress(TimeoutError):
             async with asyncio.timeout(seconds):
@@ -447,12 +607,21 @@ class EdgeDaemon:
 
     def _status_text(self) -> str:
         if self.source_state == "open":
-            return (
+            src = (
                 f"{self.source_state}: {self.source.url.text} ({self.source.detail}); "
                 f"{self.frames} frames, {self.published} published, "
                 f"{self.parse_errors} parse errors, {self.drops} drops"
             )
-        return f"{self.source_state}: {self.source.url.text}: {self.last_error or 'waiting'}"
+        else:
+            src = f"{self.source_state}: {self.source.url.text}: {self.last_error or 'waiting'}"
+        if self.network == "up":
+            return src
+        net = f"network {self.network}"
+        if self.network == "connecting":
+            net += f" (attempt {self.network_attempts})"
+        if self.network_error:
+            net += f": {self.network_error}"
+        return f"{net}; {self.unsent} unsent; {src}"
 
     def _set_status(self, text: str) -> None:
         # Frame counts change every tick; only send STATUS when the state part
@@ -460,6 +629,12 @@ class EdgeDaemon:
         if text != self._last_status and not self._stopping:
             self._last_status = text
             self.notifier.status(text)
+
+
+def _close_when_opened(fut: asyncio.Future[Publisher]) -> None:
+    if not fut.cancelled() and fut.exception() is None:
+        with contextlib.suppress(Exception):
+            fut.result().close()
 
 
 def wedge_from_env() -> float | None:
@@ -487,6 +662,7 @@ def run_daemon(
 
     keys.check_robot(robot)
     source = create_source(source_url)
+    source.check()
     build_config(zenoh)  # config mistakes (file, TLS paths, open endpoints) fail here, at once
     daemon = EdgeDaemon(
         site,

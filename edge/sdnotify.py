@@ -82,6 +82,14 @@ class Notifier:
         """``WATCHDOG=1``: the service is alive and making progress."""
         return self.notify("WATCHDOG=1")
 
+    def extend_timeout(self, seconds: float) -> bool:
+        """``EXTEND_TIMEOUT_USEC``: the start is still progressing; allow ``seconds`` more.
+
+        Sent while waiting for the tag or the network before ``READY=1``, so that
+        ``TimeoutStartSec`` only fires when the daemon stops sending it (a wedged loop).
+        """
+        return self.notify(f"EXTEND_TIMEOUT_USEC={round(seconds * 1e6)}")
+
     def stopping(self, status: str | None = None) -> bool:
         """``STOPPING=1`` at the start of an orderly shutdown."""
         msg = "STOPPING=1" if status is None else f"STOPPING=1\nSTATUS={_one_line(status)}"

@@ -174,6 +174,10 @@ class EdgeHealth(msgspec.Struct, array_like=True, frozen=True, tag="h", tag_fiel
         reopen_count: Times the source was reopened since start.
         anchors: Per-anchor health.
         last_range_seq: Sequence number of the last range record published.
+        network: Zenoh state (appended): ``connecting`` (no session yet), ``up``
+            (a router or peer connected), ``down`` (session open, no link).
+        unsent: Range records processed but not sent since start (no session or no
+            link; appended).
     """
 
     v: int
@@ -188,6 +192,8 @@ class EdgeHealth(msgspec.Struct, array_like=True, frozen=True, tag="h", tag_fiel
     reopen_count: int
     anchors: tuple[AnchorHealth, ...]
     last_range_seq: int = -1
+    network: str = ""
+    unsent: int = 0
 
 
 class WeightFactors(msgspec.Struct, array_like=True, frozen=True):

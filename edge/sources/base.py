@@ -30,6 +30,10 @@ class SourceLost(SourceError):
     """The device went away or failed while open (unplug, read error, silence): reopen it."""
 
 
+class SourceFatal(SourceError):
+    """The source cannot work and retrying will not help (a replay file that does not exist)."""
+
+
 class SourceExhausted(SourceError):
     """A finite source (a replayed capture) has delivered everything."""
 
@@ -140,6 +144,14 @@ class Source(abc.ABC):
         Raises:
             SourceError: it cannot be opened (the daemon retries with backoff).
         """
+
+    def check(self) -> None:
+        """Fail fast on what no retry can fix (called once before the daemon starts).
+
+        Raises:
+            SourceFatal: the source can never work (e.g. a replay file that does not exist).
+        """
+        return  # most sources can always be retried (a device may be plugged in later)
 
     @abc.abstractmethod
     async def read(self) -> Chunk:

@@ -26,7 +26,14 @@ from pathlib import Path
 from typing import Any, ClassVar
 
 from edge.errors import SourceError
-from edge.sources.base import Chunk, Source, SourceExhausted, SourceURL, register_source
+from edge.sources.base import (
+    Chunk,
+    Source,
+    SourceExhausted,
+    SourceFatal,
+    SourceURL,
+    register_source,
+)
 
 
 @register_source
@@ -50,14 +57,23 @@ class ReplaySource(Source):
         self._index = 0
         self.chunks_played = 0
 
+    def check(self) -> None:
+        """The capture file must exist: a replay of nothing is an error, not retried.
+
+        Raises:
+            SourceFatal: the file does not exist.
+        """
+        if not self.path.is_file():
+            raise SourceFatal(f"replay: capture file {self.path} not found")
+
     async def open(self) -> None:
         """Open the capture file.
 
         Raises:
-            SourceError: missing or unreadable file, or no capture reader available.
+            SourceFatal: the file does not exist (a replay is not retried).
+            SourceError: unreadable file, or no capture reader available.
         """
-        if not self.path.is_file():
-            raise SourceError(f"replay: capture file {self.path} not found")
+        self.check()
         try:
             from edge.capture import iter_capture  # type: ignore[import-untyped,unused-ignore]
         except ImportError as err:

@@ -166,3 +166,23 @@ def test_run_names_a_missing_zenoh_config(
     args = ["run", "--site", str(SITE_EXAMPLE), "--source", f"replay://{capture}"]
     assert main([*args, "--zenoh", str(missing)]) == 2
     assert f"{missing}: Zenoh config file not found" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("content", [b"", b"not a frame\r\n"])
+def test_replay_and_parse_of_nothing_exit_nonzero(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], content: bytes
+) -> None:
+    cap = tmp_path / "empty.log"
+    cap.write_bytes(content)
+    for cmd in (["replay", "--site", str(SITE_EXAMPLE)], ["parse"]):
+        assert main([*cmd, "--protocol", "dwm1001-lec", str(cap)]) == 1
+        assert f"{cap}: no valid frame" in capsys.readouterr().err
+
+
+def test_replay_of_a_missing_capture_exits_nonzero(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    missing = tmp_path / "missing.log"
+    assert main(["replay", "--site", str(SITE_EXAMPLE), "--protocol", "dwm1001-lec",
+                 str(missing)]) == 2  # fmt: skip
+    assert str(missing) in capsys.readouterr().err

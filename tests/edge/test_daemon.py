@@ -1,6 +1,7 @@
 """The daemon in-process: replay source, a list publisher, queue accounting."""
 
 import asyncio
+import itertools
 import time
 from pathlib import Path
 
@@ -28,6 +29,9 @@ class ListPublisher:
 
     def close(self) -> None:
         self.closed = True
+
+    def connected(self) -> bool:
+        return True
 
 
 def _capture(path: Path, n: int, garbage_every: int = 0) -> Path:
@@ -77,20 +81,18 @@ def test_record_queue_drops_oldest_and_counts(tmp_path: Path) -> None:
     assert daemon.health().queue_drops == 3
 
 
-def test_missing_replay_file_stops_cleanly(tmp_path: Path) -> None:
+def test_missing_replay_file_is_an_error_not_retried(tmp_path: Path) -> None:
     pub = ListPublisher()
     src = create_source(f"replay://{tmp_path / 'missing.log'}")
     daemon = EdgeDaemon(SITE, src, lambda: pub, backoff_max_s=0.05)
 
     async def main() -> int:
-        task = asyncio.create_task(daemon.run())
-        await asyncio.sleep(0.3)
-        assert daemon.source_state == "reopening"
-        assert "not found" in daemon.last_error
-        daemon.request_stop("test")
-        return await task
+        async with asyncio.timeout(5):
+            return await daemon.run()
 
-    assert asyncio.run(main()) == 0
+    assert asyncio.run(main()) == 1
+    assert daemon.source_state == "error" and "not found" in daemon.last_error
+    assert "source cannot work" in daemon.stop_reason
     assert pub.closed and pub.ranges == []
 
 
@@ -174,3 +176,57 @@ def test_stop_while_data_streams_never_hangs(tmp_path: Path) -> None:
     with VirtualTag(tmp_path / "uwb0", rate_hz=200, mode="streaming", max_range_m=100.0) as tag:
         for _ in range(5):
             assert asyncio.run(once(tag)) < 2.0
+
+
+def test_missing_serial_device_is_reported_every_period(tmp_path: Path, caplog: object) -> None:
+    import logging
+
+    import pytest
+
+    assert isinstance(caplog, pytest.LogCaptureFixture)
+    caplog.set_level(logging.WARNING, logger="uwb-edge")
+    dev = tmp_path / "ttyNOPE"
+    src = create_source(f"serial://{dev}?protocol=dwm1001-lec")
+    daemon = EdgeDaemon(SITE, src, ListPublisher, backoff_max_s=0.1, log_every_s=0.5)
+
+    async def main() -> int:
+        task = asyncio.create_task(daemon.run())
+        await asyncio.sleep(1.8)
+        daemon.request_stop("test")
+        return await task
+
+    assert asyncio.run(main()) == 0
+    msgs = [r.getMessage() for r in caplog.records if str(dev) in r.getMessage()]
+    assert len(msgs) >= 3, msgs  # at start, then every 0.5 s: never silent
+    assert "No such file or directory" in msgs[0]
+    assert "attempts" in msgs[-1]
+
+
+def test_unreachable_network_is_waited_out_and_counted(tmp_path: Path) -> None:
+    from shared.errors import ConfigError
+
+    src = create_source(f"serial://{tmp_path / 'none'}")  # never opens; only the network matters
+    attempts: list[float] = []
+    pub = ListPublisher()
+
+    def factory() -> ListPublisher:
+        attempts.append(time.monotonic())
+        if len(attempts) < 4:
+            raise ConfigError("cannot open Zenoh session: Unable to connect")
+        return pub
+
+    daemon = EdgeDaemon(SITE, src, factory, net_backoff_initial_s=0.05, net_backoff_max_s=0.2)
+    frames = [Frame("dwm1001-lec", (RawRange("022E", 5.0),))]
+
+    async def main() -> int:
+        task = asyncio.create_task(daemon.run())
+        await asyncio.sleep(0.02)
+        daemon._handle(1_000_000_000, frames)  # read while no session: unsent
+        await asyncio.sleep(0.6)
+        daemon.request_stop("test")
+        return await task
+
+    assert asyncio.run(main()) == 0
+    gaps = [b - a for a, b in itertools.pairwise(attempts)]
+    assert len(attempts) == 4 and gaps[-1] >= 0.19  # 0.05, 0.1, 0.2 (capped)
+    assert daemon.unsent == 1 and daemon.network == "up" and pub.closed

@@ -244,7 +244,7 @@ def test_sigterm_exits_zero_and_notify_order(tmp_path: Path, tag: VirtualTag | N
     assert kinds[0] == "STATUS" and "READY" in kinds, messages
     ready = kinds.index("READY")
     # Before READY: status text and (the loop already making progress) pings.
-    assert set(kinds[:ready]) <= {"STATUS", "WATCHDOG"}, messages
+    assert set(kinds[:ready]) <= {"STATUS", "WATCHDOG", "EXTEND_TIMEOUT_USEC"}, messages
     assert "WATCHDOG" in kinds[ready:], "watchdog pinged while streaming"
     assert kinds[-1] == "STOPPING" and kinds.count("STOPPING") == 1, messages
     assert "stopping: SIGTERM" in messages[-1]
