@@ -316,6 +316,104 @@ def replay_cmd(
     typer.echo(msgspec.json.encode(summary).decode())
 
 
+@app.command("view")
+def view_cmd(
+    recording: Annotated[
+        Path | None,
+        typer.Argument(help="a bag written by record / run --record; none = live from Zenoh"),
+    ] = None,
+    site: Annotated[
+        Path | None, typer.Option("--site", help="site TOML file (default: the example site)")
+    ] = None,
+    robot: _Robot = "robot1",
+    all_robots: Annotated[
+        bool, typer.Option("--all", help="live: every robot on the network (status, ranges)")
+    ] = False,
+    save: Annotated[
+        Path | None, typer.Option("--save", help="write OUT.rrd instead of opening a viewer")
+    ] = None,
+    web: Annotated[
+        bool, typer.Option("--web", help="serve the web viewer locally instead of a window")
+    ] = False,
+    web_port: Annotated[int, typer.Option("--web-port")] = 9090,
+    grpc_port: Annotated[int, typer.Option("--grpc-port")] = 9876,
+    no_browser: Annotated[
+        bool, typer.Option("--no-browser", help="--web: print the address, open nothing")
+    ] = False,
+    trajectory: Annotated[
+        list[str] | None,
+        typer.Option("--trajectory", help="NAME=FILE.tum reference trajectory (repeatable)"),
+    ] = None,
+    bridge: _Bridge = "ros2dds",
+    namespace: _Ns = "",
+    domain: _Domain = 0,
+    distro: _Distro = "jazzy",
+    zenoh_cfg: _ZenohCfg = None,
+    connect: _Connect = None,
+    listen: _Listen = None,
+    no_scouting: _NoScout = False,
+    insecure: _Insecure = False,
+    zenoh_mode: _ZMode = None,
+    duration: Annotated[
+        float | None,
+        typer.Option("--duration", help="live: stop after N s; --web: serve N s after loading"),
+    ] = None,
+) -> None:
+    """See it: the site from above, pose, range circle, landmark ray, drift/weights (Rerun)."""
+    from companion.ros.messages import get_codec
+    from companion.view.model import ViewError, ViewModel, read_tum
+    from companion.view.rerun_sink import RerunSink
+    from shared.config import default_site_path, load_site
+
+    s = load_site(site or default_site_path())
+    bcfg = _bridge_config(bridge, namespace, domain, distro)
+    codec = get_codec(bcfg.distro)
+    model = ViewModel(s)
+    refs = []
+    for spec in trajectory or []:
+        name, sep, file = spec.partition("=")
+        if not sep or not name or not file:
+            raise ViewError(f"--trajectory {spec!r}: expected NAME=FILE.tum")
+        try:
+            text = Path(file).read_text()
+        except OSError as err:
+            raise ViewError(f"--trajectory {name}: cannot read {file}: {err.strerror}") from err
+        refs.append(model.reference(name, [(x, y) for _t, x, y in read_tum(text)]))
+    if save is not None and web:
+        raise ViewError("--save and --web exclude each other")
+    target = "save" if save is not None else "web" if web else "spawn"
+    robots = None if all_robots else [robot]
+    sink = RerunSink(target, tuple(robots or ()), path=str(save) if save else None,  # type: ignore[arg-type]
+                     web_port=web_port, grpc_port=grpc_port, open_browser=not no_browser)
+    if sink.url:
+        typer.echo(f"web viewer: {sink.url}")
+    for f in refs:
+        sink.log(f)
+    stop = _stop_event()
+    try:
+        if recording is not None:
+            from companion.view.run import view_recording
+
+            counts = view_recording(recording, model, sink, codec, robot)
+            typer.echo(f"view {recording}: {counts.messages}, {counts.bad} bad")
+            if target == "web":
+                stop.wait(duration)  # keep serving until Ctrl-C (or --duration)
+        else:
+            from companion.view.run import view_live
+
+            session = _session(zenoh_cfg, connect, listen, no_scouting, zenoh_mode, insecure)
+            try:
+                counts = view_live(session, model, sink, codec, robots, bcfg, stop, duration)
+            finally:
+                session.close()  # type: ignore[no-untyped-call]
+            typer.echo(f"view: {counts.messages}, {counts.bad} bad, {counts.dropped} dropped, "
+                       f"robots {counts.robots}")
+    finally:
+        sink.close()
+    if save is not None:
+        typer.echo(f"wrote {save}")
+
+
 def main() -> None:
     """Entry point of ``uwb-carto``; project errors become exit code 2 and a message."""
     try:

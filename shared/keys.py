@@ -47,3 +47,11 @@ def status(robot: str) -> str:
 def companion_alive(robot: str) -> str:
     """Liveliness token key held by a running companion."""
     return f"{PREFIX}/{check_robot(robot)}/companion/alive"
+
+
+def sim_truth(robot: str) -> str:
+    """Key of the simulator's true pose (``geometry_msgs/PoseStamped`` CDR, site frame).
+
+    Only a simulator publishes here; ``uwb-carto view`` and ``record`` show and keep it.
+    """
+    return f"{PREFIX}/{check_robot(robot)}/sim/truth"

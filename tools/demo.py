@@ -248,13 +248,24 @@ def run_demo(args: argparse.Namespace) -> dict[str, Any]:
               f"{args.optimize_every}; logs in {tmp}")
         comp_cmd = [py, "-m", "companion.cli", "run", "--site", str(site), "--mode", args.mode,
                     "--bridge", "ros2dds", "--robot", ROBOT, "--listen", ep, "--no-scouting"]
+        if args.record:
+            comp_cmd += ["--record", str(Path(args.record).resolve())]
         children.append(Child("companion", comp_cmd, tmp))
         if not wait_port(port, 30.0, children[0].proc):
             raise RuntimeError("the companion did not start:\n" + children[0].tail())
         watcher = StatusWatcher(ep)
+        if args.view:
+            # The viewer follows the live loop beside it (a window, or the web viewer).
+            view_cmd = [py, "-m", "companion.cli", "view", "--site", str(site), "--robot", ROBOT,
+                        "--connect", ep, "--no-scouting"]
+            if args.view == "web":
+                view_cmd += ["--web", "--web-port", str(args.web_port), "--grpc-port",
+                             str(free_port())]
+            children.append(Child("view", view_cmd, tmp))
+            print(f"demo: viewer started ({args.view}); its log: {tmp / 'view.log'}")
         sim_cmd = [py, "-m", "tools.sim.virtual_cartographer", "--scenario", args.scenario,
                    "--seed", str(args.seed), "--connect", ep, "--tag", str(link),
-                   "--time-scale", str(scale)]
+                   "--time-scale", str(scale), "--robot", ROBOT]
         if args.duration:
             sim_cmd += ["--duration", str(args.duration)]
         if args.optimize_every:
@@ -345,6 +356,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--cartographer", choices=("virtual", "real"), default="virtual",
                    help="virtual pose graph (default) or the real library with simulated LiDAR "
                         "(needs `make cartographer`)")
+    p.add_argument("--view", nargs="?", const="window", choices=("window", "web"), default=None,
+                   help="open uwb-carto view beside the loop (a Rerun window, or 'web')")
+    p.add_argument("--web-port", type=int, default=9090, help="--view web: viewer port")
+    p.add_argument("--record", default=None, help="the companion also records to this MCAP")
     p.add_argument("--print-every", type=float, default=2.0,
                    help="seconds between progress lines when not on a terminal")
     args = p.parse_args(argv)

@@ -14,7 +14,9 @@ than real time and speaks to the real programs at their process boundaries:
   feeds its entries to the ``VirtualCartographer`` pose graph (header stamp → sim time).
 
 It prints one JSON object per simulated second (``"kind": "progress"``) and, at the
-end, one with ``"kind": "final"`` (lists received, non-empty lists, landmark factors
+end one with ``"kind": "trace"`` (the true and published positions behind the final
+error figures, and the optimizations: sim time and pose correction) and one with
+``"kind": "final"`` (lists received, non-empty lists, landmark factors
 accepted by the pose graph, optimizations, true-error stats).
 
 Usage::
@@ -68,6 +70,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--cartographer", choices=("virtual", "real"), default="virtual",
                    help="virtual pose graph, or the real library fed with wheel odometry and "
                         "simulated LiDAR (needs `make cartographer`)")
+    p.add_argument("--robot", default=None,
+                   help="also publish the true pose on uwbcarto/<robot>/sim/truth (for the view)")
     args = p.parse_args(argv)
     if args.time_scale <= 0:
         p.error("--time-scale must be > 0")
@@ -121,6 +125,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         gid = gid_for(tf_key)
     pub = session.declare_publisher(tf_key)
     tf_seq = 0
+    truth_pub = None
+    if args.robot:
+        from companion.ros.messages import PoseStamped
+        from shared.keys import sim_truth
+
+        truth_pub = session.declare_publisher(sim_truth(args.robot))
 
     tag = None
     if args.tag:
@@ -192,6 +202,11 @@ def main(argv: Sequence[str] | None = None) -> int:
                 pub.put(payload, attachment=encode_attachment(tf_seq, stamp, gid))
             else:
                 pub.put(payload)
+            if truth_pub is not None:
+                # The true pose, stamped like /tf, so the view can draw both at one time.
+                truth_pub.put(codec.encode_pose_stamped(PoseStamped(
+                    stamp, "site", float(truth.x[k]), float(truth.y[k]), 0.0,
+                    *_quat_z(float(truth.yaw[k])))))
             ex, ey, _ = carto.published_pose()
             t_sim.append(t)
             est.append((ex, ey))
@@ -200,7 +215,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                 bs = carto.stats()
                 n_factors, n_opt = bs.landmark_factors, bs.optimizations
                 _emit({"kind": "progress", "t": round(t, 2), "true_x": round(float(truth.x[k]), 3),
-                       "est_x": round(ex, 3), "lists": n_lists, "nonempty": n_nonempty,
+                       "true_y": round(float(truth.y[k]), 3),
+                       "est_x": round(ex, 3), "est_y": round(ey, 3), "lists": n_lists,
+                       "nonempty": n_nonempty,
                        "landmark_factors": n_factors, "optimizations": n_opt})
         # Observations still queued take part in a final optimization, like
         # Cartographer's RunFinalOptimization at the end of a trajectory.
@@ -217,6 +234,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         [np.interp(ts_arr, truth.t, truth.x), np.interp(ts_arr, truth.t, truth.y)], axis=1)))
     st = carto.stats()
     lms = carto.carto.landmark_poses() if isinstance(carto, VirtualBackend) else {}
+    # The arrays behind the final error figures, for plots that must show the same error.
+    true_xy = np.stack([np.interp(ts_arr, truth.t, truth.x), np.interp(ts_arr, truth.t, truth.y)],
+                       axis=1) if t_sim else np.zeros((0, 2))
+    est_xy = np.array(est).reshape(-1, 2)
+    opts = carto.carto.optimizations if isinstance(carto, VirtualBackend) else []
+    _emit({"kind": "trace", "t": [round(v, 3) for v in t_sim],
+           "true_xy": np.round(true_xy, 3).tolist(), "est_xy": np.round(est_xy, 3).tolist(),
+           "optimizations": [[round(o.t, 2), round(float(np.hypot(*o.correction[:2])), 3)]
+                             for o in opts]})
     _emit({"kind": "final", "t": round(t_sim[-1], 2) if t_sim else 0.0, "lists": n_lists,
            "nonempty": n_nonempty, "bad": n_bad, "landmark_factors": st.landmark_factors,
            "optimizations": st.optimizations, "nodes": st.nodes,

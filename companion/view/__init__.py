@@ -1,0 +1,1 @@
+"""``uwb-carto view``: a live or recorded picture of the robot, anchors and landmarks (Rerun)."""
