@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
 from pathlib import Path
+
+import numpy as np
+import pytest
 
 REPO = Path(__file__).resolve().parents[3]
 
@@ -21,3 +25,91 @@ def test_real_when_not_built_is_exit_2_naming_make_cartographer(tmp_path: Path) 
         assert p.returncode == 2, p.stderr
         assert "make cartographer" in p.stderr
         assert not (tmp_path / "o" / "summary.json").exists()
+
+
+def _built() -> bool:
+    try:
+        from tools.sim.real_backend import require
+
+        require()
+    except Exception:
+        return False
+    return True
+
+
+BUILT = _built()
+needs_real = pytest.mark.skipif(not BUILT, reason="the real Cartographer is not built "
+                                "(run `make cartographer`)")
+
+SITE = REPO / "deploy" / "site.example.toml"
+# A short corridor leg (24 m out and back) with a clearly biased odometry, so pure
+# Cartographer drifts measurably within a test's time budget.
+SHORT = f'''name = "short"
+description = "24 m out and back, biased odometry"
+site_file = "{SITE.as_posix()}"
+[motion]
+far_x_m = 24.0
+[odometry]
+scale_error = -0.06
+scale_error_sd = 0.0
+[[lidar.features]]
+kind = "recess"
+x_m = 12.0
+'''
+
+
+def _short() -> object:
+    from tools.sim.scenario import parse_scenario
+
+    return parse_scenario(SHORT, "short.toml")
+
+
+@needs_real
+def test_frozen_anchor_landmarks_lower_the_real_error_below_baseline() -> None:
+    from tools.sim.lockstep import make_world, run_episode
+    from tools.sim.scenario import with_overrides
+
+    loaded = with_overrides(_short(), seed=2, frozen=True, optimize_every=10)  # type: ignore[arg-type]
+    world = make_world(loaded)
+    base = run_episode(loaded, "baseline", world=world, with_smoother=False, cartographer="real")
+    uwb = run_episode(loaded, "uwb", world=world, with_smoother=False, cartographer="real")
+    sb, su = base.summary(), uwb.summary()
+    assert sb.cartographer == su.cartographer == "real"
+    assert su.upstream_commit and len(su.upstream_commit) == 40
+    assert su.landmarks_sent > 100 and su.landmark_factors > 0
+    assert sb.landmark_factors == 0
+    assert sb.error.mean > 0.3, "the biased odometry must make pure Cartographer drift"
+    assert su.error.mean < 0.7 * sb.error.mean, (su.error.mean, sb.error.mean)
+
+
+@needs_real
+def test_the_same_seed_twice_gives_the_same_real_figures() -> None:
+    # Tolerance 1 mm: the pose graph waits for its background work at every step, so the
+    # sequence of computations is fixed; only thread scheduling inside Ceres could differ.
+    from tools.sim.lockstep import run_episode
+    from tools.sim.scenario import with_overrides
+
+    loaded = with_overrides(_short(), seed=4, frozen=True, optimize_every=10)  # type: ignore[arg-type]
+    a = run_episode(loaded, "uwb", with_smoother=False, cartographer="real").arrays()
+    b = run_episode(loaded, "uwb", with_smoother=False, cartographer="real").arrays()
+    np.testing.assert_allclose(a["est_xy"], b["est_xy"], atol=1e-3, rtol=0)
+    assert abs(float(a["error"].mean()) - float(b["error"].mean())) < 1e-3
+
+
+@needs_real
+def test_sim_run_real_writes_the_files_with_the_upstream_commit(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    scn = tmp_path / "short.toml"
+    scn.write_text(SHORT)
+    p = subprocess.run([sys.executable, "-m", "tools.cli", "sim", "run", "--cartographer",
+                        "real", "--scenario", str(scn), "--mode", "baseline", "--no-smoother",
+                        "--map", "--out", str(out)], cwd=REPO, capture_output=True, text=True,
+                       timeout=300)
+    assert p.returncode == 0, p.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["cartographer"] == "real" and len(summary["upstream_commit"]) == 40
+    assert summary["overrides"]["TRAJECTORY_BUILDER_2D.use_imu_data"] is False
+    for name in ("truth.tum", "estimate.tum", "status.jsonl", "map.png", "map.json"):
+        assert (out / name).stat().st_size > 0
+    q = json.loads((out / "map.json").read_text())
+    assert q["occupied_cells"] > 1000
