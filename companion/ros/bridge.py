@@ -21,7 +21,8 @@ Pure helpers (no Zenoh): ``BridgeConfig``, ``dds_type_name``, ``fully_qualified`
 ``plan(config, codec, landmark_hash=None)``.
 
 I/O shell: ``ZenohBridge(session, config, codec, on_tf=..., on_tracked_pose=...)`` with
-``start(discover_timeout_s)``, ``publish_landmarks(cdr)``, ``landmark_key``,
+``start(discover_timeout_s)``, ``publish_landmarks(cdr)``, ``publish_markers(cdr)``
+(with ``markers=True``; key ``BridgePlan.markers_key``), ``landmark_key``,
 ``hash_source`` and ``close()``.
 """
 
@@ -41,6 +42,7 @@ import msgspec
 from companion.errors import CompanionError, RosMessageError
 from companion.ros.messages import (
     LANDMARK_LIST,
+    MARKER_ARRAY,
     POSE_STAMPED,
     TF_MESSAGE,
     Distro,
@@ -79,6 +81,8 @@ class BridgeConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         tf_topic: The TF topic (absolute, as tf2_ros uses).
         tracked_pose_topic: Cartographer's ``tracked_pose`` (relative).
         node_name: ROS node name the companion announces (rmw_zenoh tokens).
+        markers_topic: The RViz/Foxglove ``visualization_msgs/MarkerArray`` topic
+            (relative, so it follows the namespace like ``landmark``).
     """
 
     kind: BridgeKind = "ros2dds"
@@ -89,6 +93,7 @@ class BridgeConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     tf_topic: str = "/tf"
     tracked_pose_topic: str = "tracked_pose"
     node_name: str = "uwb_carto"
+    markers_topic: str = "uwb_carto/markers"
 
 
 def _check_name(what: str, name: str) -> str:
@@ -330,6 +335,9 @@ class BridgePlan(msgspec.Struct, frozen=True):
         attachment: Whether every publication needs the 33-byte attachment.
         landmark_fqn: Fully qualified landmark topic (for matching Cartographer's token).
         landmark_hash: Type hash chunk used in ``landmark_key`` ("" for ros2dds).
+        markers_key: Key the MarkerArrays are put on.
+        markers_fqn: Fully qualified markers topic (rmw_zenoh token).
+        markers_hash: Type hash chunk of ``markers_key`` ("" for ros2dds).
     """
 
     kind: BridgeKind
@@ -339,6 +347,9 @@ class BridgePlan(msgspec.Struct, frozen=True):
     attachment: bool
     landmark_fqn: str
     landmark_hash: str = ""
+    markers_key: str = ""
+    markers_fqn: str = ""
+    markers_hash: str = ""
 
 
 def plan(config: BridgeConfig, codec: RosCodec, landmark_hash: str | None = None) -> BridgePlan:
@@ -359,6 +370,8 @@ def plan(config: BridgeConfig, codec: RosCodec, landmark_hash: str | None = None
             tracked_pose_key=ros2dds_key(config.tracked_pose_topic, ns),
             attachment=False,
             landmark_fqn=fully_qualified(config.landmark_topic, ""),
+            markers_key=ros2dds_key(config.markers_topic, ns),
+            markers_fqn=fully_qualified(config.markers_topic, ""),
         )
     lm_fqn = fully_qualified(config.landmark_topic, ns)
     h = landmark_hash or type_hash(codec, LANDMARK_LIST, config.distro)
@@ -366,6 +379,8 @@ def plan(config: BridgeConfig, codec: RosCodec, landmark_hash: str | None = None
     # one built from a slightly different definition) is still heard.
     tf_fqn = fully_qualified(config.tf_topic, ns)
     tp_fqn = fully_qualified(config.tracked_pose_topic, ns)
+    mk_fqn = fully_qualified(config.markers_topic, ns)
+    mk_hash = type_hash(codec, MARKER_ARRAY, config.distro)
     return BridgePlan(
         kind="rmw_zenoh",
         landmark_key=rmw_zenoh_key(config.domain, lm_fqn, LANDMARK_LIST, h),
@@ -374,6 +389,9 @@ def plan(config: BridgeConfig, codec: RosCodec, landmark_hash: str | None = None
         attachment=True,
         landmark_fqn=lm_fqn,
         landmark_hash=h,
+        markers_key=rmw_zenoh_key(config.domain, mk_fqn, MARKER_ARRAY, mk_hash),
+        markers_fqn=mk_fqn,
+        markers_hash=mk_hash,
     )
 
 
@@ -407,6 +425,7 @@ class ZenohBridge:
         on_tf: Called with the CDR bytes of each ``/tf`` sample.
         on_tracked_pose: Called with the CDR bytes of each ``tracked_pose`` sample.
         clock: ns wall clock for the attachment's source timestamp.
+        markers: Also declare the MarkerArray publisher (``publish_markers``).
     """
 
     def __init__(
@@ -417,8 +436,12 @@ class ZenohBridge:
         on_tf: Callable[[bytes], None] | None = None,
         on_tracked_pose: Callable[[bytes], None] | None = None,
         clock: Callable[[], int] = time.time_ns,
+        markers: bool = False,
     ) -> None:
         self._session = session
+        self._markers = markers
+        self._markers_pub: Any = None
+        self._markers_seq = 0
         self.config = config
         self._codec = codec
         self._on_tf = on_tf
@@ -461,6 +484,8 @@ class ZenohBridge:
                 )
             )
         self._declare_publisher()
+        if self._markers:
+            self._markers_pub = self._session.declare_publisher(self.plan.markers_key)
         if self._on_tf is not None:
             cb_tf = self._on_tf
             self._handles.append(
@@ -572,6 +597,13 @@ class ZenohBridge:
                     type_hash(self._codec, POSE_STAMPED, c.distro), qos_keyexpr("reliable", 10),
                 )
             )
+        if self._markers:
+            keys.append(
+                entity_token(
+                    c.domain, zid, 0, 4, "MP", ns, c.node_name, self.plan.markers_fqn,
+                    MARKER_ARRAY, self.plan.markers_hash, qos_keyexpr("reliable", 1),
+                )
+            )
         liveliness = self._session.liveliness()
         for k in keys:
             self._tokens[k] = liveliness.declare_token(k)
@@ -606,6 +638,28 @@ class ZenohBridge:
                 self.publish_errors += 1
                 log.warning("bridge: publishing on %s failed: %s", self.plan.landmark_key, err)
 
+    def publish_markers(self, cdr: bytes) -> None:
+        """Put one MarkerArray (CDR); failures counted in ``publish_errors``, never raised."""
+        with self._lock:
+            pub = self._markers_pub
+            if pub is None:
+                raise BridgeError("bridge not started with markers=True")
+            self._markers_seq += 1
+            try:
+                if self.plan.attachment:
+                    pub.put(cdr, attachment=encode_attachment(
+                        self._markers_seq, self._clock(), gid_for(self.plan.markers_key)))
+                else:
+                    pub.put(cdr)
+            except Exception as err:
+                self.publish_errors += 1
+                log.warning("bridge: publishing on %s failed: %s", self.plan.markers_key, err)
+
+    @property
+    def markers_published(self) -> int:
+        """MarkerArrays put so far."""
+        return self._markers_seq
+
     def close(self) -> None:
         """Undeclare everything (tokens first, so ``ros2 topic list`` updates at once)."""
         with self._lock:
@@ -618,3 +672,6 @@ class ZenohBridge:
             if self._publisher is not None:
                 self._publisher.undeclare()
                 self._publisher = None
+            if self._markers_pub is not None:
+                self._markers_pub.undeclare()
+                self._markers_pub = None

@@ -49,6 +49,8 @@ POSE_STAMPED: Final = "geometry_msgs/msg/PoseStamped"
 STRING: Final = "std_msgs/msg/String"
 LANDMARK_ENTRY: Final = "cartographer_ros_msgs/msg/LandmarkEntry"
 LANDMARK_LIST: Final = "cartographer_ros_msgs/msg/LandmarkList"
+MARKER_ARRAY: Final = "visualization_msgs/msg/MarkerArray"
+"""RViz/Foxglove markers (``companion.ros.markers`` builds them)."""
 
 MSG_DIR: Final = Path(__file__).resolve().parent / "msg"
 """Folder of the shipped ``.msg`` definitions (Cartographer's, not built into rosbags)."""
@@ -570,6 +572,7 @@ def decode_landmark_list(data: bytes | memoryview, *, distro: Distro = "jazzy") 
 __all__ = [
     "LANDMARK_ENTRY",
     "LANDMARK_LIST",
+    "MARKER_ARRAY",
     "POSE_STAMPED",
     "STRING",
     "TF_MESSAGE",
