@@ -258,10 +258,31 @@ def record_cmd(
     duration: Annotated[
         float | None, typer.Option("--duration", help="stop after this many seconds")
     ] = None,
+    recover: Annotated[
+        bool,
+        typer.Option(
+            "--recover",
+            help="rebuild OUT (a recording killed before it closed: no metadata.yaml or "
+            "no MCAP footer) into a complete bag, then exit; records nothing",
+        ),
+    ] = False,
 ) -> None:
     """Record ranges, poses, landmarks and status to a rosbag2 MCAP (Foxglove/RViz)."""
     from companion.record import record_live
     from companion.ros.messages import get_codec
+
+    if recover:
+        from companion.bagsafe import recover_bag
+
+        rep = recover_bag(out)
+        what = "recovered" if rep.recovered else "already complete"
+        span = (rep.last_ns - rep.first_ns) / 1e9
+        typer.echo(
+            f"{rep.bag}: {what}: {rep.messages} messages over {span:.1f} s "
+            f"({', '.join(f'{k} {v}' for k, v in sorted(rep.topics.items()))}); "
+            f"kept {rep.kept_bytes} bytes, dropped a torn tail of {rep.torn_bytes} bytes"
+        )
+        return
 
     bcfg = _bridge_config(bridge, namespace, domain, distro)
     stop = _stop_event()

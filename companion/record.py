@@ -152,18 +152,29 @@ def status_from_json(text: str) -> CompanionStatus:
 class BagRecorder:
     """Writes a rosbag2 (version 9, MCAP storage) with the topics in ``TOPICS``.
 
-    Not thread-safe: the app calls it from its single worker thread.
+    Crash-safe: a ``companion.bagsafe.ChunkFlusher`` writes and fsyncs the pending
+    chunk every ``flush_s`` (the first one, with the schemas and channels, at
+    once), so a killed recording loses at most that much and
+    ``uwb-carto record --recover`` makes it a complete bag again.
+
+    Not for concurrent writers: the app calls it from its single worker thread
+    (only the flush timer shares the writer, under a lock).
 
     Args:
         path: ``OUT.mcap`` or a bag directory (see ``bag_dir_for``); must not exist.
         codec: Supplies the typestore (message definitions embedded in the MCAP).
+        flush_s: Flush period (s): the most a kill can lose.
 
     Raises:
         RecordingError: the bag exists already or cannot be created.
     """
 
-    def __init__(self, path: Path | str, codec: RosCodec) -> None:
+    def __init__(self, path: Path | str, codec: RosCodec, flush_s: float = 0.5) -> None:
+        import threading
+
         from rosbags.rosbag2 import StoragePlugin, Writer
+
+        from companion.bagsafe import ChunkFlusher
 
         self.path = bag_dir_for(path)
         self._codec = codec
@@ -178,11 +189,16 @@ class BagRecorder:
             raise RecordingError(f"cannot create bag {self.path}: {err}") from err
         self.counts: Counter[str] = Counter()
         self._closed = False
+        self._lock = threading.Lock()
+        self._flusher = ChunkFlusher(self._writer, self._lock, flush_s)
+        self._flusher.flush()  # schemas and channels on disk before the first message
+        self._flusher.start()
 
     def _write(self, topic: str, log_ns: int, data: bytes) -> None:
         if self._closed:
             raise RecordingError(f"bag {self.path} is closed")
-        self._writer.write(self._conns[topic], max(0, log_ns), data)
+        with self._lock:
+            self._writer.write(self._conns[topic], max(0, log_ns), data)
         self.counts[topic] += 1
 
     def write_ranges(self, log_ns: int, update: RangeUpdate) -> None:
@@ -209,7 +225,9 @@ class BagRecorder:
         """Finish the bag (writes ``metadata.yaml``); idempotent."""
         if not self._closed:
             self._closed = True
-            self._writer.close()
+            self._flusher.stop()
+            with self._lock:
+                self._writer.close()
 
     def __enter__(self) -> BagRecorder:
         return self
@@ -233,7 +251,13 @@ def iter_bag(path: Path | str, codec: RosCodec) -> Iterator[tuple[str, int, byte
         reader = Reader(p)
         reader.open()
     except Exception as err:
-        raise RecordingError(f"cannot open bag {p}: {err}") from err
+        hint = ""
+        if p.is_dir() and not (p / "metadata.yaml").exists() and any(p.glob("*.mcap")):
+            hint = (
+                f" (no metadata.yaml: the recording was not closed, e.g. killed; "
+                f"`uwb-carto record --recover {p}` rebuilds it)"
+            )
+        raise RecordingError(f"cannot open bag {p}: {err}{hint}") from err
     try:
         for conn, t, raw in reader.messages():
             yield conn.topic, int(t), bytes(raw)
