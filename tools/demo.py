@@ -182,40 +182,168 @@ def _progress_line(sim: Child, st: Any) -> str:
     return " | ".join(parts)
 
 
-def _plots(out: Path, records: Sequence[Any], progress: Sequence[dict[str, Any]],
-           scale: float) -> list[Path]:
+def _status_arrays(records: Sequence[Any], trace: dict[str, Any] | None, scale: float
+                   ) -> dict[str, Any]:
+    """Status records as arrays on the simulator's time axis (s)."""
+    import numpy as np
+
+    if trace is not None:
+        t0, k = int(trace["wall0_ns"]), float(trace["time_scale"])
+    else:  # no trace (the sim was stopped early): start at the first record
+        t0, k = (records[0].stamp_ns if records else 0), scale
+    return {
+        "t": np.array([(r.stamp_ns - t0) / 1e9 * k for r in records]),
+        "drift": np.array([r.drift_m for r in records], dtype=float),
+        "weight": np.array([r.weight for r in records], dtype=float),
+        "anchor": np.array([r.anchor or "" for r in records]),
+        "reason": np.array([r.reason or "" for r in records]),
+        "zone": np.array([r.zone for r in records]),
+    }
+
+
+def explain_max(trace: dict[str, Any], st: dict[str, Any]) -> dict[str, Any] | None:
+    """When the largest true error happened, and what was going on then.
+
+    The figures are facts of the run: the along/across split at the maximum, the time
+    since the last global optimization (odometry drift stays in the published pose until
+    the next one) and the correction the next one made, and the companion's state at that
+    time (zone, anchor, and how long the landmark lists had been empty, and why).
+    """
+    import numpy as np
+
+    from tools.evaluate.plots import switches
+
+    t = np.asarray(trace["t"], dtype=float)
+    if t.size == 0:
+        return None
+    d = np.asarray(trace["est_xy"], dtype=float) - np.asarray(trace["true_xy"], dtype=float)
+    err = np.hypot(d[:, 0], d[:, 1])
+    i = int(np.nanargmax(err))
+    tm = float(t[i])
+    opts = [(float(a), float(c)) for a, c in trace.get("optimizations", [])]
+    before = [o for o in opts if o[0] <= tm]
+    after = [o for o in opts if o[0] > tm]
+    out: dict[str, Any] = {
+        "t_s": round(tm, 1), "error_m": round(float(err[i]), 3),
+        "along_m": round(float(d[i, 0]), 3), "across_m": round(float(d[i, 1]), 3),
+        "since_optimization_s": round(tm - before[-1][0], 1) if before else None,
+        # Nodes (and so optimizations) come with travel: standing or turning adds none.
+        "moved_since_optimization_m": round(_path_length(trace, before[-1][0], tm), 2)
+        if before else None,
+        "next_optimization_s": round(after[0][0] - tm, 1) if after else None,
+        "next_correction_m": round(after[0][1], 3) if after else None,
+    }
+    ts = st["t"]
+    if ts.size:
+        j = int(np.argmin(np.abs(ts - tm)))
+        out["zone"] = str(st["zone"][j])
+        out["anchor"] = str(st["anchor"][j]) or None
+        why = str(st["reason"][j])
+        out["reason"] = why or None
+        if why:
+            k = j
+            while k > 0 and st["reason"][k - 1] == why:
+                k -= 1
+            out["empty_for_s"] = round(float(ts[j] - ts[k]), 1)
+        prev = [x for x, _a, _b in switches(ts, st["anchor"]) if x <= tm]
+        out["since_switch_s"] = round(tm - prev[-1], 1) if prev else None
+    return out
+
+
+def _path_length(trace: dict[str, Any], t0: float, t1: float) -> float:
+    import numpy as np
+
+    t = np.asarray(trace["t"], dtype=float)
+    xy = np.asarray(trace["true_xy"], dtype=float)[(t >= t0) & (t <= t1)]
+    return float(np.hypot(*np.diff(xy, axis=0).T).sum()) if len(xy) > 1 else 0.0
+
+
+def max_sentence(m: dict[str, Any]) -> str:
+    """The explanation of ``explain_max`` in one line."""
+    parts = [f"max true error {m['error_m']:.2f} m at t = {m['t_s']:.1f} s "
+             f"(along {m['along_m']:+.2f} m, across {m['across_m']:+.2f} m)"]
+    if m.get("since_optimization_s") is not None:
+        parts.append(f"{m['since_optimization_s']:.1f} s and {m['moved_since_optimization_m']:.1f}"
+                     " m of travel after the last optimization (odometry drift stays in the "
+                     "published pose until the next one; nodes, and so optimizations, come "
+                     "with travel)")
+    if m.get("next_optimization_s") is not None:
+        parts.append(f"the next optimization ({m['next_optimization_s']:.1f} s later) moved "
+                     f"the pose {m['next_correction_m']:.2f} m")
+    if m.get("reason"):
+        parts.append(f"the companion had sent no landmark for {m.get('empty_for_s', 0):.1f} s "
+                     f"({m['reason']}, zone {m.get('zone') or '-'})")
+    elif m.get("anchor"):
+        parts.append(f"landmarks from anchor {m['anchor']} (zone {m.get('zone')})")
+    if m.get("since_switch_s") is not None and m["since_switch_s"] < 10:
+        parts.append(f"{m['since_switch_s']:.1f} s after an anchor switch (a new landmark)")
+    return "; ".join(parts)
+
+
+def _plots(out: Path, records: Sequence[Any], trace: dict[str, Any] | None,
+           scale: float, final: dict[str, Any] | None = None) -> list[Path]:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import numpy as np
 
-    paths: list[Path] = []
-    if records:
-        t0 = records[0].stamp_ns
-        t = np.array([(r.stamp_ns - t0) / 1e9 * scale for r in records])
-        drift = np.array([r.drift_m for r in records], dtype=float)
-        weight = np.array([r.weight for r in records], dtype=float)
-        fig, (a1, a2) = plt.subplots(2, 1, figsize=(10, 6), sharex=True)
-        a1.plot(t, drift, lw=1.0, color="#2ca02c", label="drift (eq. 2), companion status")
-        if progress:
-            tp = np.array([p["t"] for p in progress])
-            ex = np.array([p["est_x"] - p["true_x"] for p in progress])
-            a1.plot(tp, np.abs(ex), lw=1.0, ls=":", color="k", label="|x error| vs truth (1 Hz)")
-        a1.set_ylabel("m")
-        a1.grid(alpha=0.3)
-        a1.legend(fontsize=8)
-        a1.set_title(f"live demo (time-scaled x{scale:g}): drift the companion measured")
-        a2.plot(t, weight, lw=0.8, color="#1f77b4")
-        a2.set_ylabel("landmark weight")
-        a2.set_xlabel("simulated time (s)")
-        a2.grid(alpha=0.3)
-        fig.tight_layout()
-        p = out / "demo-drift.png"
-        fig.savefig(p, dpi=110)
-        plt.close(fig)
-        paths.append(p)
-    return paths
+    from tools.evaluate.plots import mark_events
+
+    if not records and trace is None:
+        return []
+    st = _status_arrays(records, trace, scale)
+    fig, axes = plt.subplots(4, 1, figsize=(11, 10.5), sharex=True,
+                             gridspec_kw={"height_ratios": [2, 1.4, 1.2, 1]})
+    a1, a2, a3, a4 = axes
+    if trace is not None and len(trace["t"]):
+        t = np.asarray(trace["t"], dtype=float)
+        d = np.asarray(trace["est_xy"], dtype=float) - np.asarray(trace["true_xy"], dtype=float)
+        e = np.hypot(d[:, 0], d[:, 1])
+        i = int(np.argmax(e))
+        # The legend quotes the sim's own figures, the ones the summary prints.
+        mean = (final or {}).get("error_mean_m", float(e.mean()))
+        top = (final or {}).get("error_max_m", float(e[i]))
+        a1.plot(t, e, color="k", lw=1.0,
+                label=f"true 2D error of the published pose: mean {mean:.2f} m, "
+                      f"max {top:.2f} m (the summary's figures)")
+        a1.plot([t[i]], [e[i]], "o", color="#d62728", ms=6, label=f"max at {t[i]:.1f} s")
+        a1.set_ylim(0, max(float(e[i]), 0.1) * 1.5)  # room for the legend above the curve
+        a2.plot(t, d[:, 0], color="#1f77b4", lw=1.0, label="along (x)")
+        a2.plot(t, d[:, 1], color="#ff7f0e", lw=1.0, label="across (y)")
+        opt_t = np.array([o[0] for o in trace.get("optimizations", [])])
+    else:
+        opt_t = np.zeros(0)
+    a1.set_ylabel("true error (m)")
+    a1.grid(alpha=0.3)
+    a1.set_title(f"live demo (time x{scale:g}): true error, events of the companion "
+                 "and of the pose graph", pad=14)
+    a2.axhline(0, color="k", lw=0.6)
+    a2.set_ylabel("error (m)")
+    a2.set_title("split: estimate − truth along and across the corridor", fontsize=9)
+    a2.grid(alpha=0.3)
+    a2.legend(fontsize=8, loc="upper left")
+    a3.plot(st["t"], st["drift"], lw=1.0, color="#2ca02c")
+    a3.set_ylabel("drift (m)")
+    a3.set_ylim(bottom=0)
+    a3.set_title("drift (eq. 2) the companion measured against the range (not the true "
+                 "error)", fontsize=9)
+    a3.grid(alpha=0.3)
+    a4.plot(st["t"], st["weight"], lw=0.8, color="#1f77b4")
+    a4.set_ylabel("weight")
+    a4.set_xlabel("simulated time (s)")
+    a4.set_title("landmark weight; shaded: empty lists by reason; dotted: anchor switches; "
+                 "ticks on top: optimizations", fontsize=9)
+    a4.grid(alpha=0.3)
+    handles = mark_events(axes, st["t"], st["anchor"], st["reason"], opt_t, shade=a4)
+    a1.legend(fontsize=8, loc="upper left")
+    if handles:
+        a4.legend(handles=handles, fontsize=7, loc="upper right", ncol=3)
+    fig.tight_layout()
+    p = out / "demo-drift.png"
+    fig.savefig(p, dpi=110)
+    plt.close(fig)
+    return [p]
 
 
 def run_demo(args: argparse.Namespace) -> dict[str, Any]:
@@ -303,7 +431,7 @@ def run_demo(args: argparse.Namespace) -> dict[str, Any]:
             print("demo: interrupted, stopping the processes")
         final = next((o for o in sim.lines if o.get("kind") == "final"), None)
         records = list(watcher.records)
-        progress = [o for o in sim.lines if o.get("kind") == "progress"]
+        trace = next((o for o in sim.lines if o.get("kind") == "trace"), None)
         drift = [r.drift_m for r in records if math.isfinite(r.drift_m)]
         sources: dict[str, int] = {}
         for r in records:
@@ -319,7 +447,11 @@ def run_demo(args: argparse.Namespace) -> dict[str, Any]:
             "drift_rmse_m": math.sqrt(sum(d * d for d in drift) / len(drift)) if drift else None,
             "virtual_cartographer": final,
         })
-        figs = _plots(out, records, progress, scale)
+        if trace is not None:
+            summary["max_error"] = explain_max(trace, _status_arrays(records, trace, scale))
+            if summary["max_error"] is not None and final:
+                summary["max_error"]["error_m"] = final.get("error_max_m")
+        figs = _plots(out, records, trace, scale, final)
         summary["figures"] = [str(p) for p in figs]
         summary["ok"] = bool(final) and not stop.is_set()
     finally:
@@ -390,6 +522,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"true error of the published pose: mean {_fmt(f.get('error_mean_m'))} m, "
               f"max {_fmt(f.get('error_max_m'))} m; landmark factors in the pose graph "
               f"{f.get('landmark_factors')}, optimizations {f.get('optimizations')}")
+    if s.get("max_error"):
+        print(max_sentence(s["max_error"]))
     for fig in s.get("figures", []):
         print(f"plot: {fig}")
     print(f"logs: {s['logs']}; wall time {s['wall_time_s']} s")

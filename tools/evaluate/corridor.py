@@ -16,6 +16,7 @@ Python API::
 
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
 import hashlib
 import math
@@ -187,6 +188,12 @@ def run_job(job: Job) -> JobResult:
             sources[r.status.ai_source] = sources.get(r.status.ai_source, 0) + 1
         keep = {key: a[key] for key in ("t", "drift", "error", "est_xy", "true_xy", "weight",
                                         "boost")} if job.keep_arrays else None
+        if keep is not None:
+            # For the plots: anchor switches, why lists were empty, when Cartographer optimized.
+            keep["anchor"] = np.array([r.status.anchor or "" for r in ep.records])
+            keep["reason"] = np.array([r.status.reason or "" for r in ep.records])
+            with contextlib.suppress(AttributeError):  # the real backend keeps no log
+                keep["opt_t"] = np.array([o.t for o in ep.optimizations])
         res.runs[mode] = RunResult(mode, summ, sources, keep)
         if out is not None:
             out.mkdir(parents=True, exist_ok=True)

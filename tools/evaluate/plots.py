@@ -1,4 +1,4 @@
-"""PNG figures of an evaluation: drift over time (paper Fig. 4), corridor map (Fig. 5), errors."""
+"""PNG figures of an evaluation: true error + drift over time with events, corridor map, errors."""
 
 from __future__ import annotations
 
@@ -22,21 +22,85 @@ LABELS = {"baseline": "Baseline (Cartographer)", "uwb": "UWB-Enhanced", "ai": "P
           "smoother": "reference smoother"}
 
 
-def _smooth(y: np.ndarray, n: int = 20) -> np.ndarray:
-    # Drift has NaN gaps (no range, baseline before any); a NaN-aware moving mean.
-    y = np.asarray(y, dtype=float)
-    ok = np.isfinite(y)
-    k = np.ones(n)
-    num = np.convolve(np.where(ok, y, 0.0), k, "same")
-    den = np.convolve(ok.astype(float), k, "same")
-    with np.errstate(invalid="ignore", divide="ignore"):
-        out = num / den
-    out[den < n / 4] = np.nan
+# Empty-list reasons, one colour each (the same in every figure).
+REASON_COLORS = {"stale": "#ff9896", "no_range": "#c49c94", "invalid": "#f7b6d2",
+                 "low_confidence": "#dbdb8d", "ambiguous_geometry": "#9edae5",
+                 "degenerate_geometry": "#c5b0d5", "edge_stale": "#ffbb78",
+                 "edge_lost": "#d62728", "pose_glitch": "#aec7e8", "baseline": "#dddddd",
+                 "pose_stale": "#bcbd22", "no_pose": "#7f7f7f"}
+
+
+def runs_of(t: np.ndarray, labels: np.ndarray) -> list[tuple[float, float, str]]:
+    """``(start, end, label)`` of each run of equal non-empty labels (end = next sample)."""
+    out: list[tuple[float, float, str]] = []
+    n = len(labels)
+    i = 0
+    while i < n:
+        j = i
+        while j + 1 < n and labels[j + 1] == labels[i]:
+            j += 1
+        if labels[i]:
+            out.append((float(t[i]), float(t[min(j + 1, n - 1)]), str(labels[i])))
+        i = j + 1
     return out
 
 
+def switches(t: np.ndarray, anchor: np.ndarray) -> list[tuple[float, str, str]]:
+    """``(time, from, to)`` of each change of the anchor used (empty cycles skipped)."""
+    out: list[tuple[float, str, str]] = []
+    last = ""
+    for ti, a in zip(t, anchor, strict=True):
+        if a and a != last:
+            if last:
+                out.append((float(ti), last, str(a)))
+            last = str(a)
+    return out
+
+
+def mark_events(axes: Sequence[Any], t: np.ndarray, anchor: np.ndarray | None = None,
+                reason: np.ndarray | None = None, opt_t: np.ndarray | None = None,
+                shade: Any = None, min_span_s: float = 0.5) -> list[Any]:
+    """Mark a run's events on every axes of a figure.
+
+    Anchor switches are dotted lines (labelled on the first axes), empty-list periods are
+    shaded by reason on ``shade`` (or the last axes), optimizations are ticks on the first.
+    Returns legend handles for the reasons shown.
+    """
+    import matplotlib.patches as mpatches
+
+    handles: list[Any] = []
+    if anchor is not None:
+        top = axes[0]
+        for ts, a, b in switches(t, anchor):
+            for ax in axes:
+                ax.axvline(ts, color="#555555", ls=":", lw=0.8, zorder=1)
+            top.annotate(f"{a}→{b}", (ts, 1.0), xycoords=("data", "axes fraction"),
+                         fontsize=7, ha="center", va="bottom", color="#333333")
+    if reason is not None:
+        ax = shade if shade is not None else axes[-1]
+        seen: set[str] = set()
+        for a, b, why in runs_of(t, reason):
+            if b - a < min_span_s:
+                continue
+            col = REASON_COLORS.get(why, "#cccccc")
+            ax.axvspan(a, b, color=col, alpha=0.6, lw=0, zorder=0)
+            if why not in seen:
+                seen.add(why)
+                handles.append(mpatches.Patch(color=col, alpha=0.6, label=f"empty: {why}"))
+    if opt_t is not None and len(opt_t):
+        ax = axes[0]
+        ax.plot(opt_t, np.zeros(len(opt_t)), "|", color="#9467bd", ms=9, mew=1.2,
+                transform=ax.get_xaxis_transform(), clip_on=False,
+                label=f"optimization ({len(opt_t)})")
+    return handles
+
+
 def drift_figure(job: Any, path: Path, title: str = "") -> Path:
-    """The paper's Fig. 4 for one run: drift of the three variants, and two reduction panels.
+    """One run: the true 2D error the summary reports, its split, drift and events.
+
+    Panels: the true 2D error (the summary's ``error``) of each variant and the reference
+    smoother; its along/across split; drift (eq. 2, paper Fig. 4); the ai weight with
+    empty-list periods, anchor switches and optimizations marked.
 
     Args:
         job: A ``tools.evaluate.corridor.JobResult`` with arrays kept.
@@ -44,46 +108,62 @@ def drift_figure(job: Any, path: Path, title: str = "") -> Path:
         title: Figure title.
     """
     runs = job.runs
-    fig, axes = plt.subplots(3, 1, figsize=(11, 8.5), sharex=True,
-                             gridspec_kw={"height_ratios": [2.2, 1, 1]})
+    fig, axes = plt.subplots(4, 1, figsize=(11, 11), sharex=True,
+                             gridspec_kw={"height_ratios": [2.2, 1.4, 1.4, 1]})
     ax = axes[0]
-    for m in ("baseline", "uwb", "ai"):
-        if m in runs and runs[m].arrays is not None:
-            a = runs[m].arrays
-            ax.plot(a["t"], a["drift"], color=COLORS[m], lw=WIDTH[m], alpha=ALPHA[m],
-                    label=f"{LABELS[m]} drift (eq. 2)")
-    if "ai" in runs and runs["ai"].arrays is not None:
-        a = runs["ai"].arrays
-        ax.plot(a["t"], a["error"], color=COLORS["ai"], lw=0.8, ls=":",
-                label="Proposed: true error")
-    if "baseline" in runs and runs["baseline"].arrays is not None:
-        a = runs["baseline"].arrays
-        ax.plot(a["t"], a["error"], color=COLORS["baseline"], lw=0.8, ls=":",
-                label="Baseline: true error")
-    ax.set_ylabel("drift / error (m)")
-    ax.set_title(title or f"{job.scenario_name}, seed {job.seed}: drift over time")
-    ax.grid(alpha=0.3)
-    ax.legend(loc="upper left", fontsize=8, ncol=2)
+    have = [m for m in ("baseline", "uwb", "ai") if m in runs and runs[m].arrays is not None]
+    for m in have:
+        a = runs[m].arrays
+        e = a["error"]
+        ax.plot(a["t"], e, color=COLORS[m], lw=WIDTH[m], alpha=ALPHA[m],
+                label=f"{LABELS[m]}: mean {np.nanmean(e):.2f} m, max {np.nanmax(e):.2f} m")
+    if job.smoother_xy is not None and have:
+        a = runs[have[0]].arrays
+        se = np.hypot(*(job.smoother_xy - a["true_xy"]).T)
+        ax.plot(a["t"], se, color=COLORS["smoother"], lw=0.9, ls="--",
+                label=f"{LABELS['smoother']}: mean {np.nanmean(se):.2f} m")
+    ax.set_ylabel("true 2D error (m)")
     ax.set_ylim(bottom=0)
-    base = runs.get("baseline")
-    for axr, m in ((axes[1], "uwb"), (axes[2], "ai")):
-        if base is None or m not in runs or runs[m].arrays is None or base.arrays is None:
-            axr.set_visible(False)
-            continue
-        t = base.arrays["t"]
-        red = _smooth(base.arrays["drift"]) - _smooth(np.interp(t, runs[m].arrays["t"],
-                                                                runs[m].arrays["drift"]))
-        axr.fill_between(t, 0, red, where=red >= 0, color=COLORS["ai"], alpha=0.35,
-                         interpolate=True)
-        axr.fill_between(t, 0, red, where=red < 0, color=COLORS["baseline"], alpha=0.35,
-                         interpolate=True)
-        axr.plot(t, red, color=COLORS[m], lw=1.0)
-        axr.axhline(0, color="k", lw=0.6)
-        axr.set_ylabel("reduction (m)")
-        axr.set_title(f"drift reduction of {LABELS[m]} vs Baseline (1 s moving mean; "
-                      "positive is better)", fontsize=9)
-        axr.grid(alpha=0.3)
-    axes[-1].set_xlabel("time (s)")
+    ax.set_title(title or f"{job.scenario_name}, seed {job.seed}: true position error "
+                 "(the summary's error), events of the Proposed run", pad=14)
+    ax.grid(alpha=0.3)
+    ax2 = axes[1]
+    for m in have:
+        a = runs[m].arrays
+        d = a["est_xy"] - a["true_xy"]
+        ax2.plot(a["t"], d[:, 0], color=COLORS[m], lw=WIDTH[m] * 0.8, alpha=ALPHA[m])
+        ax2.plot(a["t"], d[:, 1], color=COLORS[m], lw=0.8, ls="--", alpha=ALPHA[m])
+    ax2.axhline(0, color="k", lw=0.6)
+    ax2.set_ylabel("error (m)")
+    ax2.set_title("split: along the corridor (x, solid) and across (y, dashed), estimate − "
+                  "truth", fontsize=9)
+    ax2.grid(alpha=0.3)
+    ax3 = axes[2]
+    for m in have:
+        a = runs[m].arrays
+        ax3.plot(a["t"], a["drift"], color=COLORS[m], lw=WIDTH[m] * 0.8, alpha=ALPHA[m],
+                 label=LABELS[m])
+    ax3.set_ylabel("drift (m)")
+    ax3.set_ylim(bottom=0)
+    ax3.set_title("drift (eq. 2): what the companion measures against the range, not the "
+                  "true error (paper Fig. 4)", fontsize=9)
+    ax3.grid(alpha=0.3)
+    ax4 = axes[3]
+    ref = "ai" if "ai" in have else (have[-1] if have else None)
+    handles: list[Any] = []
+    if ref is not None:
+        a = runs[ref].arrays
+        ax4.plot(a["t"], a["weight"], color=COLORS[ref], lw=0.8, label=f"{LABELS[ref]} weight")
+        ax4.set_title(f"{LABELS[ref]}: landmark weight; shaded: empty lists by reason; "
+                      "dotted: anchor switches; ticks on top: optimizations", fontsize=9)
+        handles = mark_events(axes, a["t"], a.get("anchor"), a.get("reason"),
+                              a.get("opt_t"), shade=ax4)
+    ax4.set_ylabel("weight")
+    ax4.set_xlabel("time (s)")
+    ax4.grid(alpha=0.3)
+    ax.legend(loc="upper left", fontsize=8)
+    if handles:
+        ax4.legend(handles=handles, loc="upper right", fontsize=7, ncol=3)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

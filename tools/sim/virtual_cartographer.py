@@ -15,7 +15,8 @@ than real time and speaks to the real programs at their process boundaries:
 
 It prints one JSON object per simulated second (``"kind": "progress"``) and, at the
 end one with ``"kind": "trace"`` (the true and published positions behind the final
-error figures, and the optimizations: sim time and pose correction) and one with
+error figures, the optimizations: sim time and pose correction, and ``wall0_ns`` /
+``time_scale``: sim time = (stamp − wall0_ns) · time_scale / 1e9) and one with
 ``"kind": "final"`` (lists received, non-empty lists, landmark factors
 accepted by the pose graph, optimizations, true-error stats).
 
@@ -239,7 +240,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                        axis=1) if t_sim else np.zeros((0, 2))
     est_xy = np.array(est).reshape(-1, 2)
     opts = carto.carto.optimizations if isinstance(carto, VirtualBackend) else []
-    _emit({"kind": "trace", "t": [round(v, 3) for v in t_sim],
+    _emit({"kind": "trace", "wall0_ns": wall0, "time_scale": scale,
+           "t": [round(v, 3) for v in t_sim],
            "true_xy": np.round(true_xy, 3).tolist(), "est_xy": np.round(est_xy, 3).tolist(),
            "optimizations": [[round(o.t, 2), round(float(np.hypot(*o.correction[:2])), 3)]
                              for o in opts]})
