@@ -422,7 +422,13 @@ class EdgeDaemon:
                 self.pipeline_errors += 1
                 log.error("pipeline rejected a frame: %r", err)
                 continue
-            self.queue.put_nowait(update)
+            if not self.queue and self.publisher is not None and not self.queue.closed:
+                # Fast path: nothing waiting, so send now from this task instead of
+                # waking the publisher task (one event-loop hop less per record;
+                # put never blocks: DROP congestion control).
+                self._send(update)
+            else:
+                self.queue.put_nowait(update)
             self.progress += 1
 
     async def _publish_loop(self) -> None:
@@ -431,23 +437,26 @@ class EdgeDaemon:
                 update = await self.queue.get()
             except QueueClosed:
                 return
-            pub = self.publisher
-            if pub is None:
-                # No session: the record cannot leave. Counted, and the queue
-                # keeps moving so the tag is still read.
-                self.unsent += 1
-                continue
-            try:
-                pub.put_range(encode(update))
-            except Exception as err:
-                self.publish_errors += 1
-                log.debug("publish failed: %r", err)
-                continue
-            if self.network != "up" and not self._link_up(pub):
-                self.unsent += 1  # put, but with no link it went nowhere
-                continue
-            self.published += 1
-            self.last_range_seq = update.seq
+            self._send(update)
+
+    def _send(self, update: RangeUpdate) -> None:
+        pub = self.publisher
+        if pub is None:
+            # No session: the record cannot leave. Counted, and the queue keeps
+            # moving so the tag is still read.
+            self.unsent += 1
+            return
+        try:
+            pub.put_range(encode(update))
+        except Exception as err:
+            self.publish_errors += 1
+            log.debug("publish failed: %r", err)
+            return
+        if self.network != "up" and not self._link_up(pub):
+            self.unsent += 1  # put, but with no link it went nowhere
+            return
+        self.published += 1
+        self.last_range_seq = update.seq
 
     async def _tick_loop(self) -> None:
         next_health = next_extend = time.monotonic()
