@@ -29,7 +29,11 @@ Usage from Python::
 
 From a shell: ``python -m tools.virtual_tag /tmp/uwb0 --rate 10 --mode tlv``.
 
-Not emulated: TLV API requests (TLV mode ignores binary input), ``lep``/``les``.
+TLV API: in TLV mode the tag answers ``dwm_loc_get`` (``0C 00``) with the
+binary location answer (``40 01 00``, ``41 0D`` position, ``49`` anchor list
+with u16 addresses, mm distances) of the current geometry; any other complete
+TLV request gets ``40 01 01`` (unknown command). ``polls`` counts the answers.
+Not emulated: other TLV commands, ``lep``/``les``.
 """
 
 from __future__ import annotations
@@ -41,6 +45,7 @@ import os
 import random
 import select
 import signal
+import struct
 import sys
 import threading
 import time
@@ -183,6 +188,10 @@ class VirtualTag:
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._t0 = time.monotonic()
+        self._tlv = bytearray()
+        self._tlv_t = 0.0
+        self.polls = 0
+        """``dwm_loc_get`` requests answered in TLV mode."""
         self.commands: list[str] = []
         """Shell commands received (``""`` for a bare Enter), in order."""
         self.lines_written = 0
@@ -365,12 +374,17 @@ class VirtualTag:
                 ch = bytes([byte])
                 if not self._shell:
                     # TLV mode: only two Enters within a second switch to the shell.
-                    if ch == b"\r":
+                    if self._tlv and now - self._tlv_t > 0.2:
+                        self._tlv.clear()  # a stale partial request: start over
+                    self._tlv_t = now
+                    if ch == b"\r" and not self._tlv:
                         self._enters = [t for t in self._enters if now - t < 1.0] + [now]
                         if len(self._enters) >= 2:
                             self._shell = True
                             self._enters.clear()
                             self._write(BANNER + PROMPT)
+                        continue
+                    self._tlv_byte(byte)
                     continue
                 if ch in (b"\r", b"\n"):
                     self._command(self._line.decode(errors="replace").strip())
@@ -382,6 +396,38 @@ class VirtualTag:
                 else:
                     self._line += ch
                     self._write(ch)  # the PANS shell echoes what is typed
+
+    def _tlv_byte(self, byte: int) -> None:
+        """Collect one TLV request (type, length, value) and answer it when complete."""
+        self._tlv.append(byte)
+        if len(self._tlv) < 2 or len(self._tlv) < 2 + self._tlv[1]:
+            return
+        request, self._tlv = bytes(self._tlv), bytearray()
+        if request == b"\x0c\x00":
+            self.polls += 1
+            self._write(self.loc_get_answer(time.monotonic() - self._t0))
+        else:
+            self._write(b"\x40\x01\x01")  # err 1: unknown command
+
+    def loc_get_answer(self, t_s: float) -> bytes:
+        """The binary ``dwm_loc_get`` answer of the tag at time ``t_s`` (its geometry)."""
+        if self.ranges_fn is not None:
+            ranges: Mapping[str, float] = self.ranges_fn(t_s)
+            pos = (0.0, 0.0, 0.0)
+        else:
+            ranges, pos = self.geometry_frame(t_s)
+        body = b""
+        for aid, d in ranges.items():
+            a = self.anchors.get(aid, VirtualAnchor(aid, 0.0, 0.0, 0.0))
+            xyz = (round(a.x * 1000), round(a.y * 1000), round(a.z * 1000))
+            body += struct.pack("<HiBiiiB", int(aid, 16), round(d * 1000), 100, *xyz, 100)
+        px, py, pz = (round(v * 1000) for v in pos)
+        return (
+            b"\x40\x01\x00\x41\x0d"
+            + struct.pack("<iiiB", px, py, pz, 50)
+            + bytes([0x49, 1 + len(body), len(ranges)])
+            + body
+        )
 
     def _command(self, cmd: str) -> None:
         self.commands.append(cmd)

@@ -19,7 +19,17 @@ Parameters: ``baud`` (default 115200), ``protocol`` (parser name, default
 ``dwm1001-lec``), ``init`` (``auto``: run the protocol's bring-up, for
 ``dwm1001-lec`` see ``edge.sources.dwm1001``; ``none``: just read),
 ``listen_s`` (bring-up listening window), ``idle_s`` (silence timeout),
-``queue`` (chunk queue capacity).
+``queue`` (chunk queue capacity), ``poll_hz`` (``dwm1001-tlv``: poll rate).
+
+Polling (``protocol=dwm1001-tlv``, ``init=auto``): in TLV API mode a DWM1001
+sends nothing unsolicited; it answers ``dwm_loc_get`` (the request ``0C 00``)
+with one location answer. The source then writes ``0C 00`` every
+``1/poll_hz`` s (default 10 Hz, the tag's usual update rate) from a task
+started at open and cancelled at close; an answer that stops coming trips the
+silence timeout and the port is reopened as for any loss. A write that fails
+is a loss too. Limitation: a module left in shell mode (by an earlier ``lec``
+session) answers the poll with shell text; reset or power-cycle it (the
+parser reports the text as garbage meanwhile).
 """
 
 from __future__ import annotations
@@ -45,7 +55,7 @@ class SerialSource(Source):
 
     scheme: ClassVar[str] = "serial"
     params: ClassVar[frozenset[str]] = frozenset(
-        {"baud", "init", "listen_s", "idle_s", "queue"}
+        {"baud", "init", "listen_s", "idle_s", "queue", "poll_hz"}
     )
     reopenable: ClassVar[bool] = True
 
@@ -58,6 +68,9 @@ class SerialSource(Source):
         idle = self._float_param("idle_s", 5.0, 0.0, 3600.0)
         self.idle_timeout_s: float | None = idle or None
         self.queue_size = self._int_param("queue", 256)
+        self.poll_hz = self._float_param("poll_hz", 10.0, 0.1, 1000.0)
+        self.polls = 0
+        self._poll_task: asyncio.Task[None] | None = None
         self._serial: Any = None
         self._fd: int | None = None
         self._queue: DropOldestQueue[Chunk] = DropOldestQueue(self.queue_size)
@@ -93,6 +106,11 @@ class SerialSource(Source):
                 result = await bring_up_lec(_PortIO(self), listen_s=self.listen_s)
                 self._queue.push_front(result.chunks)
                 self.detail = f"dwm1001 {result.how}"
+            elif self.init == "auto" and self.protocol == "dwm1001-tlv":
+                self._poll_task = asyncio.get_running_loop().create_task(
+                    self._poll_loop(), name=f"poll {self.port}"
+                )
+                self.detail = f"dwm1001 TLV, polled at {self.poll_hz:g} Hz"
             else:
                 self.detail = "no bring-up"
         except BaseException:
@@ -191,8 +209,28 @@ class SerialSource(Source):
             raise SourceLost(why)
         return chunk
 
+    async def _poll_loop(self) -> None:
+        period = 1.0 / self.poll_hz
+        loop = asyncio.get_running_loop()
+        due = loop.time()
+        while self._fd is not None:
+            try:
+                self.write(b"\x0c\x00")  # dwm_loc_get
+            except SourceLost as err:
+                self._lost(str(err))
+                return
+            self.polls += 1
+            due += period
+            now = loop.time()
+            if due < now - period:
+                due = now  # fell far behind (a stalled loop): no burst of polls
+            await asyncio.sleep(max(0.0, due - now))
+
     async def close(self) -> None:
         """Stop watching and close the port (idempotent)."""
+        task, self._poll_task = self._poll_task, None
+        if task is not None and task is not asyncio.current_task():
+            task.cancel()
         self._stop_watching()
         ser, self._serial, self._fd = self._serial, None, None
         if ser is not None:

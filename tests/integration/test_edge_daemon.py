@@ -317,3 +317,22 @@ def test_replay_source_through_the_real_process(tmp_path: Path) -> None:
     assert seqs == list(range(seqs[0], 30)) and seqs[0] <= 1
     assert got[-1].stamp_ns == 1_718_000_001_580_000_000  # the recorded time base
     assert got[-1].ranges[0].raw_mm == 5290
+
+
+@pytest.mark.skipif(bool(REAL_PORT), reason="the virtual tag speaks TLV")
+def test_daemon_polls_a_tag_in_tlv_mode(tmp_path: Path) -> None:
+    """``protocol=dwm1001-tlv``: the daemon polls the (silent) TLV-mode tag and publishes."""
+    port = free_port()
+    rx = Received(port)
+    with VirtualTag(tmp_path / "uwb0", rate_hz=10, mode="tlv", max_range_m=100.0) as tag:
+        daemon = Daemon(tmp_path, f"serial://{tag.link}?protocol=dwm1001-tlv", port)
+        try:
+            updates = rx.wait_ranges(15, timeout=15.0)
+            assert sorted(r.anchor for r in updates[-1].ranges) == ["A", "B", "C", "D"]
+            seqs = [u.seq for u in updates]
+            assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))
+            assert tag.polls >= 15 and tag.mode == "tlv"
+            assert daemon.stop() == 0, daemon.output()
+        finally:
+            daemon.kill()
+            rx.close()
