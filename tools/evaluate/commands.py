@@ -113,7 +113,7 @@ def cmd_evaluate_dataset(name: str, out: Path, datasets: Path | None = None,
         # Engineer B's edge tool evaluates both (range filtering, fault flags).
         from tools.evaluate import edge_realdata
 
-        return int(edge_realdata.main(["--datasets", str(root)]))
+        return int(edge_realdata.main(["--datasets", str(root), "--out", str(out)]))
     from tools.evaluate import realdata
 
     if name == "plaza":

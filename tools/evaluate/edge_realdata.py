@@ -299,9 +299,13 @@ def load_trolley(root: Path, run: str = "fast") -> tuple[np.ndarray, np.ndarray,
 
 def evaluate_trolley(
     root: Path, edge: EdgeFilterConfig, max_speed_mps: float = 1.5,
-    pairs: Sequence[int] | None = None,
+    pairs: Sequence[int] | None = None, plot: Path | None = None,
+    plot_pairs: Sequence[int] = (1, 3, 13, 17),
 ) -> dict[str, Any]:
     """Raw vs filtered error and lag per anchor-tag pair of the trolley FAST run.
+
+    With ``plot`` a PNG of raw vs filtered ranges of ``plot_pairs`` (truth aligned by the
+    raw lag, flags marked) is written there.
 
     Each pair is aligned to the truth by its own raw lag (the clock offset and
     latency of that tag: it differs by tag in this recording), then the errors
@@ -320,6 +324,7 @@ def evaluate_trolley(
     pooled: dict[str, list[np.ndarray]] = {"raw": [], "filt": [], "scalar": []}
     all_conf: list[np.ndarray] = []
     all_flags: list[np.ndarray] = []
+    panels: list[dict[str, Any]] = []
     for k in chosen:
         raw = ur[:, k]
         filt, conf, flags = run_pipeline(pipeline, names[k], ut, raw)
@@ -333,6 +338,9 @@ def evaluate_trolley(
         truth = np.interp(ut - lags[0], mt, dist[:, k])
         errs = [x - truth for x in (raw, filt, scal)]
         bias = float(np.nanmedian(errs[0]))
+        if plot is not None and k in plot_pairs:
+            panels.append({"name": names[k], "t": ut - ut[0], "raw": raw, "filt": filt,
+                           "flags": flags, "conf": conf, "truth": truth})
         for key, e in zip(("raw", "filt", "scalar"), errs, strict=True):
             f = e[np.isfinite(e)]
             pooled[key].append(f - np.median(f))
@@ -359,7 +367,15 @@ def evaluate_trolley(
         ),
     }
     overall.update(flag_stats(np.concatenate(all_conf), np.concatenate(all_flags)))
-    return {"pairs": results, "overall": overall}
+    doc: dict[str, Any] = {"pairs": results, "overall": overall}
+    if plot is not None and panels:
+        from tools.evaluate.plots import ranges_figure
+
+        doc["figure"] = str(ranges_figure(
+            panels, plot, "trolley FAST (development): raw vs filtered ranges, true distance "
+            "from motion capture (aligned by each pair's raw lag)", zoom_s=5.0,
+            rejecting=REJECTING))
+    return doc
 
 
 def flag_stats(conf: np.ndarray, flags: np.ndarray) -> dict[str, Any]:
@@ -452,10 +468,14 @@ def wild_mask(t_s: np.ndarray, x: np.ndarray, wild_m: float, half_window_s: floa
 
 def evaluate_walker(
     root: Path, edge: EdgeFilterConfig, max_speed_mps: float = 2.0,
-    stuck_run_s: float = 5.0, wild_m: float = 3.0,
+    stuck_run_s: float = 5.0, wild_m: float = 3.0, plot_dir: Path | None = None,
 ) -> dict[str, Any]:
-    """Flag counts of the stuck and wild readings of the walker development runs."""
+    """Flag counts of the stuck and wild readings of the walker development runs.
+
+    With ``plot_dir`` one PNG per run (raw vs filtered per beacon, flags marked) is written.
+    """
     per: list[dict[str, Any]] = []
+    figures: list[str] = []
     all_conf: list[np.ndarray] = []
     all_flags: list[np.ndarray] = []
     tot = {"stuck": 0, "stuck_flagged": 0, "wild": 0, "wild_rejected": 0, "extreme": 0,
@@ -468,9 +488,14 @@ def evaluate_walker(
             WALKER_DIAGONAL_M + 5.0, max_speed_mps, edge,
         )
         pipeline = RangePipeline(site)
+        panels: list[dict[str, Any]] = []
         for b in WALKER_BEACONS:
             x = cols[b]
-            _filt, conf, flags = run_pipeline(pipeline, b, t_s, x)
+            filt, conf, flags = run_pipeline(pipeline, b, t_s, x)
+            # b1d swings to -287/+239 m: the plot shows the field's range, the rest is off-scale.
+            shown = np.where((flags & REJECTING) == 0, filt, np.nan)  # what the companion uses
+            panels.append({"name": b, "t": t_s - t_s[0], "raw": x, "filt": shown, "flags": flags,
+                           "conf": conf, "ylim": (-2.0, WALKER_DIAGONAL_M + 5.0)})
             all_conf.append(conf)
             all_flags.append(flags)
             stuck = stuck_mask(t_s, x, stuck_run_s)
@@ -498,6 +523,14 @@ def evaluate_walker(
             per.append(row)
             for key in tot:
                 tot[key] += row[key]
+        if plot_dir is not None:
+            from tools.evaluate.plots import ranges_figure
+
+            plot_dir.mkdir(parents=True, exist_ok=True)
+            figures.append(str(ranges_figure(
+                panels, plot_dir / f"walker-{run}.png", f"walker {run} (development): raw vs "
+                f"filtered ranges per beacon\n(y clipped to the field; off-scale raw values "
+                f"are outside the axes)", rejecting=REJECTING)))
     b1 = [r for r in per if r["beacon"] == "b1d"]
     overall = {
         **tot,
@@ -510,7 +543,7 @@ def evaluate_walker(
         "b1d_max_m": max(r["max"] for r in b1),
         **flag_stats(np.concatenate(all_conf), np.concatenate(all_flags)),
     }
-    return {"rows": per, "overall": overall}
+    return {"rows": per, "overall": overall, "figures": figures}
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -525,6 +558,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--walker-speed", type=float, default=2.0,
                     help="top speed of the walking person (m/s)")
     ap.add_argument("--json-only", action="store_true")
+    ap.add_argument("--out", type=Path, default=None, help="write the plots here")
     args = ap.parse_args(argv)
     if not args.datasets.is_dir():
         print(f"datasets folder not found: {args.datasets}")
@@ -536,8 +570,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         overrides["accel_sigma_mps2"] = args.accel_sigma
     edge = msgspec.structs.replace(EdgeFilterConfig(), **overrides)
 
-    trolley = evaluate_trolley(args.datasets, edge, args.trolley_speed)
-    walker = evaluate_walker(args.datasets, edge, args.walker_speed)
+    out = args.out
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+    trolley = evaluate_trolley(args.datasets, edge, args.trolley_speed,
+                               plot=None if out is None else out / "trolley-ranges.png")
+    walker = evaluate_walker(args.datasets, edge, args.walker_speed, plot_dir=out)
     sweep = scalar_sweep(args.datasets, edge)
     cv_jitter = trolley["overall"]["filtered_jitter_m"]
     matched = next((r for r in sweep if r["jitter_m"] <= cv_jitter), None)
@@ -572,6 +610,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                   f"{w['wild_rejected']:4d} | {w['extreme']:8d} {w['extreme_rejected']:4d} | "
                   f"{w['other']:5d} {w['other_rejected']:4d}")
         print("overall:", json.dumps(walker["overall"]))
+        for fig in [trolley.get("figure"), *walker["figures"]]:
+            if fig:
+                print(f"plot: {fig}")
     print(json.dumps({
         "trolley_raw_sigma_m": trolley["overall"]["raw_sigma_m"],
         "trolley_filtered_sigma_m": trolley["overall"]["filtered_sigma_m"],

@@ -308,3 +308,63 @@ def scenario_figures(jobs: Sequence[Any], out: Path) -> list[Path]:
              error_figure(jobs, out / f"{name}-error.png",
                           f"{name}: true error over {len(jobs)} seed(s), all cycles")]
     return paths
+
+
+def ranges_figure(panels: Sequence[dict[str, Any]], path: Path, title: str,
+                  zoom_s: float | None = None, rejecting: int = 0) -> Path:
+    """Raw vs filtered ranges of real recordings, with the edge's flags marked.
+
+    Each panel dict has ``name``, ``t`` (s), ``raw``, ``filt`` (NaN where none), ``flags``
+    (``RangeFlag`` bits), ``conf`` and optionally ``truth`` and ``ylim``. Rejected samples
+    (any ``rejecting`` bit) are red crosses, samples kept with confidence below 0.9 orange
+    dots. With ``zoom_s`` a second column shows that many seconds around the middle.
+    """
+    from shared.records import RangeFlag
+
+    cols = 2 if zoom_s else 1
+    fig, axes = plt.subplots(len(panels), cols, figsize=(7.5 * cols, 2.6 * len(panels) + 0.8),
+                             squeeze=False, sharex="col",
+                             gridspec_kw={"width_ratios": [2, 1]} if cols == 2 else None)
+    for row, p in zip(axes, panels, strict=True):
+        t, raw, filt = p["t"], p["raw"], p["filt"]
+        flags, conf = np.asarray(p["flags"]), np.asarray(p["conf"])
+        rej = (flags & rejecting) != 0
+        low = ~rej & (conf < 0.9)
+        counts = {f.name.lower(): int(((flags & f.value) != 0).sum())
+                  for f in RangeFlag if f.value and f.name and ((flags & f.value) != 0).any()}
+        for c, ax in enumerate(row):
+            if c == 1 and zoom_s:
+                mid = float(t[len(t) // 2])
+                ax.set_xlim(mid - zoom_s / 2, mid + zoom_s / 2)
+                win = np.abs(t - mid) <= zoom_s / 2
+                vals = np.concatenate([np.asarray(v)[win] for v in (filt, p.get("truth"))
+                                       if v is not None])
+                vals = vals[np.isfinite(vals)]
+                if vals.size:  # the zoom's y range follows the data in its window
+                    ax.set_ylim(float(vals.min()) - 0.4, float(vals.max()) + 0.4)
+            if p.get("truth") is not None:
+                ax.plot(t, p["truth"], color="k", lw=1.0, label="true distance", zorder=2)
+            ax.plot(t, raw, ".", color="#999999", ms=2.0, label="raw", zorder=1)
+            ax.plot(t, filt, color="#1f77b4", lw=1.0, label="filtered (edge)", zorder=3)
+            ax.plot(t[rej], raw[rej], "x", color="#d62728", ms=4, mew=1.0,
+                    label=f"rejected ({int(rej.sum())})", zorder=4)
+            ax.plot(t[low], raw[low], "o", color="#ff7f0e", ms=2.5,
+                    label=f"kept, confidence < 0.9 ({int(low.sum())})", zorder=4)
+            if p.get("ylim") is not None and not (c == 1 and zoom_s):
+                ax.set_ylim(*p["ylim"])
+            ax.grid(alpha=0.3)
+            if c == 0:
+                ax.set_ylabel(f"{p['name']} (m)")
+                flag_text = ", ".join(f"{k} {v}" for k, v in counts.items()) or "none"
+                ax.set_title(f"{p['name']}: {len(t)} ranges; flags: {flag_text}", fontsize=8,
+                             loc="left")
+                ax.legend(fontsize=7, loc="upper right", ncol=2, markerscale=2)
+            else:
+                ax.set_title(f"zoom: {zoom_s:g} s", fontsize=8)
+    for ax in axes[-1]:
+        ax.set_xlabel("time (s)")
+    fig.suptitle(title, fontsize=11)
+    fig.tight_layout(rect=(0, 0, 1, 0.97))
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path

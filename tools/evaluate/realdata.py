@@ -633,6 +633,8 @@ def _hanyang_run(folder: Path, flip: float | None) -> tuple[dict[str, Any], floa
                       robot=RobotConfig(max_speed_mps=3.0, tag_height_m=0.0))
     pipe = RangePipeline(site)
     tot = {"n": 0, "big": 0, "big_flagged": 0, "small": 0, "small_flagged": 0}
+    panels: list[dict[str, Any]] = []
+    t_first = min(float(d[0, 0]) for d in data.values()) / 1e9
     for aid, d in data.items():
         t = d[:, 0] / 1e9
         x, y = flip * np.interp(t, tt, traj[:, 1]), flip * np.interp(t, tt, traj[:, 2])
@@ -653,6 +655,9 @@ def _hanyang_run(folder: Path, flip: float | None) -> tuple[dict[str, Any], floa
         # "flagged" = rejected or down-weighted below full confidence.
         flagged = ((flags & REJECTING) != 0) | (conf < 0.9)
         ferr = filt - true
+        panels.append({"name": aid, "t": t - t_first, "raw": d[:, 6],
+                       "filt": np.where((flags & REJECTING) == 0, filt, np.nan),
+                       "flags": flags, "conf": conf, "truth": true})
         rows.append({"anchor": aid, "n": len(d), "bias_m": bias,
                      "robust_sigma_m": float(1.4826 * np.median(np.abs(err - bias))),
                      "filtered_robust_sigma_m": float(1.4826 * np.nanmedian(
@@ -665,7 +670,7 @@ def _hanyang_run(folder: Path, flip: float | None) -> tuple[dict[str, Any], floa
         tot["big_flagged"] += int((big & flagged).sum())
         tot["small"] += int((~big).sum())
         tot["small_flagged"] += int((~big & flagged).sum())
-    return {"anchors": rows, "overall": tot, "frame_sign": flip}, flip
+    return {"anchors": rows, "overall": tot, "frame_sign": flip, "panels": panels}, flip
 
 
 def evaluate_hanyang(root: Path, out: Path, held_out: bool = True) -> dict[str, Any]:
@@ -675,9 +680,17 @@ def evaluate_hanyang(root: Path, out: Path, held_out: bool = True) -> dict[str, 
     doc["LOS"] = los
     if held_out and (root / "hanyang" / "NLOS").is_dir():
         doc["NLOS (held out)"], _ = _hanyang_run(root / "hanyang" / "NLOS", flip)
+    from tools.evaluate.plots import ranges_figure
+
     for name, r in doc.items():
         if not isinstance(r, dict):
             continue
+        out.mkdir(parents=True, exist_ok=True)
+        fig = out / f"hanyang-{name.split()[0]}.png"
+        r["figure"] = str(ranges_figure(
+            r.pop("panels"), fig, f"hanyang {name}: raw vs filtered ranges, true distance from "
+            "RTK; flags marked", zoom_s=20.0, rejecting=REJECTING))
+        print(f"plot: {fig}")
         o = r["overall"]
         print(f"\nhanyang {name}: {o['n']} ranges; |error - bias| > 0.5 m: {o['big']} "
               f"({o['big_flagged']} flagged = rejected or confidence < 0.9); others: "

@@ -33,3 +33,29 @@ def test_max_is_explained_with_the_optimizations_and_the_companion_state() -> No
     assert m["empty_for_s"] == 0.9 and abs(m["moved_since_optimization_m"] - 2.45) < 0.01
     text = max_sentence(m)
     assert "6.9 s" in text and "no landmark for 0.9 s (stale" in text
+
+
+def test_ranges_figure_marks_rejected_and_low_confidence(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    from shared.records import RangeFlag
+    from tools.evaluate.plots import ranges_figure
+
+    t = np.arange(0, 20, 0.1)
+    truth = 5 + np.sin(t / 3)
+    raw = truth + 0.05 * np.cos(7 * t)
+    raw[50] = 12.0
+    flags = np.zeros(t.size, dtype=int)
+    flags[50] = int(RangeFlag.GATED)
+    conf = np.full(t.size, 0.97)
+    conf[80:85] = 0.75
+    p = ranges_figure([{"name": "A", "t": t, "raw": raw, "filt": truth, "flags": flags,
+                        "conf": conf, "truth": truth}], tmp_path / "r.png", "test", zoom_s=5.0,
+                      rejecting=int(RangeFlag.rejecting()))
+    assert p.stat().st_size > 20_000
+
+
+def test_real_datasets_write_their_range_plots(datasets, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    from tools.evaluate import realdata
+
+    doc = realdata.evaluate_hanyang(datasets, tmp_path, held_out=False)
+    assert (tmp_path / "hanyang-LOS.png").stat().st_size > 50_000
+    assert doc["LOS"]["figure"].endswith("hanyang-LOS.png") and "panels" not in doc["LOS"]
