@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import sys
+from enum import StrEnum
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated
 
@@ -18,6 +19,60 @@ app = typer.Typer(
 )
 
 
+class Mode(StrEnum):
+    """Fusion modes."""
+
+    baseline = "baseline"
+    uwb = "uwb"
+    ai = "ai"
+
+
+class Bridge(StrEnum):
+    """ROS 2 ↔ Zenoh mappings."""
+
+    ros2dds = "ros2dds"
+    rmw_zenoh = "rmw_zenoh"
+
+
+class Distro(StrEnum):
+    """ROS 2 distributions (message definitions, rmw_zenoh type hashes)."""
+
+    humble = "humble"
+    jazzy = "jazzy"
+
+
+class ZenohMode(StrEnum):
+    """Zenoh session modes."""
+
+    peer = "peer"
+    client = "client"
+    router = "router"
+
+
+class PoseSource(StrEnum):
+    """Where the pose comes from."""
+
+    tf = "tf"
+    tracked_pose = "tracked_pose"
+
+
+class ReplayPoseSource(StrEnum):
+    """Where a replay takes the pose from."""
+
+    auto = "auto"
+    tf = "tf"
+    tracked_pose = "tracked_pose"
+
+
+class LogLevel(StrEnum):
+    """Log levels."""
+
+    debug = "debug"
+    info = "info"
+    warning = "warning"
+    error = "error"
+
+
 @app.callback()
 def _root() -> None:
     """UWB landmarks for Cartographer: the fusion companion (run, status, record, replay)."""
@@ -27,7 +82,7 @@ def _root() -> None:
 def check_config(
     site: Annotated[Path, typer.Argument(help="site TOML file")],
 ) -> None:
-    """Validate a site config and print its anchors and zones."""
+    """Validate a site config (every table) and print its anchors and zones."""
     from shared.config import load_site
 
     s = load_site(site)
@@ -72,12 +127,18 @@ if TYPE_CHECKING:
     import zenoh
 
     from companion.ros.bridge import BridgeConfig
+    from shared.config import SiteConfig
 
 _ZenohCfg = Annotated[
-    Path | None, typer.Option("--zenoh", help="Zenoh JSON5 config (default $UWBCARTO_ZENOH_CONFIG)")
+    Path | None,
+    typer.Option("--zenoh", help="Zenoh JSON5 config [default: $UWBCARTO_ZENOH_CONFIG]"),
 ]
-_Connect = Annotated[list[str] | None, typer.Option("--connect", help="endpoint to connect to")]
-_Listen = Annotated[list[str] | None, typer.Option("--listen", help="endpoint to listen on")]
+_Connect = Annotated[
+    list[str] | None, typer.Option("--connect", help="endpoint to connect to (repeatable)")
+]
+_Listen = Annotated[
+    list[str] | None, typer.Option("--listen", help="endpoint to listen on (repeatable)")
+]
 _NoScout = Annotated[bool, typer.Option("--no-scouting", help="disable multicast/gossip scouting")]
 _Insecure = Annotated[
     bool,
@@ -87,38 +148,54 @@ _Insecure = Annotated[
     ),
 ]
 _ZMode = Annotated[
-    str | None, typer.Option("--zenoh-mode", help="peer|client (client for an rmw_zenohd router)")
+    ZenohMode | None,
+    typer.Option("--zenoh-mode", help="session mode (client for an rmw_zenohd router) "
+                                      "[default: the config's, else peer]"),
 ]
 _Robot = Annotated[
     str, typer.Option("--robot", envvar="UWBCARTO_ROBOT", help="robot id (key chunk)")
 ]
-_Bridge = Annotated[str, typer.Option("--bridge", help="ros2dds|rmw_zenoh")]
+_Bridge = Annotated[Bridge, typer.Option("--bridge", help="ROS 2 <-> Zenoh mapping")]
 _Ns = Annotated[str, typer.Option("--namespace", help="ROS namespace / bridge namespace")]
-_Domain = Annotated[int, typer.Option("--domain", help="ROS domain id (rmw_zenoh keys)")]
-_Distro = Annotated[str, typer.Option("--distro", help="humble|jazzy")]
+_Domain = Annotated[int, typer.Option("--domain", min=0, help="ROS domain id (rmw_zenoh keys)")]
+_Distro = Annotated[Distro, typer.Option("--distro", help="ROS 2 distribution")]
+_Site = Annotated[Path, typer.Option("--site", help="site TOML file")]
+_SiteMode = Annotated[
+    Mode | None, typer.Option("--mode", help="fusion mode [default: the site's companion.mode]")
+]
+_Model = Annotated[
+    Path | None,
+    typer.Option("--model", help="drift predictor ONNX for --mode ai (must exist) "
+                                 "[default: the shipped model]"),
+]
+_MapFrame = Annotated[
+    str | None, typer.Option("--map-frame", help="map frame [default: companion.map_frame]")
+]
+_OdomFrame = Annotated[
+    str | None,
+    typer.Option("--odom-frame", help="odom frame, '' for map->base [default: "
+                                      "companion.odom_frame]"),
+]
 
 
 def _session(
     zenoh_cfg: Path | None, connect: list[str] | None, listen: list[str] | None,
-    no_scouting: bool, zmode: str | None, insecure: bool = False,
+    no_scouting: bool, zmode: ZenohMode | None, insecure: bool = False,
 ) -> zenoh.Session:
-    from shared.errors import ConfigError
     from shared.zenoh_session import open_session, options_from_env
 
-    if zmode not in (None, "peer", "client", "router"):
-        raise ConfigError(f"--zenoh-mode must be peer, client or router, not {zmode!r}")
     opts = options_from_env(
         config_file=str(zenoh_cfg) if zenoh_cfg else None,
         connect=tuple(connect or ()),
         listen=tuple(listen or ()),
-        mode=zmode,  # type: ignore[arg-type]
+        mode=None if zmode is None else zmode.value,
         scouting=False if no_scouting else None,
         insecure=insecure,
     )
     return open_session(opts)
 
 
-def _bridge_config(bridge: str, namespace: str, domain: int, distro: str) -> BridgeConfig:
+def _bridge_config(bridge: Bridge, namespace: str, domain: int, distro: Distro) -> BridgeConfig:
     import msgspec
 
     from companion.ros.bridge import BridgeConfig
@@ -126,14 +203,26 @@ def _bridge_config(bridge: str, namespace: str, domain: int, distro: str) -> Bri
 
     try:
         return msgspec.convert(
-            {"kind": bridge, "namespace": namespace, "domain": domain, "distro": distro},
+            {"kind": bridge.value, "namespace": namespace, "domain": domain,
+             "distro": distro.value},
             BridgeConfig,
         )
     except msgspec.ValidationError as err:
         raise ConfigError(f"bridge options: {err}") from err
 
 
+def _site(path: Path, **options: object) -> SiteConfig:
+    """The site file with the options given on the command line (None = not given)."""
+    from shared.config import load_site, with_companion
+
+    s = load_site(path)
+    given = {k: v.value if isinstance(v, StrEnum) else v
+             for k, v in options.items() if v is not None}
+    return with_companion(s, "options", **given) if given else s
+
+
 def _stop_event() -> threading.Event:
+    """An event set by SIGINT (Ctrl-C) and SIGTERM: every long command waits on it."""
     import signal
     import threading
 
@@ -143,20 +232,20 @@ def _stop_event() -> threading.Event:
     return stop
 
 
-def _logging(level: str) -> None:
+def _logging(level: LogLevel) -> None:
     import logging
 
     logging.basicConfig(
-        level=getattr(logging, level.upper(), logging.INFO),
+        level=getattr(logging, level.value.upper()),
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
     )
 
 
 @app.command("run")
 def run(
-    site: Annotated[Path, typer.Option("--site", help="site TOML file")],
-    mode: Annotated[str, typer.Option("--mode", help="baseline|uwb|ai")] = "uwb",
-    bridge: _Bridge = "ros2dds",
+    site: _Site,
+    mode: _SiteMode = None,
+    bridge: _Bridge = Bridge.ros2dds,
     robot: _Robot = "robot1",
     zenoh_cfg: _ZenohCfg = None,
     connect: _Connect = None,
@@ -166,39 +255,42 @@ def run(
     insecure: _Insecure = False,
     namespace: _Ns = "",
     domain: _Domain = 0,
-    distro: _Distro = "jazzy",
-    pose_source: Annotated[str, typer.Option("--pose-source", help="tf|tracked_pose")] = "tf",
-    map_frame: Annotated[str, typer.Option("--map-frame")] = "map",
-    odom_frame: Annotated[str, typer.Option("--odom-frame", help="'' for map->base")] = "odom",
-    base_frame: Annotated[
-        str | None, typer.Option("--base-frame", help="default: site fusion.tracking_frame")
+    distro: _Distro = Distro.jazzy,
+    pose_source: Annotated[
+        PoseSource | None,
+        typer.Option("--pose-source", help="pose from /tf or tracked_pose "
+                                           "[default: companion.pose_source]"),
     ] = None,
-    model: Annotated[str | None, typer.Option("--model", help="ONNX model for --mode ai")] = None,
+    map_frame: _MapFrame = None,
+    odom_frame: _OdomFrame = None,
+    base_frame: Annotated[
+        str | None,
+        typer.Option("--base-frame", help="robot frame [default: companion.base_frame, else "
+                                          "fusion.tracking_frame]"),
+    ] = None,
+    model: _Model = None,
     record: Annotated[
         Path | None, typer.Option("--record", help="also record to this rosbag2 MCAP")
     ] = None,
     duration: Annotated[
-        float | None, typer.Option("--duration", help="stop after this many seconds")
+        float | None,
+        typer.Option("--duration", min=0, help="stop after this many seconds [default: "
+                                               "until Ctrl-C/SIGTERM]"),
     ] = None,
-    log_level: Annotated[str, typer.Option("--log-level")] = "info",
+    log_level: Annotated[LogLevel, typer.Option("--log-level", help="log level")] = LogLevel.info,
 ) -> None:
     """Run the companion: edge ranges + Cartographer pose in, LandmarkLists out."""
-    import msgspec
-
     from companion.app import AppConfig, run_companion
-    from shared.config import load_site
-    from shared.errors import ConfigError
 
     _logging(log_level)
-    s = load_site(site)
+    s = _site(site, mode=mode, pose_source=pose_source, map_frame=map_frame,
+              odom_frame=odom_frame, base_frame=base_frame)
+    import msgspec
+
+    from shared.errors import ConfigError
+
     try:
-        cfg = msgspec.convert(
-            {
-                "robot": robot, "mode": mode, "pose_source": pose_source,
-                "map_frame": map_frame, "odom_frame": odom_frame, "base_frame": base_frame,
-            },
-            AppConfig,
-        )
+        cfg = msgspec.convert({"robot": robot}, AppConfig)
     except msgspec.ValidationError as err:
         raise ConfigError(f"run options: {err}") from err
     cfg = msgspec.structs.replace(cfg, bridge=_bridge_config(bridge, namespace, domain, distro))
@@ -206,8 +298,8 @@ def run(
     session = _session(zenoh_cfg, connect, listen, no_scouting, zenoh_mode, insecure)
     try:
         counters = run_companion(
-            session, s, cfg, stop, model=model, record=str(record) if record else None,
-            duration_s=duration,
+            session, s, cfg, stop, model=None if model is None else str(model),
+            record=str(record) if record else None, duration_s=duration,
         )
     finally:
         session.close()  # type: ignore[no-untyped-call]
@@ -225,7 +317,9 @@ def status(
     insecure: _Insecure = False,
     once: Annotated[bool, typer.Option("--once", help="print one record and exit")] = False,
     timeout: Annotated[
-        float | None, typer.Option("--timeout", help="give up after N s without a record")
+        float | None,
+        typer.Option("--timeout", min=0, help="give up after N s without a record "
+                                              "[default: wait until Ctrl-C/SIGTERM]"),
     ] = None,
 ) -> None:
     """Live terminal view of the companion's status (zone, anchor, drift, weights, rates)."""
@@ -237,7 +331,7 @@ def status(
         st = watch_status(session, robot, stop, once=once, timeout_s=timeout)
     finally:
         session.close()  # type: ignore[no-untyped-call]
-    if st is None:
+    if st is None and not stop.is_set():
         raise typer.Exit(1)
 
 
@@ -245,10 +339,10 @@ def status(
 def record_cmd(
     out: Annotated[Path, typer.Argument(help="OUT.mcap (a rosbag2 directory OUT/ is created)")],
     robot: _Robot = "robot1",
-    bridge: _Bridge = "ros2dds",
+    bridge: _Bridge = Bridge.ros2dds,
     namespace: _Ns = "",
     domain: _Domain = 0,
-    distro: _Distro = "jazzy",
+    distro: _Distro = Distro.jazzy,
     zenoh_cfg: _ZenohCfg = None,
     connect: _Connect = None,
     listen: _Listen = None,
@@ -256,7 +350,9 @@ def record_cmd(
     zenoh_mode: _ZMode = None,
     insecure: _Insecure = False,
     duration: Annotated[
-        float | None, typer.Option("--duration", help="stop after this many seconds")
+        float | None,
+        typer.Option("--duration", min=0, help="stop after this many seconds [default: "
+                                               "until Ctrl-C/SIGTERM]"),
     ] = None,
     recover: Annotated[
         bool,
@@ -297,35 +393,29 @@ def record_cmd(
 @app.command("replay")
 def replay_cmd(
     bag: Annotated[Path, typer.Argument(help="a bag written by record / run --record")],
-    site: Annotated[Path, typer.Option("--site", help="site TOML file")],
-    mode: Annotated[str, typer.Option("--mode", help="baseline|uwb|ai")] = "uwb",
-    model: Annotated[str | None, typer.Option("--model", help="ONNX model for --mode ai")] = None,
+    site: _Site,
+    mode: _SiteMode = None,
+    model: _Model = None,
     pose_source: Annotated[
-        str, typer.Option("--pose-source", help="auto|tf|tracked_pose")
-    ] = "auto",
-    map_frame: Annotated[str, typer.Option("--map-frame")] = "map",
-    odom_frame: Annotated[str, typer.Option("--odom-frame")] = "odom",
-    distro: _Distro = "jazzy",
+        ReplayPoseSource,
+        typer.Option("--pose-source", help="auto: /tf if the bag has any, else tracked_pose"),
+    ] = ReplayPoseSource.auto,
+    map_frame: _MapFrame = None,
+    odom_frame: _OdomFrame = None,
+    distro: _Distro = Distro.jazzy,
 ) -> None:
-    """Feed a recorded bag back through the fusion offline and print a summary."""
+    """Feed a recorded bag back through the companion loop offline and print a summary."""
     import msgspec
 
-    from companion.app import make_predictor
+    from companion.predictor import load_predictor
     from companion.record import replay_bag
     from companion.ros.messages import get_codec
-    from shared.config import load_site
-    from shared.errors import ConfigError
 
-    if mode not in ("baseline", "uwb", "ai"):
-        raise ConfigError(f"--mode must be baseline, uwb or ai, not {mode!r}")
-    if pose_source not in ("auto", "tf", "tracked_pose"):
-        raise ConfigError(f"--pose-source must be auto, tf or tracked_pose, not {pose_source!r}")
-    if distro not in ("humble", "jazzy"):
-        raise ConfigError(f"--distro must be humble or jazzy, not {distro!r}")
-    s = load_site(site)
+    s = _site(site, mode=mode, map_frame=map_frame, odom_frame=odom_frame)
     summary = replay_bag(
-        bag, s, mode, get_codec(distro), predictor=make_predictor(mode, s, model),  # type: ignore[arg-type]
-        pose_source=pose_source, map_frame=map_frame, odom_frame=odom_frame,  # type: ignore[arg-type]
+        bag, s, get_codec(distro.value),
+        predictor=load_predictor(s.fusion, model, s.companion.mode),
+        pose_source=pose_source.value,
     )
     typer.echo(
         f"replay {bag}: {summary.cycles} cycles, {summary.nonempty} with a landmark "

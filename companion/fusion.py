@@ -5,8 +5,9 @@ the same ``on_ranges``/``step`` calls produce identical outputs, so the live app
 simulator's lockstep runner, replays and training all run this code unchanged. Range
 stamps (edge clock) are compared with pose stamps, so both must be on one clock: the
 caller corrects a known edge-to-companion offset before ``on_ranges``. The status fields
-this cycle cannot know (``edge_alive``, ``decode_errors``, clock and rate figures) keep
-their defaults for the I/O shell to fill in (``msgspec.structs.replace``).
+this cycle cannot know (``seq``, ``edge_alive``, ``seq_gaps``, clock and rate figures)
+keep their defaults for ``companion.loop.CompanionLoop`` to fill in; every status record
+is built by ``make_status``.
 
 One cycle (``step``):
 
@@ -89,7 +90,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Final, Literal, get_args
+from typing import TYPE_CHECKING, Final, Literal, TypedDict, get_args
 
 import msgspec
 
@@ -99,7 +100,15 @@ from companion.weights import compute_weight, geometry_factor
 from companion.zones import ZoneSelector, ZoneTracker
 from shared.config import AnchorConfig, FusionConfig, SiteConfig
 from shared.errors import ConfigError
-from shared.records import SCHEMA_VERSION, AnchorRange, CompanionStatus, RangeFlag, RangeUpdate
+from shared.records import (
+    SCHEMA_VERSION,
+    AnchorRange,
+    CompanionStatus,
+    RangeFlag,
+    RangeUpdate,
+    Reason,
+    WeightFactors,
+)
 
 if TYPE_CHECKING:
     from companion.predictor import DriftPredictor
@@ -179,7 +188,51 @@ class RangeSelection:
     anchor: str
     range: AnchorRange | None
     age_ms: int
-    reason: str | None
+    reason: Reason | None
+
+
+class _Common(TypedDict):
+    drift_m: float
+    drift_velocity_mps: float
+    range_age_ms: int
+    horizontal_range_m: float
+
+
+def make_status(
+    stamp_ns: int,
+    mode: str,
+    *,
+    reason: Reason | None,
+    zone: str = "",
+    anchor: str | None = None,
+    x: float = math.nan,
+    y: float = math.nan,
+    ai_source: str = "off",
+    drift_m: float = math.nan,
+    drift_velocity_mps: float = math.nan,
+    weight: float = 0.0,
+    factors: WeightFactors | None = None,
+    landmarks: int = 0,
+    range_age_ms: int = -1,
+    horizontal_range_m: float = math.nan,
+    turnaround: bool = False,
+    zone_glitches: int = 0,
+    cycles_since_switch: int = -1,
+    anchor_switches: int = 0,
+) -> CompanionStatus:
+    """The one builder of status records (fields: ``shared.records.CompanionStatus``).
+
+    The fusion cycle fills the cycle's fields; ``seq`` is 0 and the loop's fields (edge
+    and clock health, rates, bridge) keep their defaults until ``companion.loop`` sets them.
+    """
+    return CompanionStatus(
+        v=SCHEMA_VERSION, stamp_ns=stamp_ns, seq=0, mode=mode, zone=zone, anchor=anchor,
+        reason=reason, x=x, y=y, drift_m=drift_m, drift_velocity_mps=drift_velocity_mps,
+        weight=weight, factors=factors, ai_source=ai_source, landmarks=landmarks,
+        range_age_ms=range_age_ms, horizontal_range_m=horizontal_range_m,
+        turnaround=turnaround, zone_glitches=zone_glitches,
+        cycles_since_switch=cycles_since_switch, anchor_switches=anchor_switches,
+    )
 
 
 def validate_fusion_config(cfg: FusionConfig) -> None:
@@ -351,9 +404,6 @@ class FusionCycle:
         self._latest: dict[str, tuple[int, AnchorRange]] = {}
         self._unknown: dict[str, int] = {}
         self._prev_pose: Pose2D | None = None
-        self._seq = 0
-        self._last_range_seq: int | None = None
-        self._seq_gaps = 0
         self._glitches = 0
         self._switches = 0
         self._since = -1
@@ -365,12 +415,9 @@ class FusionCycle:
 
         Device ids are mapped to site ids (``SiteConfig.anchor``); ids the site does not
         know are remembered only to explain a missing range. An update older than the
-        one held for an anchor does not replace it. Sequence gaps are counted; a
-        sequence that restarts (edge restart) is not a gap.
+        one held for an anchor does not replace it. (Sequence gaps are the loop's
+        business: ``companion.loop.CompanionLoop`` counts them.)
         """
-        if self._last_range_seq is not None and update.seq > self._last_range_seq + 1:
-            self._seq_gaps += update.seq - self._last_range_seq - 1
-        self._last_range_seq = update.seq
         for r in update.ranges:
             cfg = self.site.anchor(r.anchor)
             if cfg is None:
@@ -391,20 +438,20 @@ class FusionCycle:
                 abs(stamp_ns - t) <= self._max_age_ns for t in self._unknown.values()
             )
             return RangeSelection(
-                anchor_id, None, -1, "unknown_anchor" if unknown_recent else "no_range"
+                anchor_id, None, -1, Reason.UNKNOWN_ANCHOR if unknown_recent else Reason.NO_RANGE
             )
         t, r = held
         age_ns = stamp_ns - t
         age_ms = round(age_ns / 1e6)
-        reason: str | None = None
+        reason: Reason | None = None
         if abs(age_ns) > self._max_age_ns:
-            reason = "stale"
+            reason = Reason.STALE
         elif r.flags & RangeFlag.UNKNOWN_ANCHOR:
-            reason = "unknown_anchor"
+            reason = Reason.UNKNOWN_ANCHOR
         elif not r.usable or not r.filtered_m > 0.0:
-            reason = "invalid"
+            reason = Reason.INVALID
         elif not r.confidence >= self._cfg.min_confidence:
-            reason = "low_confidence"
+            reason = Reason.LOW_CONFIDENCE
         return RangeSelection(anchor_id, r, age_ms, reason)
 
     # ------------------------------------------------------------------ cycle
@@ -413,41 +460,28 @@ class FusionCycle:
         pose: Pose2D,
         zone: str,
         anchor: str | None,
-        reason: str | None,
+        reason: Reason | None,
         ai_source: str,
-        **kw: object,
+        *,
+        drift_m: float = math.nan,
+        drift_velocity_mps: float = math.nan,
+        weight: float = 0.0,
+        factors: WeightFactors | None = None,
+        landmarks: int = 0,
+        range_age_ms: int = -1,
+        horizontal_range_m: float = math.nan,
     ) -> CompanionStatus:
-        self._seq += 1
-        fields: dict[str, object] = {
-            "drift_m": math.nan,
-            "drift_velocity_mps": math.nan,
-            "weight": 0.0,
-            "factors": None,
-            "landmarks": 0,
-            "range_age_ms": -1,
-            "horizontal_range_m": math.nan,
-        }
-        fields.update(kw)
-        return CompanionStatus(
-            v=SCHEMA_VERSION,
-            stamp_ns=pose.stamp_ns,
-            seq=self._seq,
-            mode=self.mode,
-            zone=zone,
-            anchor=anchor,
-            reason=reason,
-            x=pose.x,
-            y=pose.y,
-            ai_source=ai_source,
-            seq_gaps=self._seq_gaps,
-            turnaround=self._turnaround,
-            zone_glitches=self._glitches,
-            cycles_since_switch=self._since,
+        return make_status(
+            pose.stamp_ns, self.mode, reason=reason, zone=zone, anchor=anchor, x=pose.x,
+            y=pose.y, ai_source=ai_source, drift_m=drift_m,
+            drift_velocity_mps=drift_velocity_mps, weight=weight, factors=factors,
+            landmarks=landmarks, range_age_ms=range_age_ms,
+            horizontal_range_m=horizontal_range_m, turnaround=self._turnaround,
+            zone_glitches=self._glitches, cycles_since_switch=self._since,
             anchor_switches=self._switches,
-            **fields,  # type: ignore[arg-type]
         )
 
-    def _reject(self, pose: Pose2D, reason: str) -> FusionOutput:
+    def _reject(self, pose: Pose2D, reason: Reason) -> FusionOutput:
         z = self._zones.current
         src = "off" if self.mode != "ai" else "fallback:" + reason
         return FusionOutput((), self._status(pose, z.name if z else "", None, reason, src), None)
@@ -470,10 +504,10 @@ class FusionCycle:
         if boost_override is not None and self.mode != "ai":
             raise ValueError(f"boost_override needs mode 'ai' (this cycle runs {self.mode!r})")
         if not (math.isfinite(pose.x) and math.isfinite(pose.y) and math.isfinite(pose.yaw)):
-            return self._reject(pose, "bad_pose")
+            return self._reject(pose, Reason.BAD_POSE)
         prev = self._prev_pose
         if prev is not None and pose.stamp_ns <= prev.stamp_ns:
-            return self._reject(pose, "pose_out_of_order")
+            return self._reject(pose, Reason.POSE_OUT_OF_ORDER)
         self._prev_pose = pose
         cfg = self._cfg
 
@@ -502,7 +536,7 @@ class FusionCycle:
         drift_m: float | None = None
         drift_v: float | None = None
         r_h = math.nan
-        if sel.range is not None and sel.reason in (None, "low_confidence"):
+        if sel.range is not None and sel.reason in (None, Reason.LOW_CONFIDENCE):
             r_h, _clamped = horizontal_range(sel.range.filtered_m, anchor.z - self._tag_h)
             d = compute_drift(anchor.x, anchor.y, pose.x, pose.y, r_h)
             self._drift_vel.add(pose.stamp_ns, d.drift_m)
@@ -535,20 +569,20 @@ class FusionCycle:
         else:
             boost, ai_source = 1.0, "off"
 
-        reason: str | None
+        reason: Reason | None
         if self.mode == "baseline":
-            reason = "baseline"
+            reason = Reason.BASELINE
         elif zs.glitch:
-            reason = "pose_glitch"
+            reason = Reason.POSE_GLITCH
         else:
             reason = sel.reason
 
-        common: dict[str, object] = {
-            "drift_m": math.nan if drift_m is None else drift_m,
-            "drift_velocity_mps": math.nan if drift_v is None else drift_v,
-            "range_age_ms": sel.age_ms,
-            "horizontal_range_m": r_h,
-        }
+        common = _Common(
+            drift_m=math.nan if drift_m is None else drift_m,
+            drift_velocity_mps=math.nan if drift_v is None else drift_v,
+            range_age_ms=sel.age_ms,
+            horizontal_range_m=r_h,
+        )
         if reason is None:
             assert confidence is not None and drift_m is not None
             # The two along-corridor positions the range allows, and which one to trust.
@@ -582,7 +616,7 @@ class FusionCycle:
                 self._side.fix(along, fix_along)
             if not w > 0.0 and geometry <= 0.0:
                 status = self._status(
-                    pose, zs.zone.name, None, "ambiguous_geometry", ai_source,
+                    pose, zs.zone.name, None, Reason.AMBIGUOUS_GEOMETRY, ai_source,
                     factors=factors, **common,
                 )
                 return FusionOutput((), status, features)
@@ -601,6 +635,6 @@ class FusionCycle:
                     weight=w, factors=factors, landmarks=1, **common,
                 )
                 return FusionOutput((lm,), status, features)
-            reason = "degenerate_geometry"
+            reason = Reason.DEGENERATE_GEOMETRY
         status = self._status(pose, zs.zone.name, None, reason, ai_source, **common)
         return FusionOutput((), status, features)

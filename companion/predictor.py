@@ -318,3 +318,32 @@ class DriftPredictor:
         """``push`` then ``predict``."""
         self.push(features)
         return self.predict()
+
+
+def load_predictor(
+    cfg: FusionConfig, model: Path | str | None = None, mode: str = "ai"
+) -> DriftPredictor | None:
+    """The drift predictor every command uses for ``ai`` mode (None in other modes).
+
+    Args:
+        cfg: The site's fusion tuning (window, ai_boost clip).
+        model: An explicit model file; None = the shipped ``MODEL_PATH``.
+        mode: The fusion mode; only ``ai`` gets a predictor.
+
+    Raises:
+        ModelError: an explicit ``model`` does not exist, or a model is unusable. The
+            shipped default may be absent (a checkout without ``make train``): then the
+            predictor falls back to ai_boost 1.0, says so in the log and in the status
+            (``ai_source = "fallback:no_model"``).
+    """
+    if mode != "ai":
+        return None
+    if model is not None and not Path(model).is_file():
+        raise ModelError(f"drift predictor model {model}: no such file")
+    pred = DriftPredictor(MODEL_PATH if model is None else model, cfg)
+    if pred.fallback_reason is not None:
+        _log.warning(
+            "ai mode without a usable model (%s): ai_boost falls back to 1.0, status "
+            "ai_source says so", pred.fallback_reason,
+        )
+    return pred

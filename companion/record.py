@@ -25,7 +25,8 @@ Log times are the companion's wall clock at arrival/publication.
 Public API: ``BagRecorder(path, codec)`` (``write_ranges``, ``write_status``, ``write_tf``,
 ``write_tracked_pose``, ``write_landmarks``, ``close``; a context manager),
 ``bag_dir_for(path)``, ``record_to_json``, ``range_update_from_json``,
-``status_from_json``, ``replay_bag(path, site, mode, ...) -> ReplaySummary``, ``TOPICS``.
+``status_from_json``, ``replay_outputs``/``replay_bag(path, site, codec, ...)`` (the bag
+through ``companion.loop.CompanionLoop``), ``TOPICS``.
 """
 
 from __future__ import annotations
@@ -46,6 +47,7 @@ from companion.ros.messages import (
     TF_MESSAGE,
     RosCodec,
 )
+from shared.config import SiteConfig, with_companion
 from shared.errors import RecordError
 from shared.records import (
     AnchorRange,
@@ -58,9 +60,9 @@ from shared.records import (
 from shared.records import encode as encode_record
 
 if TYPE_CHECKING:
-    from companion.fusion import Mode
+    from companion.loop import Output, Published
     from companion.predictor import DriftPredictor
-    from shared.config import SiteConfig
+    from companion.ros.messages import LandmarkList
 
 TOPIC_TF: Final = "/tf"
 TOPIC_TRACKED_POSE: Final = "/tracked_pose"
@@ -266,11 +268,11 @@ def iter_bag(path: Path | str, codec: RosCodec) -> Iterator[tuple[str, int, byte
 
 
 class ReplaySummary(msgspec.Struct, frozen=True):
-    """What a replay through the fusion produced.
+    """What a replay through the companion loop produced.
 
     Attributes:
-        cycles: Fusion cycles run.
-        nonempty: Cycles that produced a landmark.
+        cycles: LandmarkLists the loop published (one per cycle, degraded or not).
+        nonempty: Of those, the lists with a landmark.
         reasons: Why cycles produced none (reason → count).
         anchors: Anchor → landmarks produced.
         range_records: Range records fed.
@@ -293,108 +295,98 @@ class ReplaySummary(msgspec.Struct, frozen=True):
     recorded_nonempty: int
 
 
-def replay_bag(
+def replay_outputs(
     path: Path | str,
     site: SiteConfig,
-    mode: Mode,
     codec: RosCodec,
     predictor: DriftPredictor | None = None,
     pose_source: Literal["auto", "tf", "tracked_pose"] = "auto",
-    map_frame: str = "map",
-    odom_frame: str = "odom",
-    base_frame: str | None = None,
-    max_rate_hz: float = 20.0,
-) -> ReplaySummary:
-    """Feed a recorded bag through a fresh ``FusionCycle`` (offline, stamp-driven).
+) -> tuple[list[Published], dict[str, int], list[LandmarkList]]:
+    """Feed a recorded bag through a fresh ``CompanionLoop``, as the live app fed it.
 
-    Ranges go to ``on_ranges``; each pose (``/tf`` composed by a ``TfBuffer``, or
-    ``/tracked_pose``) runs one cycle, at most ``max_rate_hz`` by pose stamps, exactly
-    as the live app does. The live app's edge watchdog (wall-clock) is not replayed.
+    Every recorded input goes to the loop with its log time as the clock (the live app
+    recorded each input with the clock it gave the loop), so the rate gate, degraded
+    mode and the status come out as they did live. Not replayed: the edge's liveliness
+    token (not recorded) and idle ticks (a pose stall is seen at the next range record).
 
     Args:
         path: The bag directory (or the ``OUT.mcap`` name given to ``record``).
-        site: Site configuration.
-        mode: Fusion mode.
+        site: Site configuration (``site.companion``: mode, frames, rate, timeouts).
         codec: CDR codec.
         predictor: Drift predictor for ``ai``.
         pose_source: ``auto`` uses ``/tf`` if the bag has any, else ``/tracked_pose``.
-        map_frame: Map frame of the TF chain.
-        odom_frame: Odom frame ("" for a direct map→base chain).
-        base_frame: Robot frame; None = ``site.fusion.tracking_frame``.
-        max_rate_hz: Cycle rate bound.
+
+    Returns:
+        What the loop published, its counters (plus ``bad_records``), and the
+        LandmarkLists recorded in the bag (what the live run published).
+
+    Raises:
+        RecordingError: the bag cannot be opened.
     """
-    from companion.fusion import FusionCycle
-    from companion.ros.tf import TfBuffer, pose_from_tracked_pose
+    from companion.loop import CompanionLoop, Published
 
     msgs = list(iter_bag(path, codec))
     if pose_source == "auto":
         pose_source = "tf" if any(t == TOPIC_TF for t, _, _ in msgs) else "tracked_pose"
-    fusion = FusionCycle(site, mode, predictor)
-    tf = TfBuffer(map_frame, odom_frame or None, base_frame or site.fusion.tracking_frame)
-    period = round(1e9 / max_rate_hz)
-    last: int | None = None
-    cycles = nonempty = ranges = bad = pose_err = rec_lists = rec_nonempty = 0
+    site = with_companion(site, pose_source=pose_source)
+    loop = CompanionLoop(site, predictor, codec=codec)
+    published: list[Published] = []
+    recorded: list[LandmarkList] = []
+    bad = 0
+    for topic, t, raw in msgs:
+        outputs: list[Output] = []
+        try:
+            if topic == TOPIC_RANGES:
+                try:
+                    update = range_update_from_json(codec.decode_string(raw))
+                except RecordError as err:
+                    outputs = loop.on_decode_error(str(err))
+                else:
+                    outputs = loop.on_ranges(update, t)
+            elif topic == TOPIC_LANDMARK:
+                recorded.append(codec.decode_landmark_list(raw))
+            elif topic == TOPIC_TF and pose_source == "tf":
+                outputs = loop.on_tf(raw, t)
+            elif topic == TOPIC_TRACKED_POSE and pose_source == "tracked_pose":
+                outputs = loop.on_tracked_pose(raw, t)
+        except (CompanionError, RecordError):
+            bad += 1
+        published += [o for o in outputs if isinstance(o, Published)]
+    counters = loop.counters()
+    counters["bad_records"] = bad + counters["decode_errors"] + counters["tf_errors"]
+    return published, counters, recorded
+
+
+def replay_bag(
+    path: Path | str,
+    site: SiteConfig,
+    codec: RosCodec,
+    predictor: DriftPredictor | None = None,
+    pose_source: Literal["auto", "tf", "tracked_pose"] = "auto",
+) -> ReplaySummary:
+    """``replay_outputs`` summed up (``uwb-carto replay``)."""
+    published, counters, recorded = replay_outputs(path, site, codec, predictor, pose_source)
     reasons: Counter[str] = Counter()
     anchors: Counter[str] = Counter()
     weights: list[float] = []
-
-    def cycle(pose: Any) -> None:
-        nonlocal cycles, nonempty
-        out = fusion.step(pose)
-        cycles += 1
-        if out.landmarks:
-            nonempty += 1
-            for lm in out.landmarks:
+    for p in published:
+        if p.landmarks:
+            for lm in p.landmarks:
                 anchors[lm.id] += 1
                 weights.append(lm.translation_weight)
         else:
-            reasons[out.status.reason or "none"] += 1
-
-    for topic, _t, raw in msgs:
-        try:
-            if topic == TOPIC_RANGES:
-                fusion.on_ranges(range_update_from_json(codec.decode_string(raw)))
-                ranges += 1
-            elif topic == TOPIC_LANDMARK:
-                rec_lists += 1
-                rec_nonempty += bool(codec.decode_landmark_list(raw).landmarks)
-            elif topic == TOPIC_TF and pose_source == "tf":
-                if not tf.add_all(codec.decode_tf(raw)):
-                    continue
-                stamp = tf.latest_stamp()
-                if stamp is None or (last is not None and stamp - last < period):
-                    continue
-                last = stamp
-                try:
-                    pose = tf.lookup(stamp)
-                except CompanionError:
-                    pose_err += 1
-                    continue
-                cycle(pose)
-            elif topic == TOPIC_TRACKED_POSE and pose_source == "tracked_pose":
-                ps = codec.decode_pose_stamped(raw)
-                if last is not None and ps.stamp_ns - last < period:
-                    continue
-                last = ps.stamp_ns
-                try:
-                    pose = pose_from_tracked_pose(ps, map_frame)
-                except CompanionError:
-                    pose_err += 1
-                    continue
-                cycle(pose)
-        except (CompanionError, RecordError):
-            bad += 1
+            reasons[p.status.reason or "none"] += 1
     return ReplaySummary(
-        cycles=cycles,
-        nonempty=nonempty,
+        cycles=len(published),
+        nonempty=sum(1 for p in published if p.landmarks),
         reasons=dict(reasons),
         anchors=dict(anchors),
-        range_records=ranges,
-        bad_records=bad,
-        pose_errors=pose_err,
+        range_records=counters["ranges"] + counters["out_of_order"],
+        bad_records=counters["bad_records"],
+        pose_errors=counters["pose_errors"],
         mean_weight=sum(weights) / len(weights) if weights else 0.0,
-        recorded_lists=rec_lists,
-        recorded_nonempty=rec_nonempty,
+        recorded_lists=len(recorded),
+        recorded_nonempty=sum(1 for lst in recorded if lst.landmarks),
     )
 
 

@@ -257,6 +257,39 @@ class FusionConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     geometry_margin_m: float = 0.5
 
 
+class CompanionConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """How the companion runs (``uwb-carto run``/``replay``; CLI options override these).
+
+    Attributes:
+        mode: Fusion mode: ``baseline`` (no landmarks), ``uwb`` or ``ai``.
+        pose_source: ``tf`` (compose map→odom→base) or ``tracked_pose``.
+        map_frame: Cartographer's map frame.
+        odom_frame: The odom frame, or "" when Cartographer publishes map→base directly.
+        base_frame: The robot frame to localise; None = ``fusion.tracking_frame``.
+        max_rate_hz: Upper bound of fusion cycles per second (by pose stamps).
+        edge_timeout_s: No range record for this long (arrival time) = ``edge_stale``.
+        pose_timeout_s: No pose for this long (arrival time) after the first one = the
+            pose source stalled: empty lists with reason ``pose_stale`` at ``max_rate_hz``.
+        clock_tolerance_ms: Clock offset beyond which the status flags the clocks.
+        clock_window: Records in the clock-offset window.
+        discover_timeout_s: rmw_zenoh: how long to wait for Cartographer's tokens at start.
+        queue_size: Hand-off queue length between Zenoh threads and the worker.
+    """
+
+    mode: Literal["baseline", "uwb", "ai"] = "uwb"
+    pose_source: Literal["tf", "tracked_pose"] = "tf"
+    map_frame: str = "map"
+    odom_frame: str = "odom"
+    base_frame: str | None = None
+    max_rate_hz: float = 20.0
+    edge_timeout_s: float = 0.3
+    pose_timeout_s: float = 0.5
+    clock_tolerance_ms: float = 200.0
+    clock_window: int = 50
+    discover_timeout_s: float = 1.0
+    queue_size: int = 2000
+
+
 class SiteConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """A whole site: corridor, anchors, zones, robot limits and tuning.
 
@@ -269,6 +302,7 @@ class SiteConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         edge: Edge chain tuning.
         fusion: Companion fusion tuning.
         frame: The survey frame and the robot's start pose in it.
+        companion: How the companion runs (mode, frames, rates, timeouts).
     """
 
     name: str
@@ -279,6 +313,7 @@ class SiteConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     edge: EdgeFilterConfig = msgspec.field(default_factory=EdgeFilterConfig)
     fusion: FusionConfig = msgspec.field(default_factory=FusionConfig)
     frame: FrameConfig = msgspec.field(default_factory=FrameConfig)
+    companion: CompanionConfig = msgspec.field(default_factory=CompanionConfig)
 
     def anchor(self, anchor_id: str) -> AnchorConfig | None:
         """The anchor with this id (or device id), or None."""
@@ -333,6 +368,20 @@ def validate_site(site: SiteConfig) -> None:
         raise ConfigError("edge.smoothing_alpha must be in (0, 1]")
     if site.fusion.ai_boost_min > site.fusion.ai_boost_max:
         raise ConfigError("fusion.ai_boost_min must be <= fusion.ai_boost_max")
+
+
+def with_companion(site: SiteConfig, source: str = "options", **changes: object) -> SiteConfig:
+    """``site`` with some ``companion`` fields changed (CLI options), checked like the file.
+
+    Raises:
+        ConfigError: naming ``source`` and the field.
+    """
+    fields = msgspec.structs.asdict(site.companion) | changes
+    try:
+        companion = msgspec.convert(fields, CompanionConfig)
+    except msgspec.ValidationError as err:
+        raise ConfigError(f"{source}: {err}") from err
+    return msgspec.structs.replace(site, companion=companion)
 
 
 def parse_site(text: str | bytes, source: str = "<site>") -> SiteConfig:

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import enum
 import math
+from enum import StrEnum
 from typing import Final, TypeVar
 
 import msgspec
@@ -70,13 +71,6 @@ class RangeFlag(enum.IntFlag):
             | cls.UNKNOWN_ANCHOR
             | cls.DEAD
         )
-
-
-def metres_to_mm(value: float) -> int | None:
-    """Convert metres to integer millimetres for the wire; None if not finite."""
-    if not math.isfinite(value):
-        return None
-    return round(value * 1000.0)
 
 
 class AnchorRange(msgspec.Struct, array_like=True, frozen=True, omit_defaults=True):
@@ -211,6 +205,40 @@ class WeightFactors(msgspec.Struct, array_like=True, frozen=True):
     geometry: float = 1.0
 
 
+class Reason(StrEnum):
+    """Why a cycle published no landmark (``CompanionStatus.reason``; a str on the wire).
+
+    From the fusion cycle (``companion.fusion``): ``baseline`` (the mode publishes none),
+    ``pose_glitch`` (a non-adjacent zone jump is being rejected), ``no_range`` (the zone's
+    anchor never reported), ``unknown_anchor`` (flagged unknown by the edge, or only ids
+    the site does not know reported: an edge/companion site mismatch), ``stale`` (range
+    older, or further ahead, than ``fusion.max_range_age_s``), ``invalid`` (rejected by
+    the edge), ``low_confidence`` (below ``fusion.min_confidence``),
+    ``degenerate_geometry`` (pose on the anchor, bearing undefined),
+    ``ambiguous_geometry`` (the mirror ambiguity along the corridor, weight 0),
+    ``bad_pose`` (non-finite pose), ``pose_out_of_order`` (stamp not after the last).
+    From the loop (``companion.loop``): ``edge_lost`` (the edge's liveliness token went),
+    ``edge_stale`` (no range record for ``companion.edge_timeout_s``), ``pose_stale`` (no
+    pose for ``companion.pose_timeout_s``), ``no_pose`` (the pose could not be looked up).
+    """
+
+    BASELINE = "baseline"
+    POSE_GLITCH = "pose_glitch"
+    NO_RANGE = "no_range"
+    UNKNOWN_ANCHOR = "unknown_anchor"
+    STALE = "stale"
+    INVALID = "invalid"
+    LOW_CONFIDENCE = "low_confidence"
+    DEGENERATE_GEOMETRY = "degenerate_geometry"
+    AMBIGUOUS_GEOMETRY = "ambiguous_geometry"
+    BAD_POSE = "bad_pose"
+    POSE_OUT_OF_ORDER = "pose_out_of_order"
+    EDGE_LOST = "edge_lost"
+    EDGE_STALE = "edge_stale"
+    POSE_STALE = "pose_stale"
+    NO_POSE = "no_pose"
+
+
 class CompanionStatus(msgspec.Struct, array_like=True, frozen=True, tag="s", tag_field="k"):
     """One fusion cycle's outcome, published by the companion every cycle.
 
@@ -221,9 +249,9 @@ class CompanionStatus(msgspec.Struct, array_like=True, frozen=True, tag="s", tag
         mode: ``baseline``, ``uwb`` or ``ai``.
         zone: Active zone name ("" before the first pose).
         anchor: Anchor used this cycle, or None.
-        reason: Why no landmark was produced (``stale``, ``invalid``,
-            ``low_confidence``, ``unknown_anchor``, ``no_range``, ``baseline``,
-            ``no_pose``, ``edge_lost``...), or None when a landmark was sent.
+        reason: Why no landmark was produced (a ``Reason`` value), or None when a
+            landmark was sent. A plain str on the wire, so a newer companion's reason
+            still decodes.
         x: Pose x in the map frame (m).
         y: Pose y in the map frame (m).
         drift_m: Drift (eq. 2) in m, NaN when not computable.

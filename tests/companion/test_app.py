@@ -10,11 +10,12 @@ from typing import Any
 
 import pytest
 
-from companion.app import AppConfig, ClockOffset, CompanionApp
+from companion.app import AppConfig, CompanionApp
+from companion.loop import ClockOffset
 from companion.ros.bridge import BridgeConfig, decode_attachment
 from companion.ros.messages import LandmarkList, PoseStamped, Transform, get_codec
 from shared import keys
-from shared.config import load_site
+from shared.config import load_site, with_companion
 from shared.records import (
     SCHEMA_VERSION,
     AnchorRange,
@@ -137,9 +138,10 @@ def world() -> Iterator[World]:
     w.close()
 
 
-def make_app(w: World, **kw: Any) -> CompanionApp:
-    cfg = AppConfig(robot=ROBOT, mode="uwb", discover_timeout_s=0.2, **kw)
-    app = CompanionApp(w.comp, load_site(SITE_EXAMPLE), cfg)
+def make_app(w: World, bridge: BridgeConfig | None = None, **kw: Any) -> CompanionApp:
+    cfg = AppConfig(robot=ROBOT, bridge=bridge or BridgeConfig())
+    site = with_companion(load_site(SITE_EXAMPLE), mode="uwb", discover_timeout_s=0.2, **kw)
+    app = CompanionApp(w.comp, site, cfg)
     app.start()
     return app
 
@@ -333,14 +335,16 @@ def test_clock_offset_estimator() -> None:
 
 
 def test_ai_mode_without_a_model_falls_back_and_says_so(world: World, tmp_path: Any) -> None:
-    from companion.app import make_predictor
+    from companion.errors import ModelError
+    from companion.predictor import DriftPredictor, load_predictor
 
-    site = load_site(SITE_EXAMPLE)
-    pred = make_predictor("ai", site, str(tmp_path / "missing.onnx"))
-    assert pred is not None and pred.fallback_reason == "no_model"
+    site = with_companion(load_site(SITE_EXAMPLE), mode="ai", discover_timeout_s=0.2)
+    with pytest.raises(ModelError, match="no such file"):  # an explicit model must exist
+        load_predictor(site.fusion, tmp_path / "missing.onnx")
+    pred = DriftPredictor(tmp_path / "missing.onnx", site.fusion)  # the shipped default's case
+    assert pred.fallback_reason == "no_model"
     world.listen_landmarks("landmark")
-    app = CompanionApp(world.comp, site, AppConfig(robot=ROBOT, mode="ai", discover_timeout_s=0.2),
-                       predictor=pred)
+    app = CompanionApp(world.comp, site, AppConfig(robot=ROBOT), predictor=pred)
     app.start()
     try:
         world.edge_token(True)

@@ -17,11 +17,12 @@ from companion.record import (
     record_live,
     record_to_json,
     replay_bag,
+    replay_outputs,
     status_from_json,
 )
 from companion.ros.bridge import BridgeConfig
 from companion.ros.messages import PoseStamped, Transform, get_codec
-from shared.config import load_site
+from shared.config import load_site, with_companion
 from shared.errors import RecordError
 from shared.records import (
     SCHEMA_VERSION,
@@ -111,21 +112,21 @@ def test_replay_runs_the_fusion_over_a_bag(tmp_path: Path) -> None:
     bag = _synthetic_bag(tmp_path / "r.mcap")
     site = load_site(SITE_EXAMPLE)
     for src in ("tf", "tracked_pose"):
-        s = replay_bag(bag, site, "uwb", CODEC, pose_source=src)  # type: ignore[arg-type]
+        s = replay_bag(bag, site, CODEC, pose_source=src)  # type: ignore[arg-type]
         assert s.cycles == 40
         assert s.nonempty > 30 and set(s.anchors) == {"B"}
         assert s.range_records == 20 and s.bad_records == 0
         assert s.recorded_lists == 40 and s.recorded_nonempty == 0
         assert s.mean_weight > 0
-    base = replay_bag(bag, site, "baseline", CODEC)
+    base = replay_bag(bag, with_companion(site, mode="baseline"), CODEC)
     assert base.nonempty == 0 and base.reasons == {"baseline": 40}
 
 
 def test_live_record_next_to_the_running_app_and_app_record_option(tmp_path: Path) -> None:
     w = World()
     app_rec = BagRecorder(tmp_path / "app.mcap", CODEC)
-    app = CompanionApp(w.comp, load_site(SITE_EXAMPLE),
-                       AppConfig(robot=ROBOT, discover_timeout_s=0.2), recorder=app_rec)
+    app = CompanionApp(w.comp, with_companion(load_site(SITE_EXAMPLE), discover_timeout_s=0.2),
+                       AppConfig(robot=ROBOT), recorder=app_rec)
     try:
         app.start()
         w.edge_token(True)
@@ -151,5 +152,49 @@ def test_live_record_next_to_the_running_app_and_app_record_option(tmp_path: Pat
             assert n > 20
     assert app_rec.counts["/landmark"] == app_rec.counts["/uwbcarto/status"] > 10
     assert app_rec.counts["/tf"] > 10 and app_rec.counts["/uwbcarto/ranges"] > 10
-    s = replay_bag(rec.path, load_site(SITE_EXAMPLE), "uwb", CODEC)
+    s = replay_bag(rec.path, load_site(SITE_EXAMPLE), CODEC)
     assert s.nonempty > 0 and s.recorded_nonempty > 0
+
+
+@pytest.mark.parametrize("mode", ["uwb", "ai"])
+def test_replay_of_a_live_recording_publishes_the_same_landmark_lists(
+    tmp_path: Path, mode: str
+) -> None:
+    """A live loopback session recorded by the app, replayed: the same lists, to 1e-9."""
+    from companion.predictor import load_predictor
+
+    site = with_companion(load_site(SITE_EXAMPLE), mode=mode, discover_timeout_s=0.2)
+    w = World()
+    rec = BagRecorder(tmp_path / "live.mcap", CODEC)
+    app = CompanionApp(w.comp, site, AppConfig(robot=ROBOT), recorder=rec,
+                       predictor=load_predictor(site.fusion, None, mode))
+    try:
+        app.start()
+        w.edge_token(True)
+        w.start_ranges()
+        w.start_poses("tf")
+        threading.Event().wait(2.0)
+        w.ranges_on.clear()  # a stretch of degraded mode (edge_stale) inside the recording
+        threading.Event().wait(0.6)
+        w.ranges_on.set()
+        threading.Event().wait(1.0)
+    finally:
+        app.stop()
+        rec.close()
+        w.close()
+    published, counters, recorded = replay_outputs(
+        rec.path, site, CODEC, predictor=load_predictor(site.fusion, None, mode)
+    )
+    assert len(recorded) == app.counters()["landmark_lists"] > 40
+    assert len(published) == len(recorded)
+    assert sum(1 for lst in recorded if lst.landmarks) > 10
+    assert any(p.status.reason == "edge_stale" for p in published[20:])
+    for live, again in zip(recorded, published, strict=True):
+        assert live.stamp_ns == again.stamp_ns and live.frame_id == again.frame
+        assert [e.id for e in live.landmarks] == [o.id for o in again.landmarks]
+        for e, o in zip(live.landmarks, again.landmarks, strict=True):
+            assert e.translation_weight == pytest.approx(o.translation_weight, abs=1e-9)
+            assert e.rotation_weight == pytest.approx(o.rotation_weight, abs=1e-9)
+            for a, b in ((e.x, o.x), (e.y, o.y), (e.z, o.z)):
+                assert a == pytest.approx(b, abs=1e-9)
+    assert counters["ranges"] == app.counters()["ranges"]

@@ -100,13 +100,6 @@ def test_older_update_does_not_replace_newer() -> None:
     )
 
 
-def test_seq_gaps_counted_restart_not() -> None:
-    fc = FusionCycle(site(), "uwb")
-    for seq in (1, 2, 5, 6, 0, 1):
-        fc.on_ranges(update(stamp(0), {"B": 5.0}, seq=seq))
-    assert fc.step(pose(0, 10.0)).status.seq_gaps == 2
-
-
 def test_horizontal_range_correction() -> None:
     s = site()
     a = s.anchor("B")
@@ -185,7 +178,7 @@ def test_bad_and_out_of_order_poses_rejected_without_state_change() -> None:
     assert old.status.reason == "pose_out_of_order" and old.features is None
     nxt = fc.step(pose(6, 10.0))
     assert nxt.status.cycles_since_switch == first.status.cycles_since_switch + 1
-    assert nxt.status.seq == 4
+    assert nxt.status.seq == 0  # numbered by the loop that publishes it (companion.loop)
 
 
 def test_pose_glitch_suppresses_landmark() -> None:

@@ -97,8 +97,6 @@ def test_status_round_trip() -> None:
 def test_flags_rejecting() -> None:
     assert r.RangeFlag.GATED & r.RangeFlag.rejecting()
     assert not r.RangeFlag.UNSTABLE & r.RangeFlag.rejecting()
-    assert r.metres_to_mm(float("nan")) is None
-    assert r.metres_to_mm(1.2344) == 1234
 
 
 @given(st.binary(max_size=200))

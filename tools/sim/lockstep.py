@@ -4,10 +4,11 @@ Every 20 Hz cycle on simulated time:
 
 1. the tag lines that have arrived by the cycle's stamp go through the real
    ``dwm1001-lec`` parser and the real ``edge.pipeline.RangePipeline``; each
-   ``RangeUpdate`` goes to the real ``companion.fusion.FusionCycle.on_ranges``;
+   ``RangeUpdate`` goes to the companion's real loop (``companion.loop.CompanionLoop``,
+   the object the live app, replay and the tests drive), arriving at its stamp;
 2. the local-SLAM pose of this cycle goes to the virtual Cartographer (motion
    filter, nodes, global optimization every ``optimize_every_n_nodes`` nodes);
-3. the pose it publishes (map→odom ⊕ local) goes to ``FusionCycle.step``;
+3. the pose it publishes (map→odom ⊕ local) goes to ``CompanionLoop.on_pose``;
    in ``ai`` mode an optional ``boost_policy`` (training's expert) sees the
    cycle's ground truth first and may override ai_boost;
 4. the landmark list goes back to the virtual Cartographer.
@@ -34,7 +35,8 @@ from typing import TYPE_CHECKING, Literal
 import msgspec
 import numpy as np
 
-from companion.fusion import FusionCycle, LandmarkObservation, Pose2D
+from companion.fusion import LandmarkObservation, Pose2D
+from companion.loop import CompanionLoop, first_published
 from edge.pipeline import RangePipeline
 from edge.protocols import get_parser
 from edge.protocols.base import Frame
@@ -439,7 +441,9 @@ def run_episode(
 
     parser = get_parser("dwm1001-lec")
     pipeline = RangePipeline(site)
-    fusion = FusionCycle(site, mode, predictor)
+    # The companion's own loop (rate gate, degraded mode, status), on the simulated
+    # clock: each input arrives at its stamp.
+    loop = CompanionLoop(site, predictor, mode=mode)
     backend = make_backend(cartographer, loaded, truth, odo, overrides, want_map)
     # True ranges at the pose times, for the per-cycle truth.
     tag = tag_positions(truth, truth.t, site.robot.tag_height_m)
@@ -461,7 +465,7 @@ def run_episode(
                     if not isinstance(ev, Frame):
                         continue
                     upd = pipeline.process(int(radio.stamp_ns[u]), ev)
-                    fusion.on_ranges(upd)
+                    loop.on_ranges(upd, int(radio.stamp_ns[u]))
                     for ar in upd.ranges:
                         j = index.get(ar.anchor)
                         if j is None:
@@ -488,7 +492,9 @@ def run_episode(
             range_age_s=tuple(t - lt for lt in last_t),
         )
         boost = boost_policy(ctx) if boost_policy is not None else None
-        out = fusion.step(Pose2D(stamp, ex, ey, eyaw), boost_override=boost)
+        out = first_published(loop.on_pose(Pose2D(stamp, ex, ey, eyaw), stamp, boost))
+        if out is None:  # the rate gate skipped this pose (poses above companion.max_rate_hz)
+            continue
         if out.landmarks:
             backend.add_landmarks(t, [
                 Observation(t, lm.id, (lm.x, lm.y, lm.z), lm.translation_weight)

@@ -1,0 +1,443 @@
+"""The companion's sans-I/O loop: range records, poses and a clock in; LandmarkLists, status out.
+
+``CompanionLoop`` owns every rule that decides what Cartographer gets; its callers own
+I/O and time (h11's ``Connection`` is the pattern). The Zenoh shell
+(``companion.app.CompanionApp``), ``uwb-carto replay`` (``companion.record.replay_bag``),
+the simulator's lockstep runner and the tests all drive this one object, so a replay of
+a recording reproduces what the live run published.
+
+Inputs, each with ``now_ns``, the companion's clock at arrival (the live shell passes the
+wall clock, which is also the log time of a recording, so a replay sees the same clock):
+
+* ``on_ranges(update)``: an edge range record. Records older than the last one
+  (reordered or duplicated on the way) are rejected and counted (``out_of_order``);
+  sequence gaps are counted (``seq_gaps``; the only place they are counted); a restarted
+  sequence is an edge restart, not a gap. ``on_decode_error`` counts one that did not
+  decode.
+* ``on_alive(alive)``: the edge's liveliness token came or went.
+* ``on_tf(cdr)`` / ``on_tracked_pose(cdr)``: Cartographer's pose (``/tf`` composed by a
+  ``TfBuffer``, or ``tracked_pose``); ``on_pose(pose)`` takes a ``Pose2D`` directly (the
+  simulator). Each runs at most one cycle, at most ``max_rate_hz`` by pose stamps.
+* ``tick()``: time passes (the shell calls it when idle); a stalled pose source then
+  yields empty lists with reason ``pose_stale``.
+
+Outputs: every call returns a list of ``Published`` (one LandmarkList + its status
+record, published every cycle, empty when degraded) and ``Notice`` (a log line the
+shell should emit: degraded/recovered, clocks off, dropped records).
+
+Degraded mode: no landmarks while the edge's token is gone (``edge_lost``, once it was
+seen) or no range record arrived for ``edge_timeout_s`` (``edge_stale``); it recovers by
+itself when data flows again (not in ``baseline`` mode, which never publishes landmarks).
+
+Status. Every status record is built by ``companion.fusion.make_status``; the fusion
+cycle fills the cycle's fields and this loop adds its own once, in ``_publish``
+(``seq``, the edge and clock health, the rates, the bridge). The fields are documented
+once, on ``shared.records.CompanionStatus``; the reasons on ``shared.records.Reason``.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from typing import TYPE_CHECKING, Final, Literal
+
+import msgspec
+
+from companion.errors import CompanionError
+from companion.fusion import FusionCycle, LandmarkObservation, Pose2D, make_status
+from companion.ros.messages import RosCodec, get_codec
+from companion.ros.tf import TfBuffer, pose_from_tracked_pose
+from shared.config import SiteConfig
+from shared.records import CompanionStatus, RangeUpdate, Reason
+
+if TYPE_CHECKING:
+    from companion.fusion import Mode
+    from companion.predictor import DriftPredictor
+    from companion.zones import ZoneSelector
+
+COUNTERS: Final = (
+    "ranges", "decode_errors", "out_of_order", "seq_gaps", "edge_restarts", "tf_errors",
+    "pose_errors", "cycles", "landmark_lists", "nonempty_lists",
+)
+"""The loop's counters (``CompanionLoop.counters``)."""
+
+
+class Published(msgspec.Struct, frozen=True):
+    """One LandmarkList to publish and the status record of its cycle.
+
+    Attributes:
+        stamp_ns: Header stamp of the list (the pose stamp).
+        frame: Header frame of the list (the tracking frame).
+        landmarks: The entries (empty: Cartographer still expects the list).
+        status: The status record.
+        features: The fusion's feature vector, None when no fusion cycle ran.
+    """
+
+    stamp_ns: int
+    frame: str
+    landmarks: tuple[LandmarkObservation, ...]
+    status: CompanionStatus
+    features: tuple[float, ...] | None = None
+
+
+class Notice(msgspec.Struct, frozen=True):
+    """A line for the log.
+
+    Attributes:
+        level: ``info`` or ``warning``.
+        text: The message.
+    """
+
+    level: Literal["info", "warning"]
+    text: str
+
+
+Output = Published | Notice
+
+
+class ClockOffset:
+    """Companion-minus-source clock offset from arrival times and record stamps.
+
+    The minimum of ``arrival − stamp`` over a window is the offset plus the smallest
+    transport latency (a few ms on a LAN), robust to queueing delays.
+    """
+
+    def __init__(self, window: int = 50, tolerance_ms: float = 200.0) -> None:
+        self._d: deque[int] = deque(maxlen=max(1, window))
+        self.tolerance_ms = tolerance_ms
+
+    def add(self, arrival_ns: int, stamp_ns: int) -> None:
+        """Record one arrival."""
+        self._d.append(arrival_ns - stamp_ns)
+
+    @property
+    def offset_ms(self) -> float:
+        """The estimate (ms); 0.0 before any record."""
+        return min(self._d) / 1e6 if self._d else 0.0
+
+    @property
+    def ok(self) -> bool:
+        """Whether the estimate is within tolerance (True before any record)."""
+        return abs(self.offset_ms) <= self.tolerance_ms
+
+
+class _Rate:
+    """Events per second over the last ``span_ns`` (by the caller's clock)."""
+
+    def __init__(self, span_ns: int = 2 * 10**9) -> None:
+        self._t: deque[int] = deque()
+        self._span = span_ns
+
+    def tick(self, now_ns: int) -> None:
+        self._t.append(now_ns)
+        self._trim(now_ns)
+
+    def _trim(self, now_ns: int) -> None:
+        while self._t and now_ns - self._t[0] > self._span:
+            self._t.popleft()
+
+    def hz(self, now_ns: int) -> float:
+        self._trim(now_ns)
+        if len(self._t) < 2:
+            return 0.0
+        dt = self._t[-1] - self._t[0]
+        return (len(self._t) - 1) * 1e9 / dt if dt > 0 else 0.0
+
+
+class CompanionLoop:
+    """The companion of one robot, without I/O (see the module docstring).
+
+    Args:
+        site: Site configuration; ``site.companion`` holds the loop's knobs.
+        predictor: The drift predictor for ``ai`` mode (None: ai_boost 1.0, said in status).
+        mode: Overrides ``site.companion.mode``.
+        codec: CDR codec for ``on_tf``/``on_tracked_pose`` (default: ``jazzy``'s).
+        zones: The zone selector (see ``companion.fusion.FusionCycle``).
+    """
+
+    def __init__(
+        self,
+        site: SiteConfig,
+        predictor: DriftPredictor | None = None,
+        *,
+        mode: Mode | None = None,
+        codec: RosCodec | None = None,
+        zones: ZoneSelector | None = None,
+    ) -> None:
+        cfg = site.companion
+        self.site = site
+        self.config = cfg
+        self.mode: Mode = cfg.mode if mode is None else mode
+        self.fusion = FusionCycle(site, self.mode, predictor, zones=zones)
+        self.frame = cfg.base_frame or site.fusion.tracking_frame
+        self.tf = TfBuffer(
+            map_frame=cfg.map_frame, odom_frame=cfg.odom_frame or None, base_frame=self.frame
+        )
+        self.bridge_text = ""
+        """Bridge summary the status records carry (set by the shell)."""
+        self._codec = codec or get_codec("jazzy")
+        self._period_ns = round(1e9 / cfg.max_rate_hz)
+        self._edge_timeout_ns = round(cfg.edge_timeout_s * 1e9)
+        self._pose_timeout_ns = round(cfg.pose_timeout_s * 1e9)
+        self._last_seq: int | None = None
+        self._last_range_stamp = 0
+        self._last_range_now: int | None = None
+        self._edge_token = False
+        self._edge_token_seen = False
+        self._last_cycle_stamp: int | None = None
+        self._last_cycle_now: int | None = None
+        self._next_due_stamp: int | None = None
+        self._last_stall_now: int | None = None
+        self._status_seq = 0
+        self._clock = ClockOffset(cfg.clock_window, cfg.clock_tolerance_ms)
+        self._clock_flagged = False
+        self._pose_clock = ClockOffset(cfg.clock_window, cfg.clock_tolerance_ms)
+        self._pose_clock_flagged = False
+        self._range_rate = _Rate()
+        self._pose_rate = _Rate()
+        self._degraded: Reason | None = Reason.EDGE_STALE
+        self._pose_errors_noted = 0
+        self._counters = dict.fromkeys(COUNTERS, 0)
+        self.last_status: CompanionStatus | None = None
+
+    def counters(self) -> dict[str, int]:
+        """A copy of the counters (``COUNTERS``)."""
+        return dict(self._counters)
+
+    # ----------------------------------------------------------------- edge inputs
+    def on_decode_error(self, what: str) -> list[Output]:
+        """A range record that did not decode (``what`` says why): counted, dropped."""
+        self._counters["decode_errors"] += 1
+        return [Notice("warning", f"range record dropped: {what}")]
+
+    def on_alive(self, alive: bool, now_ns: int) -> list[Output]:
+        """The edge's liveliness token appeared (True) or went (False)."""
+        self._edge_token = alive
+        self._edge_token_seen = self._edge_token_seen or alive
+        out = self.tick(now_ns)
+        out.append(Notice("info", "edge liveliness token " + ("present" if alive else "gone")))
+        return out
+
+    def on_ranges(self, update: RangeUpdate, now_ns: int) -> list[Output]:
+        """One decoded range record from the edge, arrived at ``now_ns``."""
+        out = self.tick(now_ns)
+        last = self._last_seq
+        if last is not None and update.seq <= last and update.stamp_ns <= self._last_range_stamp:
+            # Reordered or repeated on the way (older than the last record): rejected and
+            # counted; it is not an edge restart (a restarted edge's stamps move on), and
+            # taking it would make the next in-order record look like a gap.
+            self._counters["out_of_order"] += 1
+            out.append(Notice("warning", f"range record {update.seq} (after {last}) is out "
+                                         "of order: dropped"))
+            return out
+        self._counters["ranges"] += 1
+        if last is not None:
+            if update.seq > last + 1:
+                self._counters["seq_gaps"] += update.seq - last - 1
+            elif update.seq <= last:
+                self._counters["edge_restarts"] += 1
+                out.append(Notice("info", f"edge sequence restarted ({update.seq} after {last})"))
+        self._last_seq = update.seq
+        self._last_range_stamp = update.stamp_ns
+        self._last_range_now = now_ns
+        self._range_rate.tick(now_ns)
+        self._clock.add(now_ns, update.stamp_ns)
+        if self._clock.ok == self._clock_flagged:
+            self._clock_flagged = not self._clock.ok
+            if self._clock_flagged:
+                out.append(Notice(
+                    "warning",
+                    f"edge clock is {self._clock.offset_ms:.0f} ms off the companion's "
+                    f"(tolerance {self._clock.tolerance_ms:.0f} ms): synchronise the clocks "
+                    "(chrony/PTP) or ranges look stale",
+                ))
+            else:
+                out.append(Notice("info", "edge clock offset back within tolerance "
+                                          f"({self._clock.offset_ms:.0f} ms)"))
+        self.fusion.on_ranges(update)
+        return out
+
+    # ----------------------------------------------------------------- pose inputs
+    def on_tf(self, cdr: bytes, now_ns: int) -> list[Output]:
+        """One ``/tf`` message (CDR); a cycle when it completes a newer map→base pose."""
+        try:
+            transforms = self._codec.decode_tf(cdr)
+        except CompanionError as err:
+            self._counters["tf_errors"] += 1
+            return [Notice("warning", f"/tf message dropped: {err}")]
+        out: list[Output] = []
+        try:
+            updated = self.tf.add_all(transforms)
+        except CompanionError as err:
+            self._counters["tf_errors"] += 1
+            out.append(Notice("warning", f"/tf: {err}"))
+            updated = True
+        if not updated:
+            return out
+        stamp = self.tf.latest_stamp()
+        if stamp is None:
+            return out
+        self._pose_arrival(now_ns, stamp, out)
+        if not self._due(stamp):
+            return out
+        try:
+            pose = self.tf.lookup(stamp)
+        except CompanionError as err:
+            out += self._pose_error(stamp, str(err), now_ns)
+            return out
+        out += self._cycle(pose, now_ns, None)
+        return out
+
+    def on_tracked_pose(self, cdr: bytes, now_ns: int) -> list[Output]:
+        """One ``tracked_pose`` message (CDR)."""
+        try:
+            ps = self._codec.decode_pose_stamped(cdr)
+        except CompanionError as err:
+            self._counters["tf_errors"] += 1
+            return [Notice("warning", f"tracked_pose message dropped: {err}")]
+        out: list[Output] = []
+        self._pose_arrival(now_ns, ps.stamp_ns, out)
+        if not self._due(ps.stamp_ns):
+            return out
+        try:
+            pose = pose_from_tracked_pose(ps, self.config.map_frame)
+        except CompanionError as err:
+            out += self._pose_error(ps.stamp_ns, str(err), now_ns)
+            return out
+        out += self._cycle(pose, now_ns, None)
+        return out
+
+    def on_pose(
+        self, pose: Pose2D, now_ns: int, boost_override: float | None = None
+    ) -> list[Output]:
+        """A pose given directly (the simulator); ``boost_override`` as ``FusionCycle.step``."""
+        out: list[Output] = []
+        self._pose_arrival(now_ns, pose.stamp_ns, out)
+        if self._due(pose.stamp_ns):
+            out += self._cycle(pose, now_ns, boost_override)
+        return out
+
+    def tick(self, now_ns: int) -> list[Output]:
+        """Time passed: a stalled pose source yields an empty list (``pose_stale``)."""
+        # A stalled pose source (Cartographer hung, bridge down) runs no cycle: keep the
+        # landmark stream going with empty lists that say why, stamped on the pose clock.
+        last, stamp = self._last_cycle_now, self._last_cycle_stamp
+        if last is None or stamp is None or now_ns - last < self._pose_timeout_ns:
+            return []
+        if self._last_stall_now is not None and now_ns - self._last_stall_now < self._period_ns:
+            return []
+        self._last_stall_now = now_ns
+        stamp += now_ns - last
+        status = make_status(stamp, self.mode, reason=Reason.POSE_STALE)
+        return [self._publish(stamp, (), status, now_ns, None)]
+
+    # ------------------------------------------------------------------- rules
+    def degraded_reason(self, now_ns: int) -> Reason | None:
+        """``edge_lost``, ``edge_stale`` or None at ``now_ns``."""
+        if self._edge_token_seen and not self._edge_token:
+            return Reason.EDGE_LOST
+        last = self._last_range_now
+        if last is None or now_ns - last > self._edge_timeout_ns:
+            return Reason.EDGE_STALE
+        return None
+
+    def _pose_arrival(self, now_ns: int, stamp: int, out: list[Output]) -> None:
+        self._pose_clock.add(now_ns, stamp)
+        if self._pose_clock.ok == self._pose_clock_flagged:
+            self._pose_clock_flagged = not self._pose_clock.ok
+            if self._pose_clock_flagged:
+                out.append(Notice(
+                    "warning",
+                    f"Cartographer's stamps are {self._pose_clock.offset_ms:.0f} ms off the "
+                    f"companion clock (tolerance {self._pose_clock.tolerance_ms:.0f} ms): "
+                    "use_sim_time, or clocks not synchronised?",
+                ))
+
+    def _due(self, stamp: int) -> bool:
+        # Cycles on a grid of the period with a quarter-period tolerance: /tf at exactly
+        # max_rate_hz comes with jitter, and a strict "stamp - last >= period" skipped
+        # every pose that came a little early (12 cycles/s from a 20 Hz /tf).
+        last, due, period = self._last_cycle_stamp, self._next_due_stamp, self._period_ns
+        if last is None or due is None or stamp < last - 10**9 or stamp - due > period:
+            self._next_due_stamp = stamp + period
+            return True
+        if stamp >= due - period // 4:
+            self._next_due_stamp = due + period
+            return True
+        return False
+
+    def _pose_error(self, stamp: int, why: str, now_ns: int) -> list[Output]:
+        self._last_cycle_now = now_ns
+        self._counters["pose_errors"] += 1
+        out: list[Output] = []
+        if self._pose_errors_noted < 5 or self._pose_errors_noted % 100 == 0:
+            out.append(Notice("warning", f"no pose at {stamp}: {why}"))
+        self._pose_errors_noted += 1
+        status = make_status(stamp, self.mode, reason=Reason.NO_POSE)
+        out.append(self._publish(stamp, (), status, now_ns, None))
+        return out
+
+    def _cycle(self, pose: Pose2D, now_ns: int, boost: float | None) -> list[Output]:
+        self._last_cycle_stamp = pose.stamp_ns
+        self._last_cycle_now = now_ns
+        res = self.fusion.step(pose, boost_override=boost)
+        landmarks, status = res.landmarks, res.status
+        degraded = self.degraded_reason(now_ns)
+        out: list[Output] = []
+        if degraded != self._degraded:
+            out.append(Notice("info", "edge data flowing: landmarks resume") if degraded is None
+                       else Notice("warning", f"degraded ({degraded}): publishing empty "
+                                              "landmark lists"))
+            self._degraded = degraded
+        if degraded is not None and self.mode != "baseline":
+            landmarks = ()
+            status = msgspec.structs.replace(
+                status, reason=degraded, anchor=None, weight=0.0, factors=None, landmarks=0
+            )
+        out.append(self._publish(pose.stamp_ns, landmarks, status, now_ns, res.features))
+        return out
+
+    def _publish(
+        self,
+        stamp: int,
+        landmarks: tuple[LandmarkObservation, ...],
+        status: CompanionStatus,
+        now_ns: int,
+        features: tuple[float, ...] | None,
+    ) -> Published:
+        self._pose_rate.tick(now_ns)
+        self._status_seq += 1
+        c = self._counters
+        status = msgspec.structs.replace(
+            status,
+            seq=self._status_seq,
+            edge_alive=self._edge_token,
+            seq_gaps=c["seq_gaps"],
+            decode_errors=c["decode_errors"],
+            out_of_order=c["out_of_order"],
+            clock_offset_ms=self._clock.offset_ms,
+            clock_ok=self._clock.ok,
+            range_rate_hz=self._range_rate.hz(now_ns),
+            pose_rate_hz=self._pose_rate.hz(now_ns),
+            pose_clock_offset_ms=self._pose_clock.offset_ms,
+            bridge=self.bridge_text,
+        )
+        c["cycles"] += 1
+        c["landmark_lists"] += 1
+        if landmarks:
+            c["nonempty_lists"] += 1
+        self.last_status = status
+        return Published(stamp, self.frame, landmarks, status, features)
+
+
+def first_published(outputs: list[Output]) -> Published | None:
+    """The ``Published`` among ``outputs``, if any (a call publishes at most one)."""
+    for o in outputs:
+        if isinstance(o, Published):
+            return o
+    return None
+
+
+__all__ = [
+    "COUNTERS", "ClockOffset", "CompanionLoop", "Notice", "Output", "Published",
+    "first_published",
+]

@@ -1,0 +1,140 @@
+"""The sans-I/O companion loop: rate gate, degraded mode, counters, status, notices."""
+
+from __future__ import annotations
+
+import pytest
+
+from companion.fusion import Pose2D
+from companion.loop import CompanionLoop, Notice, Published, first_published
+from companion.ros.messages import Transform, get_codec
+from shared.config import with_companion
+from shared.records import Reason
+
+from .helpers import DT, T0, pose, site, stamp, true_range, update
+
+MS = 1_000_000
+
+
+def fresh(**companion: object) -> CompanionLoop:
+    return CompanionLoop(with_companion(site(), **companion))
+
+
+def feed_range(loop: CompanionLoop, k: int, seq: int, x: float = 10.0) -> list[object]:
+    s = loop.site
+    return list(loop.on_ranges(update(stamp(k), {"B": true_range(s, "B", x, 1.27)}, seq=seq),
+                               stamp(k)))
+
+
+def cycle(loop: CompanionLoop, k: int, x: float = 10.0) -> Published | None:
+    return first_published(loop.on_pose(pose(k, x), stamp(k)))
+
+
+def test_landmark_once_ranges_flow_and_edge_stale_before() -> None:
+    loop = fresh()
+    out = cycle(loop, 0)
+    assert out is not None and out.landmarks == ()
+    assert out.status.reason == Reason.EDGE_STALE and out.status.seq == 1
+    feed_range(loop, 1, 1)
+    out = cycle(loop, 1)
+    assert out is not None and len(out.landmarks) == 1 and out.status.reason is None
+    assert out.frame == "base_link" and out.stamp_ns == stamp(1) and out.features is not None
+    # no record for longer than companion.edge_timeout_s (0.3 s) on the injected clock
+    out = cycle(loop, 8)
+    assert out is not None and out.landmarks == () and out.status.reason == "edge_stale"
+    assert out.status.anchor is None and out.status.weight == 0.0
+
+
+def test_edge_lost_when_the_token_goes_and_recovery() -> None:
+    loop = fresh()
+    loop.on_alive(True, stamp(0))
+    feed_range(loop, 0, 1)
+    assert cycle(loop, 0).landmarks  # type: ignore[union-attr]
+    notices = loop.on_alive(False, stamp(1))
+    assert any(isinstance(n, Notice) and "gone" in n.text for n in notices)
+    feed_range(loop, 1, 2)
+    out = cycle(loop, 1)
+    assert out is not None and out.status.reason == "edge_lost" and not out.status.edge_alive
+    loop.on_alive(True, stamp(2))
+    feed_range(loop, 2, 3)
+    out = cycle(loop, 2)
+    assert out is not None and out.landmarks and out.status.edge_alive
+
+
+def test_baseline_is_never_degraded_into_another_reason() -> None:
+    loop = fresh(mode="baseline")
+    out = cycle(loop, 0)
+    assert out is not None and out.status.reason == "baseline"
+
+
+def test_gaps_counted_once_restart_and_out_of_order_not_gaps() -> None:
+    loop = fresh()
+    for k, seq in enumerate((1, 2, 5, 6)):
+        feed_range(loop, k, seq)
+    assert loop.counters()["seq_gaps"] == 2
+    # older stamp and lower seq: reordered on the way, rejected
+    out = feed_range(loop, 1, 3)
+    assert loop.counters()["out_of_order"] == 1
+    assert any(isinstance(n, Notice) and "out of order" in n.text for n in out)
+    # lower seq but a newer stamp: the edge restarted
+    feed_range(loop, 10, 1)
+    c = loop.counters()
+    assert c["edge_restarts"] == 1 and c["seq_gaps"] == 2 and c["ranges"] == 5
+    st = cycle(loop, 10)
+    assert st is not None and st.status.seq_gaps == 2 and st.status.out_of_order == 1
+
+
+def test_rate_gate_on_a_grid_keeps_a_jittery_20_hz() -> None:
+    loop = fresh(max_rate_hz=20.0)
+    feed_range(loop, 0, 1)
+    # /tf at 20 Hz with ±5 ms jitter: every pose runs a cycle (a strict "stamp - last >=
+    # period" gate, the old replay's, skipped every one that came a little early)
+    ran = 0
+    for k in range(40):
+        st = T0 + k * DT + (-5 if k % 2 else 5) * MS
+        ran += first_published(loop.on_pose(Pose2D(st, 10.0, 1.27, 0.0), st)) is not None
+    assert ran == 40
+    # 100 Hz poses: one cycle per 50 ms
+    loop = fresh(max_rate_hz=20.0)
+    ran = 0
+    for k in range(100):
+        st = T0 + k * 10 * MS
+        ran += first_published(loop.on_pose(Pose2D(st, 10.0, 1.27, 0.0), st)) is not None
+    assert ran == 21  # 0 ms, then 40, 90, ... 990 ms: the grid with its early tolerance
+
+
+def test_pose_stall_gives_pose_stale_lists_at_the_cycle_rate() -> None:
+    loop = fresh()
+    feed_range(loop, 0, 1)
+    cycle(loop, 0)
+    assert loop.tick(stamp(5)) == []  # 0.25 s: not stalled yet
+    outs = [first_published(loop.tick(stamp(0) + t * MS)) for t in range(500, 1000, 10)]
+    got = [o for o in outs if o is not None]
+    assert 9 <= len(got) <= 11  # at max_rate_hz, not at every tick
+    assert all(o.status.reason == "pose_stale" and o.landmarks == () for o in got)
+
+
+def test_tf_input_and_no_pose() -> None:
+    codec = get_codec("jazzy")
+    loop = CompanionLoop(site(), codec=codec)
+    cdr = codec.encode_tf([Transform(stamp(0), "odom", "base_link", 10.0, 1.27, 0, 0, 0, 0, 1)])
+    out = loop.on_tf(cdr, stamp(0))
+    pub = first_published(out)
+    assert pub is not None and pub.status.reason == "no_pose"  # no map->odom yet
+    assert loop.counters()["pose_errors"] == 1
+    (bad,) = loop.on_tf(b"\x00junk", stamp(1))
+    assert isinstance(bad, Notice) and bad.level == "warning" and "/tf" in bad.text
+    assert loop.counters()["tf_errors"] == 1
+
+
+def test_status_carries_the_loop_fields_once() -> None:
+    loop = fresh(clock_tolerance_ms=100.0)
+    loop.bridge_text = "ros2dds"
+    u = update(stamp(0) - 500 * MS, {"B": 2.0}, seq=1)  # edge clock 0.5 s behind
+    out = loop.on_ranges(u, stamp(0))
+    assert any(isinstance(n, Notice) and "edge clock" in n.text for n in out)
+    pub = cycle(loop, 0)
+    assert pub is not None
+    st = pub.status
+    assert st.bridge == "ros2dds" and not st.clock_ok
+    assert st.clock_offset_ms == pytest.approx(500.0)
+    assert [p.status.seq for p in filter(None, (cycle(loop, k) for k in (1, 2)))] == [2, 3]
