@@ -451,6 +451,9 @@ def view_cmd(
     no_browser: Annotated[
         bool, typer.Option("--no-browser", help="--web: print the address, open nothing")
     ] = False,
+    server_memory: Annotated[
+        str, typer.Option("--server-memory", help="--web: data kept for late viewers")
+    ] = "64MiB",
     trajectory: Annotated[
         list[str] | None,
         typer.Option("--trajectory", help="NAME=FILE.tum reference trajectory (repeatable)"),
@@ -495,7 +498,8 @@ def view_cmd(
     target = "save" if save is not None else "web" if web else "spawn"
     robots = None if all_robots else [robot]
     sink = RerunSink(target, tuple(robots or ()), path=str(save) if save else None,  # type: ignore[arg-type]
-                     web_port=web_port, grpc_port=grpc_port, open_browser=not no_browser)
+                     web_port=web_port, grpc_port=grpc_port, open_browser=not no_browser,
+                     server_memory=server_memory)
     if sink.url:
         typer.echo(f"web viewer: {sink.url}")
     for f in refs:

@@ -83,6 +83,8 @@ class RerunSink:
         grpc_port: Port of the gRPC server (``web``).
         open_browser: ``web``: open the system browser.
         application_id: Rerun application id.
+        server_memory: ``web``: what the gRPC server keeps for viewers that connect later
+            (oldest data dropped first), e.g. ``64MiB``; bounds the command's memory.
 
     Raises:
         ViewError: the viewer cannot be started or the file not written.
@@ -97,6 +99,7 @@ class RerunSink:
         grpc_port: int = 9876,
         open_browser: bool = True,
         application_id: str = "uwb-carto",
+        server_memory: str = "64MiB",
     ) -> None:
         import rerun as rr
 
@@ -112,8 +115,10 @@ class RerunSink:
                     raise ViewError("--save needs a file name")
                 self.rec.save(path, default_blueprint=bp)
             elif target == "web":
+                # CORS: the page comes from the web viewer's port, the data from this one.
                 grpc = self.rec.serve_grpc(grpc_port=grpc_port, default_blueprint=bp,
-                                           cors_allow_origin=["*"])
+                                           cors_allow_origin=["*"],
+                                           server_memory_limit=server_memory)
                 rr.serve_web_viewer(web_port=web_port, open_browser=open_browser,
                                     connect_to=grpc)
                 self.url = f"http://127.0.0.1:{web_port}/?url={_quote(grpc)}"
