@@ -5,7 +5,9 @@
 receives Cartographer's pose from ``/tf`` or ``tracked_pose`` through the bridge mapping
 (``companion.ros.bridge``), feeds everything to the loop with the wall clock at arrival,
 and publishes what the loop returns: the LandmarkList (CDR, every cycle) and the
-``CompanionStatus`` (``shared.keys.status``). Every rule (rate gate, degraded mode, gap
+``CompanionStatus`` (``shared.keys.status``), and at ``site.companion.markers_hz`` the
+RViz/Foxglove MarkerArray (``companion.ros.markers.MarkerStream``) on the bridge's
+``uwb_carto/markers`` topic. Every rule (rate gate, degraded mode, gap
 and clock accounting, the status record) is the loop's; see ``companion.loop``.
 
 Threading: Zenoh callbacks only enqueue (bytes, arrival time); one worker thread decodes,
@@ -30,8 +32,10 @@ from typing import TYPE_CHECKING, Any, Final
 
 import msgspec
 
-from companion.loop import CompanionLoop, Notice, Output
+from companion.errors import CompanionError
+from companion.loop import CompanionLoop, Notice, Output, Published
 from companion.ros.bridge import BridgeConfig, ZenohBridge
+from companion.ros.markers import MarkerStream
 from companion.ros.messages import RosCodec, get_codec
 from shared import keys
 from shared.config import SiteConfig
@@ -106,6 +110,11 @@ class CompanionApp:
         self._lock = threading.Lock()  # guards the shell's counters read by other threads
         self._counters = {"queue_drops": 0, "cycle_errors": 0}
         self._last_now = 0
+        cc = site.companion
+        self.markers: MarkerStream | None = (
+            MarkerStream(site, self._codec, cc.markers_hz, cc.map_frame)
+            if cc.markers_hz > 0 else None)
+        """The RViz/Foxglove picture (``site.companion.markers_hz``; None when off)."""
 
     @property
     def last_status(self) -> CompanionStatus | None:
@@ -134,7 +143,7 @@ class CompanionApp:
         else:
             on_tp = self._raw_handler("pose")
         self._bridge = ZenohBridge(s, self.config.bridge, self._codec, on_tf=on_tf,
-                                   on_tracked_pose=on_tp)
+                                   on_tracked_pose=on_tp, markers=self.markers is not None)
         self._bridge.start(self.site.companion.discover_timeout_s)
         self._token = s.liveliness().declare_token(keys.companion_alive(robot))
         log.info(
@@ -271,6 +280,20 @@ class CompanionApp:
                 now = self._clock()
                 self.recorder.write_landmarks(now, cdr)
                 self.recorder.write_status(now, o.status)
+            if self.markers is not None:
+                self._publish_markers(self.markers, o)
+
+    def _publish_markers(self, markers: MarkerStream, o: Published) -> None:
+        yaw = None
+        with contextlib.suppress(CompanionError):  # tracked_pose, or no /tf yet
+            yaw = self.loop.tf.lookup(o.stamp_ns).yaw
+        mk = markers.on_cycle(o.status, o.landmarks, yaw)
+        if mk is None:
+            return
+        if self._bridge is not None:
+            self._bridge.publish_markers(mk)
+        if self.recorder is not None:
+            self.recorder.write_markers(self._clock(), mk)
 
 
 __all__ = ["AppConfig", "CompanionApp", "run_companion", "status_table", "watch_status"]

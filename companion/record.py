@@ -9,7 +9,15 @@ Topics of a recording (all declared at open, so every bag lists every topic):
                      LandmarkList``
 ``/uwbcarto/ranges`` ``std_msgs/msg/String``             one JSON object per range record
 ``/uwbcarto/status`` ``std_msgs/msg/String``             one JSON object per status record
+``/uwb_carto/markers`` ``visualization_msgs/msg/          the companion's RViz/Foxglove picture
+                     MarkerArray``                       (``companion.ros.markers``), 2 Hz
+``/uwbcarto/sim/truth`` ``geometry_msgs/msg/PoseStamped`` the simulator's true pose (site
+                                                         frame); only a simulator publishes it
 ==================== ================================== =====================================
+
+A bag therefore opens in Foxglove (3D panel, topic ``/uwb_carto/markers``, frame ``map``)
+or RViz (MarkerArray display, ``ros2 bag play``) with the site, the anchors, the active
+anchor, the range circle and the observation drawn.
 
 Why ``std_msgs/String`` with JSON for the project's own records: every ROS 2 tool and
 Foxglove decode it without any package installed (the MCAP carries the schema of the
@@ -23,7 +31,8 @@ so Foxglove shows the entries and ``ros2 bag play`` can feed a real Cartographer
 Log times are the companion's wall clock at arrival/publication.
 
 Public API: ``BagRecorder(path, codec)`` (``write_ranges``, ``write_status``, ``write_tf``,
-``write_tracked_pose``, ``write_landmarks``, ``close``; a context manager),
+``write_tracked_pose``, ``write_landmarks``, ``write_markers``, ``write_truth``, ``close``;
+a context manager),
 ``bag_dir_for(path)``, ``record_to_json``, ``range_update_from_json``,
 ``status_from_json``, ``replay_outputs``/``replay_bag(path, site, codec, ...)`` (the bag
 through ``companion.loop.CompanionLoop``), ``TOPICS``.
@@ -42,6 +51,7 @@ import msgspec
 from companion.errors import CompanionError
 from companion.ros.messages import (
     LANDMARK_LIST,
+    MARKER_ARRAY,
     POSE_STAMPED,
     STRING,
     TF_MESSAGE,
@@ -69,12 +79,16 @@ TOPIC_TRACKED_POSE: Final = "/tracked_pose"
 TOPIC_LANDMARK: Final = "/landmark"
 TOPIC_RANGES: Final = "/uwbcarto/ranges"
 TOPIC_STATUS: Final = "/uwbcarto/status"
+TOPIC_MARKERS: Final = "/uwb_carto/markers"
+TOPIC_TRUTH: Final = "/uwbcarto/sim/truth"
 TOPICS: Final = {
     TOPIC_TF: TF_MESSAGE,
     TOPIC_TRACKED_POSE: POSE_STAMPED,
     TOPIC_LANDMARK: LANDMARK_LIST,
     TOPIC_RANGES: STRING,
     TOPIC_STATUS: STRING,
+    TOPIC_MARKERS: MARKER_ARRAY,
+    TOPIC_TRUTH: POSE_STAMPED,
 }
 """Topic → message type of every recording."""
 
@@ -218,6 +232,14 @@ class BagRecorder:
     def write_tracked_pose(self, log_ns: int, cdr: bytes) -> None:
         """Record one ``tracked_pose`` message (CDR as received)."""
         self._write(TOPIC_TRACKED_POSE, log_ns, cdr)
+
+    def write_markers(self, log_ns: int, cdr: bytes) -> None:
+        """Record one published MarkerArray (CDR)."""
+        self._write(TOPIC_MARKERS, log_ns, cdr)
+
+    def write_truth(self, log_ns: int, cdr: bytes) -> None:
+        """Record one true pose of a simulator (PoseStamped CDR)."""
+        self._write(TOPIC_TRUTH, log_ns, cdr)
 
     def write_landmarks(self, log_ns: int, cdr: bytes) -> None:
         """Record one published LandmarkList (CDR)."""
@@ -450,6 +472,10 @@ def record_live(
                     rec.write_tf(t, data)
                 elif kind == "pose":
                     rec.write_tracked_pose(t, data)
+                elif kind == "markers":
+                    rec.write_markers(t, data)
+                elif kind == "truth":
+                    rec.write_truth(t, data)
                 else:
                     rec.write_landmarks(t, data)
             except RecordError:
@@ -466,6 +492,11 @@ def record_live(
             p.landmark_key if p.kind == "ros2dds" else p.landmark_key.rsplit("/", 1)[0] + "/*",
             enq("landmark"),
         ),
+        session.declare_subscriber(
+            p.markers_key if p.kind == "ros2dds" else p.markers_key.rsplit("/", 1)[0] + "/*",
+            enq("markers"),
+        ),
+        session.declare_subscriber(keys.sim_truth(robot), enq("truth")),
     ]
     try:
         stop.wait(duration_s)

@@ -274,6 +274,9 @@ class CompanionConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         clock_window: Records in the clock-offset window.
         discover_timeout_s: rmw_zenoh: how long to wait for Cartographer's tokens at start.
         queue_size: Hand-off queue length between Zenoh threads and the worker.
+        markers_hz: RViz/Foxglove ``visualization_msgs/MarkerArray`` rate on the bridge's
+            ``uwb_carto/markers`` topic (site, active anchor, range circle, observation;
+            ``companion.ros.markers``), by pose stamps; 0 = off.
     """
 
     mode: Literal["baseline", "uwb", "ai"] = "uwb"
@@ -288,6 +291,7 @@ class CompanionConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     clock_window: int = 50
     discover_timeout_s: float = 1.0
     queue_size: int = 2000
+    markers_hz: Annotated[float, msgspec.Meta(ge=0.0, le=20.0)] = 2.0
 
 
 class SiteConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):

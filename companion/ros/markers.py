@@ -1,6 +1,8 @@
 """RViz/Foxglove markers of the site and of the current cycle: ``visualization_msgs/MarkerArray``.
 
-Pure: ``site_markers(layout, ...)`` and ``cycle_markers(layout, view, ...)`` build
+Pure: ``MarkerStream(site, codec, rate_hz)`` decides which cycles get an array and
+returns its bytes (the companion's shell publishes them); ``site_markers(layout, ...)``
+and ``cycle_markers(layout, view, ...)`` build
 ``Marker`` values from ``companion.scene`` (the same picture ``uwb-carto view`` draws);
 ``MarkerCodec(codec)`` turns a list of them into the CDR bytes of a MarkerArray with
 rosbags' typestore (the message definitions of the codec's distro) and back.
@@ -269,10 +271,74 @@ class MarkerCodec:
         return stamp, frame, out
 
 
+
+
+class MarkerStream:
+    """Which cycles get a MarkerArray, and its bytes (pure; the shell publishes them).
+
+    Stamp-driven: at most ``rate_hz`` arrays per second of pose stamps, each with the whole
+    picture (the static site markers and the cycle's), so RViz or Foxglove joining late,
+    or a bag opened at any point, shows everything within one period.
+
+    Args:
+        site: The site (layout; ``[frame.dock]`` for the map frame).
+        codec: The CDR codec.
+        rate_hz: Arrays per second (> 0).
+        frame_id: Header frame (Cartographer's map frame).
+    """
+
+    def __init__(self, site: Any, codec: RosCodec, rate_hz: float = 2.0,
+                 frame_id: str = "map") -> None:
+        from companion.scene import site_layout
+
+        if rate_hz <= 0:
+            raise RosMessageError(f"marker rate must be > 0 Hz, got {rate_hz}")
+        self.layout = site_layout(site)
+        self.frames = SiteFrames.of(site)
+        self.frame_id = frame_id.lstrip("/")
+        self.codec = MarkerCodec(codec)
+        self._period = round(1e9 / rate_hz)
+        self._lifetime = 2.5 / rate_hz
+        self._static = site_markers(self.layout, self.frames)
+        self._next: int | None = None
+        self.published = 0
+
+    def due(self, stamp_ns: int) -> bool:
+        """Whether a cycle at this stamp gets an array (a stamp far back restarts the grid)."""
+        nxt = self._next
+        if nxt is None or stamp_ns >= nxt or stamp_ns < nxt - 2 * self._period:
+            self._next = stamp_ns + self._period
+            return True
+        return False
+
+    def on_cycle(self, status: Any, landmarks: Sequence[Any] = (), yaw_map: float | None = None
+                 ) -> bytes | None:
+        """The MarkerArray CDR for this cycle, or None when not due.
+
+        Args:
+            status: The cycle's ``CompanionStatus`` (site frame).
+            landmarks: The cycle's LandmarkList entries (``id``, ``x``, ``y``,
+                ``translation_weight``: tracking frame).
+            yaw_map: The heading in the map frame at the cycle's stamp, if known (makes the
+                observation arrow the published entry exactly).
+        """
+        from companion.scene import Entry, cycle_view
+
+        if not self.due(status.stamp_ns):
+            return None
+        yaw = None if yaw_map is None else self.frames.pose_to_site(0.0, 0.0, yaw_map)[2]
+        entries = tuple(Entry(e.id, e.x, e.y, e.translation_weight) for e in landmarks)
+        view = cycle_view(self.layout, status, yaw, entries or None)
+        markers = self._static + cycle_markers(self.layout, view, self.frames, self._lifetime)
+        self.published += 1
+        return self.codec.encode(max(status.stamp_ns, 0), self.frame_id, markers)
+
+
 __all__ = [
     "MARKER_ARRAY",
     "Marker",
     "MarkerCodec",
+    "MarkerStream",
     "cycle_markers",
     "site_markers",
 ]

@@ -10,6 +10,7 @@ import pytest
 
 from companion.app import AppConfig, CompanionApp
 from companion.record import (
+    TOPIC_TRUTH,
     TOPICS,
     BagRecorder,
     bag_dir_for,
@@ -98,7 +99,8 @@ def test_recorded_mcap_opens_with_rosbags_and_holds_every_topic(tmp_path: Path) 
         types = {c.topic: c.msgtype for c in reader.connections}
         assert types == TOPICS
         assert counts == {"/tf": 40, "/tracked_pose": 40, "/landmark": 40,
-                          "/uwbcarto/ranges": 20, "/uwbcarto/status": 40}
+                          "/uwbcarto/ranges": 20, "/uwbcarto/status": 40,
+                          "/uwb_carto/markers": 0, "/uwbcarto/sim/truth": 0}
         # the embedded definitions are enough to decode everything, incl. Cartographer's type
         for conn, _t, raw in reader.messages():
             msg = reader.deserialize(raw, conn.msgtype)
@@ -137,7 +139,8 @@ def test_live_record_next_to_the_running_app_and_app_record_option(tmp_path: Pat
         threading.Timer(1.5, stop.set).start()
         # peers do not route for each other: record on the session that sees everyone
         rec = record_live(w.comp, ROBOT, BridgeConfig(), tmp_path / "live.mcap", CODEC, stop)
-        assert all(rec.counts[t] > 0 for t in TOPICS), rec.counts
+        # Every topic but the simulator's true pose (no simulator here).
+        assert all(rec.counts[t] > 0 for t in TOPICS if t != TOPIC_TRUTH), rec.counts
         assert rec.counts["bad"] == 0
     finally:
         app.stop()

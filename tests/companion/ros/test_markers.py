@@ -197,3 +197,67 @@ def test_markers_reach_a_subscriber_on_loopback(kind: str) -> None:
     finally:
         comp.close()
         viewer.close()
+
+
+def test_marker_stream_gates_by_stamp_and_sends_the_whole_picture() -> None:
+    from companion.ros.markers import MarkerStream
+
+    ms = MarkerStream(site(), get_codec(), rate_hz=2.0)
+    st = status()
+    sent = [ms.on_cycle(msgspec_replace(st, stamp_ns=10**9 + k * 50_000_000)) for k in range(40)]
+    got = [b for b in sent if b is not None]
+    assert len(got) == 4 and sent[0] is not None and sent[10] is not None  # 2 Hz of 20 Hz
+    _stamp, frame, markers = MarkerCodec(get_codec()).decode(got[0])
+    assert frame == "map" and {m.ns for m in markers} >= {
+        "corridor", "zones", "anchors", "active", "range", "observation"}
+    # A stamp far back (a replay restarting, a clock step) restarts the grid at once.
+    assert ms.on_cycle(msgspec_replace(st, stamp_ns=1)) is not None
+    with pytest.raises(RosMessageError, match="> 0 Hz"):
+        MarkerStream(site(), get_codec(), rate_hz=0.0)
+
+
+def msgspec_replace(st, **kw):  # type: ignore[no-untyped-def]
+    import msgspec
+
+    return msgspec.structs.replace(st, **kw)
+
+
+def test_running_companion_publishes_and_records_markers(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    import threading
+
+    from companion.app import AppConfig, CompanionApp
+    from companion.record import TOPIC_MARKERS, BagRecorder, iter_bag
+    from shared.config import load_site, with_companion
+    from tests.companion.ros.loopback import wait_for
+    from tests.companion.test_app import ROBOT, World
+    from tests.conftest import SITE_EXAMPLE
+
+    w = World()
+    got: list[bytes] = []
+    lock = threading.Lock()
+
+    def on(s):  # type: ignore[no-untyped-def]
+        with lock:
+            got.append(bytes(s.payload.to_bytes()))
+
+    sub = w.carto.declare_subscriber("uwb_carto/markers", on)
+    rec = BagRecorder(tmp_path / "m.mcap", get_codec())
+    app = CompanionApp(w.comp, with_companion(load_site(SITE_EXAMPLE), discover_timeout_s=0.2),
+                       AppConfig(robot=ROBOT), recorder=rec)
+    try:
+        app.start()
+        w.edge_token(True)
+        w.start_ranges()
+        w.start_poses("tf")
+        assert wait_for(lambda: len(got) >= 3, timeout=6.0)
+    finally:
+        app.stop()
+        rec.close()
+        sub.undeclare()
+        w.close()
+    mc = MarkerCodec(get_codec())
+    _s, frame, markers = mc.decode(got[-1])
+    assert frame == "map" and any(m.ns == "anchors" for m in markers)
+    assert app.markers is not None and app.markers.published >= len(got)
+    recorded = [raw for topic, _t, raw in iter_bag(rec.path, get_codec()) if topic == TOPIC_MARKERS]
+    assert recorded and mc.decode(recorded[0])[2][0].ns == "corridor"
