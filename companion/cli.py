@@ -429,12 +429,10 @@ def replay_cmd(
 
 @app.command("view")
 def view_cmd(
+    site: _Site,
     recording: Annotated[
         Path | None,
         typer.Argument(help="a bag written by record / run --record; none = live from Zenoh"),
-    ] = None,
-    site: Annotated[
-        Path | None, typer.Option("--site", help="site TOML file (default: the example site)")
     ] = None,
     robot: _Robot = "robot1",
     all_robots: Annotated[
@@ -477,9 +475,9 @@ def view_cmd(
     from companion.ros.messages import get_codec
     from companion.view.model import ViewError, ViewModel, read_tum
     from companion.view.rerun_sink import RerunSink
-    from shared.config import default_site_path, load_site
+    from shared.config import load_site
 
-    s = load_site(site or default_site_path())
+    s = load_site(site)
     bcfg = _bridge_config(bridge, namespace, domain, distro)
     codec = get_codec(bcfg.distro)
     model = ViewModel(s)

@@ -98,7 +98,7 @@ from companion.drift import DriftVelocity, SideTracker, compute_drift, horizonta
 from companion.features import FeatureBuilder
 from companion.weights import compute_weight, geometry_factor
 from companion.zones import ZoneSelector, ZoneTracker
-from shared.config import AnchorConfig, FusionConfig, SiteConfig
+from shared.config import AnchorConfig, SiteConfig
 from shared.errors import ConfigError
 from shared.records import (
     SCHEMA_VERSION,
@@ -117,8 +117,6 @@ Mode = Literal["baseline", "uwb", "ai"]
 MODES: Final[tuple[str, ...]] = get_args(Mode)
 
 _MAX_UNKNOWN_IDS: Final = 32
-DRIFT_FACTORS: Final = ("paper", "consistency", "none")
-SIDES: Final = ("pose", "tracked")
 # Slack on the top-speed step limit of the side tracker (pose noise, stamp jitter).
 _STEP_SLACK: Final = 1.25
 
@@ -235,53 +233,6 @@ def make_status(
     )
 
 
-def validate_fusion_config(cfg: FusionConfig) -> None:
-    """Check the fusion tuning for values the cycle cannot work with.
-
-    Raises:
-        ConfigError: naming the field.
-    """
-    checks: list[tuple[bool, str]] = [
-        (cfg.max_range_age_s > 0, "fusion.max_range_age_s must be > 0"),
-        (0.0 <= cfg.min_confidence <= 1.0, "fusion.min_confidence must be in [0, 1]"),
-        (cfg.cooldown_cycles >= 0, "fusion.cooldown_cycles must be >= 0"),
-        (cfg.w_base >= 0 and math.isfinite(cfg.w_base), "fusion.w_base must be finite >= 0"),
-        (
-            cfg.w_base_turnaround >= 0 and math.isfinite(cfg.w_base_turnaround),
-            "fusion.w_base_turnaround must be finite >= 0",
-        ),
-        (cfg.drift_scale_m > 0, "fusion.drift_scale_m must be > 0"),
-        (cfg.distance_scale_m > 0, "fusion.distance_scale_m must be > 0"),
-        (0.0 <= cfg.min_factor <= 1.0, "fusion.min_factor must be in [0, 1]"),
-        (cfg.transition_cycles >= 0, "fusion.transition_cycles must be >= 0"),
-        (cfg.drift_velocity_window >= 2, "fusion.drift_velocity_window must be >= 2"),
-        (cfg.ai_boost_min > 0, "fusion.ai_boost_min must be > 0"),
-        (cfg.ai_boost_min <= cfg.ai_boost_max, "fusion.ai_boost_min must be <= ai_boost_max"),
-        (
-            cfg.max_weight > 0 and math.isfinite(cfg.max_weight),
-            "fusion.max_weight must be finite > 0",
-        ),
-        (cfg.zone_hysteresis_m >= 0, "fusion.zone_hysteresis_m must be >= 0"),
-        (cfg.zone_jump_accept_cycles >= 1, "fusion.zone_jump_accept_cycles must be >= 1"),
-        (cfg.drift_velocity_max_span_s > 0, "fusion.drift_velocity_max_span_s must be > 0"),
-        (cfg.ai_window >= 1, "fusion.ai_window must be >= 1"),
-        (cfg.feature_cycles_cap >= 0, "fusion.feature_cycles_cap must be >= 0"),
-        (cfg.min_bearing_distance_m >= 0, "fusion.min_bearing_distance_m must be >= 0"),
-        (
-            cfg.drift_factor in DRIFT_FACTORS,
-            f"fusion.drift_factor must be one of {DRIFT_FACTORS}",
-        ),
-        (cfg.drift_bound_m >= 0, "fusion.drift_bound_m must be >= 0"),
-        (cfg.side in SIDES, f"fusion.side must be one of {SIDES}"),
-        (cfg.side_u0_m >= 0, "fusion.side_u0_m must be >= 0"),
-        (cfg.side_drift_rate >= 0, "fusion.side_drift_rate must be >= 0"),
-        (cfg.geometry_margin_m > 0, "fusion.geometry_margin_m must be > 0"),
-    ]
-    for ok, msg in checks:
-        if not ok:
-            raise ConfigError(msg)
-
-
 def landmark_observation(
     anchor: AnchorConfig,
     pose: Pose2D,
@@ -377,11 +328,11 @@ class FusionCycle:
 
         Raises:
             ValueError: unknown mode.
-            ConfigError: unusable fusion tuning, or a predictor built for another window.
+            ConfigError: a predictor built for another window. (The tuning's own rules
+                are checked when the site is decoded: ``shared.config``.)
         """
         if mode not in MODES:
             raise ValueError(f"unknown fusion mode {mode!r}; expected one of {MODES}")
-        validate_fusion_config(site.fusion)
         self.site = site
         self.mode: Mode = mode
         self._cfg = site.fusion

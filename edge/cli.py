@@ -17,11 +17,9 @@ Handler = Callable[[argparse.Namespace], int]
 
 
 def _check_config(args: argparse.Namespace) -> int:
-    from edge.pipeline import check_edge_config
     from shared.config import load_site
 
-    site = load_site(args.site)
-    check_edge_config(site.edge)
+    site = load_site(args.site)  # every table (edge, fusion, robot...) is checked here
     print(f"site {site.name!r}: corridor {site.corridor.length_m} m x {site.corridor.width_m} m")
     for a in site.anchors:
         dev = f" (device {a.device_id})" if a.device_id else ""

@@ -1,8 +1,16 @@
-"""The site configuration (anchors, zones, robot limits, tuning), decoded from TOML.
+"""The site configuration (anchors, zones, robot, edge/fusion/companion tuning), from TOML.
 
-Every table is a msgspec Struct with ``forbid_unknown_fields=True`` so a typo or
-a wrong type is an error that names the field and the file. Numbers that the
-paper gives as defaults live here as defaults, not in the algorithms.
+Every rule lives in the Structs, so the one decode is the one check: each table is a
+msgspec Struct with ``forbid_unknown_fields=True`` (a typo is an error naming the
+field), bounds are ``msgspec.Meta`` constraints on the field types (the aliases below),
+choices are ``Literal`` types, and the few rules that relate two fields are in one
+function, ``cross_check``, run by ``SiteConfig.__post_init__``. ``parse_site`` and
+``load_site`` turn every failure into one ``ConfigError`` naming the file and the field.
+Numbers that the paper gives as defaults live here as defaults, not in the algorithms.
+
+To add a knob: a field with a default and a constrained type on the table it belongs
+to, a line in its docstring, and (if a user tunes it) a commented line in the example
+site file.
 """
 
 from __future__ import annotations
@@ -14,6 +22,16 @@ from typing import Annotated, Literal
 import msgspec
 
 from shared.errors import ConfigError
+
+# Constrained number types. NaN fails every bound, so each also rejects NaN; the finite
+# bounds reject infinities.
+_Finite = Annotated[float, msgspec.Meta(ge=-1e9, le=1e9)]
+_Positive = Annotated[float, msgspec.Meta(gt=0.0, le=1e9)]
+_NonNegative = Annotated[float, msgspec.Meta(ge=0.0, le=1e9)]
+_Fraction = Annotated[float, msgspec.Meta(ge=0.0, le=1.0)]
+_Count = Annotated[int, msgspec.Meta(ge=0)]
+_AtLeast1 = Annotated[int, msgspec.Meta(ge=1)]
+_AtLeast2 = Annotated[int, msgspec.Meta(ge=2)]
 
 
 class AnchorConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -33,13 +51,13 @@ class AnchorConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """
 
     id: str
-    x: float
-    y: float
-    z: float = 0.0
-    min_range_m: float = 0.1
-    max_range_m: float = 100.0
-    offset_m: float = 0.0
-    scale: float = 1.0
+    x: _SiteM
+    y: _SiteM
+    z: _SiteM = 0.0
+    min_range_m: _NonNegative = 0.1
+    max_range_m: _Positive = 100.0
+    offset_m: _Finite = 0.0
+    scale: _Positive = 1.0
     device_id: str | None = None
 
 
@@ -55,8 +73,8 @@ class ZoneConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
 
     name: str
     anchor: str
-    start_m: float | None = None
-    end_m: float | None = None
+    start_m: _SiteM | None = None
+    end_m: _SiteM | None = None
 
 
 class CorridorConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -70,11 +88,11 @@ class CorridorConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         turnaround_m: Length of the turnaround area at each end.
     """
 
-    length_m: float
-    width_m: float
+    length_m: _Positive
+    width_m: _Positive
     axis: Literal["x", "y"] = "x"
-    origin_m: float = 0.0
-    turnaround_m: float = 4.0
+    origin_m: _SiteM = 0.0
+    turnaround_m: _NonNegative = 4.0
 
 
 _LeverM = Annotated[float, msgspec.Meta(ge=-10.0, le=10.0)]
@@ -95,8 +113,8 @@ class RobotConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             ``anchor.z - tag_height_m + z`` (``companion.frames.landmark_z``).
     """
 
-    max_speed_mps: float = 1.5
-    tag_height_m: float = 0.3
+    max_speed_mps: _Positive = 1.5
+    tag_height_m: _NonNegative = 0.3
     tag_offset_m: tuple[_LeverM, _LeverM, _LeverM] = (0.0, 0.0, 0.0)
 
 
@@ -160,23 +178,23 @@ class EdgeFilterConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             new level, not scattered outliers).
     """
 
-    range_sigma_m: float = 0.10
-    accel_sigma_mps2: float = 1.0
-    gate_sigma: float = 4.0
-    max_gated_in_row: int = 5
-    smoothing_alpha: float = 0.6
-    reset_gap_s: float = 2.0
-    stuck_s: float = 2.0
-    dead_s: float = 3.0
-    stability_window: int = 10
-    min_confidence: float = 0.7
-    consistency_sigma: float = 2.0
-    inconsistent_sigma: float = 3.0
-    rate_tolerance: float = 0.25
-    stable_std_x: float = 1.5
-    unstable_std_x: float = 3.0
+    range_sigma_m: _Positive = 0.10
+    accel_sigma_mps2: _Positive = 1.0
+    gate_sigma: _Positive = 4.0
+    max_gated_in_row: _Count = 5
+    smoothing_alpha: Annotated[float, msgspec.Meta(gt=0.0, le=1.0)] = 0.6
+    reset_gap_s: _Positive = 2.0
+    stuck_s: _Positive = 2.0
+    dead_s: _Positive = 3.0
+    stability_window: _AtLeast2 = 10
+    min_confidence: _Fraction = 0.7
+    consistency_sigma: _NonNegative = 2.0
+    inconsistent_sigma: _Positive = 3.0
+    rate_tolerance: _Positive = 0.25
+    stable_std_x: _NonNegative = 1.5
+    unstable_std_x: _Positive = 3.0
     kalman_impl: Literal["inline", "filterpy"] = "inline"
-    step_spread_sigma: float = 8.0
+    step_spread_sigma: _Positive = 8.0
 
 
 class FusionConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -228,33 +246,33 @@ class FusionConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         geometry_margin_m: Width of the geometry factor's 0→1 ramp (m).
     """
 
-    max_range_age_s: float = 0.5
-    min_confidence: float = 0.7
-    cooldown_cycles: int = 20
-    w_base: float = 10.0
-    w_base_turnaround: float = 15.0
-    drift_scale_m: float = 5.0
-    distance_scale_m: float = 20.0
-    min_factor: float = 0.05
-    transition_cycles: int = 10
-    drift_velocity_window: int = 10
-    ai_boost_min: float = 0.3
-    ai_boost_max: float = 2.0
-    max_weight: float = 100.0
+    max_range_age_s: _Positive = 0.5
+    min_confidence: _Fraction = 0.7
+    cooldown_cycles: _Count = 20
+    w_base: _NonNegative = 10.0
+    w_base_turnaround: _NonNegative = 15.0
+    drift_scale_m: _Positive = 5.0
+    distance_scale_m: _Positive = 20.0
+    min_factor: _Fraction = 0.05
+    transition_cycles: _Count = 10
+    drift_velocity_window: _AtLeast2 = 10
+    ai_boost_min: _Positive = 0.3
+    ai_boost_max: _Positive = 2.0
+    max_weight: _Positive = 100.0
     tracking_frame: str = "base_link"
-    zone_hysteresis_m: float = 0.25
-    zone_jump_accept_cycles: int = 40
-    drift_velocity_max_span_s: float = 2.0
-    ai_window: int = 10
-    feature_cycles_cap: int = 100
-    min_bearing_distance_m: float = 0.05
-    drift_factor: str = "paper"
-    drift_bound_m: float = 0.5
+    zone_hysteresis_m: _NonNegative = 0.25
+    zone_jump_accept_cycles: _AtLeast1 = 40
+    drift_velocity_max_span_s: _Positive = 2.0
+    ai_window: _AtLeast1 = 10
+    feature_cycles_cap: _Count = 100
+    min_bearing_distance_m: _NonNegative = 0.05
+    drift_factor: Literal["paper", "consistency", "none"] = "paper"
+    drift_bound_m: _NonNegative = 0.5
     geometry_guard: bool = True
-    side: str = "pose"
-    side_u0_m: float = 0.3
-    side_drift_rate: float = 0.2
-    geometry_margin_m: float = 0.5
+    side: Literal["pose", "tracked"] = "pose"
+    side_u0_m: _NonNegative = 0.3
+    side_drift_rate: _NonNegative = 0.2
+    geometry_margin_m: _Positive = 0.5
 
 
 class CompanionConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -284,13 +302,13 @@ class CompanionConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     map_frame: str = "map"
     odom_frame: str = "odom"
     base_frame: str | None = None
-    max_rate_hz: float = 20.0
-    edge_timeout_s: float = 0.3
-    pose_timeout_s: float = 0.5
-    clock_tolerance_ms: float = 200.0
-    clock_window: int = 50
-    discover_timeout_s: float = 1.0
-    queue_size: int = 2000
+    max_rate_hz: _Positive = 20.0
+    edge_timeout_s: _Positive = 0.3
+    pose_timeout_s: _Positive = 0.5
+    clock_tolerance_ms: _NonNegative = 200.0
+    clock_window: _AtLeast1 = 50
+    discover_timeout_s: _NonNegative = 1.0
+    queue_size: _AtLeast1 = 2000
     markers_hz: Annotated[float, msgspec.Meta(ge=0.0, le=20.0)] = 2.0
 
 
@@ -319,6 +337,9 @@ class SiteConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     frame: FrameConfig = msgspec.field(default_factory=FrameConfig)
     companion: CompanionConfig = msgspec.field(default_factory=CompanionConfig)
 
+    def __post_init__(self) -> None:
+        cross_check(self)
+
     def anchor(self, anchor_id: str) -> AnchorConfig | None:
         """The anchor with this id (or device id), or None."""
         for a in self.anchors:
@@ -327,51 +348,53 @@ class SiteConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         return None
 
 
-def validate_site(site: SiteConfig) -> None:
-    """Check cross-field rules msgspec cannot express (ids, zones, limits).
+class SiteRuleError(ConfigError, ValueError):
+    """A cross-field rule failed; a ``ValueError`` too, so msgspec reports it with its path."""
+
+
+def cross_check(site: SiteConfig) -> None:
+    """The rules that relate fields to each other (the field types hold all the others).
 
     Raises:
-        ConfigError: naming the offending anchor, zone or field.
+        SiteRuleError: naming the anchor, zone or fields (msgspec reports it as a
+            ``ValidationError`` with its path, ``parse_site`` as a ``ConfigError`` naming
+            the file).
     """
     ids = [a.id for a in site.anchors]
     if not ids:
-        raise ConfigError("no anchors defined")
+        raise SiteRuleError("no anchors defined")
     dup = {i for i in ids if ids.count(i) > 1}
     if dup:
-        raise ConfigError(f"duplicate anchor id(s): {sorted(dup)}")
+        raise SiteRuleError(f"duplicate anchor id(s): {sorted(dup)}")
     for i, a in enumerate(site.anchors):
-        for name in ("x", "y", "z", "min_range_m", "max_range_m", "offset_m", "scale"):
-            if not math.isfinite(getattr(a, name)):
-                raise ConfigError(f"anchors[{i}].{name} ({a.id}) is not finite")
-        if not 0.0 <= a.min_range_m < a.max_range_m:
-            raise ConfigError(
-                f"anchors[{i}] ({a.id}): need 0 <= min_range_m < max_range_m, "
+        if not a.min_range_m < a.max_range_m:
+            raise SiteRuleError(
+                f"anchors[{i}] ({a.id}): need min_range_m < max_range_m, "
                 f"got {a.min_range_m} and {a.max_range_m}"
             )
-        if a.scale <= 0.0:
-            raise ConfigError(f"anchors[{i}].scale ({a.id}) must be > 0")
     if not site.zones:
-        raise ConfigError("no zones defined")
+        raise SiteRuleError("no zones defined")
     prev_end: float | None = None
     for i, z in enumerate(site.zones):
         if z.anchor not in ids:
-            raise ConfigError(f"zones[{i}] ({z.name}) names unknown anchor {z.anchor!r}")
+            raise SiteRuleError(f"zones[{i}] ({z.name}) names unknown anchor {z.anchor!r}")
         start = -math.inf if z.start_m is None else z.start_m
         end = math.inf if z.end_m is None else z.end_m
         if not start < end:
-            raise ConfigError(f"zones[{i}] ({z.name}): start_m must be < end_m")
+            raise SiteRuleError(f"zones[{i}] ({z.name}): start_m must be < end_m")
         if i > 0 and prev_end is not None and start != prev_end:
-            raise ConfigError(
+            raise SiteRuleError(
                 f"zones[{i}] ({z.name}) starts at {start} but the previous zone ends at "
                 f"{prev_end}: zones must be contiguous and in order"
             )
         prev_end = end
-    if site.robot.max_speed_mps <= 0:
-        raise ConfigError("robot.max_speed_mps must be > 0")
-    if not 0.0 < site.edge.smoothing_alpha <= 1.0:
-        raise ConfigError("edge.smoothing_alpha must be in (0, 1]")
-    if site.fusion.ai_boost_min > site.fusion.ai_boost_max:
-        raise ConfigError("fusion.ai_boost_min must be <= fusion.ai_boost_max")
+    e, f = site.edge, site.fusion
+    if not e.consistency_sigma < e.inconsistent_sigma:
+        raise SiteRuleError("edge: need consistency_sigma < inconsistent_sigma")
+    if not e.stable_std_x < e.unstable_std_x:
+        raise SiteRuleError("edge: need stable_std_x < unstable_std_x")
+    if not f.ai_boost_min <= f.ai_boost_max:
+        raise SiteRuleError("fusion: need ai_boost_min <= ai_boost_max")
 
 
 def with_companion(site: SiteConfig, source: str = "options", **changes: object) -> SiteConfig:
@@ -384,7 +407,7 @@ def with_companion(site: SiteConfig, source: str = "options", **changes: object)
     try:
         companion = msgspec.convert(fields, CompanionConfig)
     except msgspec.ValidationError as err:
-        raise ConfigError(f"{source}: {err}") from err
+        raise ConfigError(f"{source}: {str(err).replace('`$', '`$.companion')}") from err
     return msgspec.structs.replace(site, companion=companion)
 
 
@@ -399,16 +422,11 @@ def parse_site(text: str | bytes, source: str = "<site>") -> SiteConfig:
         ConfigError: naming the file and the offending field.
     """
     try:
-        site = msgspec.toml.decode(text, type=SiteConfig)
+        return msgspec.toml.decode(text, type=SiteConfig)
     except msgspec.ValidationError as err:
         raise ConfigError(f"{source}: {err}") from err
     except msgspec.DecodeError as err:
         raise ConfigError(f"{source}: not valid TOML: {err}") from err
-    try:
-        validate_site(site)
-    except ConfigError as err:
-        raise ConfigError(f"{source}: {err}") from err
-    return site
 
 
 def load_site(path: str | Path) -> SiteConfig:
@@ -423,8 +441,3 @@ def load_site(path: str | Path) -> SiteConfig:
     except OSError as err:
         raise ConfigError(f"{p}: cannot read site config: {err.strerror}") from err
     return parse_site(data, str(p))
-
-
-def default_site_path() -> Path:
-    """Path of the shipped example site (the paper's corridor)."""
-    return Path(__file__).resolve().parent.parent / "deploy" / "site.example.toml"

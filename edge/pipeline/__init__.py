@@ -39,53 +39,15 @@ by ``anchor_health`` with state ``dead``.
 
 from __future__ import annotations
 
-import math
-
 from edge.pipeline.chain import AnchorChain, to_wire_int
 from edge.protocols.base import Frame
-from shared.config import EdgeFilterConfig, SiteConfig
-from shared.errors import ConfigError
+from shared.config import SiteConfig
 from shared.records import SCHEMA_VERSION, AnchorHealth, AnchorRange, RangeFlag, RangeUpdate
 
-__all__ = ["AnchorChain", "RangePipeline", "check_edge_config", "flag_names"]
+__all__ = ["AnchorChain", "RangePipeline", "flag_names"]
 
 _UNKNOWN = int(RangeFlag.UNKNOWN_ANCHOR)
 _UNKNOWN_NOT_FINITE = int(RangeFlag.UNKNOWN_ANCHOR | RangeFlag.NOT_FINITE)
-
-
-def check_edge_config(cfg: EdgeFilterConfig) -> None:
-    """Reject tunables the pipeline cannot run with.
-
-    Raises:
-        ConfigError: naming the ``edge.<field>`` and the constraint.
-    """
-    positive = (
-        "range_sigma_m",
-        "accel_sigma_mps2",
-        "gate_sigma",
-        "reset_gap_s",
-        "stuck_s",
-        "dead_s",
-        "step_spread_sigma",
-    )
-    for name in positive:
-        value = getattr(cfg, name)
-        if not (math.isfinite(value) and value > 0):
-            raise ConfigError(f"edge.{name} must be a finite number > 0, got {value}")
-    if cfg.max_gated_in_row < 0:
-        raise ConfigError(f"edge.max_gated_in_row must be >= 0, got {cfg.max_gated_in_row}")
-    if cfg.stability_window < 2:
-        raise ConfigError(f"edge.stability_window must be >= 2, got {cfg.stability_window}")
-    if not 0.0 <= cfg.min_confidence <= 1.0:
-        raise ConfigError(f"edge.min_confidence must be in [0, 1], got {cfg.min_confidence}")
-    if not 0.0 < cfg.smoothing_alpha <= 1.0:
-        raise ConfigError(f"edge.smoothing_alpha must be in (0, 1], got {cfg.smoothing_alpha}")
-    if not 0.0 <= cfg.consistency_sigma < cfg.inconsistent_sigma:
-        raise ConfigError("edge: need 0 <= consistency_sigma < inconsistent_sigma")
-    if not 0.0 <= cfg.stable_std_x < cfg.unstable_std_x:
-        raise ConfigError("edge: need 0 <= stable_std_x < unstable_std_x")
-    if not (math.isfinite(cfg.rate_tolerance) and cfg.rate_tolerance > 0):
-        raise ConfigError(f"edge.rate_tolerance must be > 0, got {cfg.rate_tolerance}")
 
 
 def _cdbm(dbm: float | None) -> int | None:
@@ -98,13 +60,9 @@ class RangePipeline:
     Args:
         site: The site (anchors with valid ranges and calibration, robot limits,
             ``edge`` tuning).
-
-    Raises:
-        ConfigError: the ``edge`` tuning is unusable.
     """
 
     def __init__(self, site: SiteConfig) -> None:
-        check_edge_config(site.edge)
         self.site = site
         self._chains: list[AnchorChain] = []
         self._lookup: dict[str, AnchorChain] = {}

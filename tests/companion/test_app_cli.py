@@ -70,3 +70,15 @@ def test_record_command_writes_a_bag(tmp_path: Path) -> None:
 
     with AnyReader([tmp_path / "live"]) as reader:
         assert {c.topic for c in reader.connections} == set(TOPICS)
+
+
+def test_check_config_validates_every_table(tmp_path: Path) -> None:
+    from tools.cli import app as dev_app
+
+    bad = tmp_path / "bad.toml"
+    bad.write_text(SITE_EXAMPLE.read_text().replace("[fusion]\n", '[fusion]\nside = "bogus"\n'))
+    for cli in (app, dev_app):
+        res = runner.invoke(cli, ["check-config", str(bad)])
+        assert res.exit_code != 0
+        assert str(bad) in str(res.exception) and "$.fusion.side" in str(res.exception)
+        assert runner.invoke(cli, ["check-config", str(SITE_EXAMPLE)]).exit_code == 0

@@ -11,11 +11,11 @@ from shared.config import (
     DockConfig,
     FrameConfig,
     RobotConfig,
-    default_site_path,
     load_site,
     parse_site,
 )
 from shared.errors import ConfigError
+from tests.conftest import SITE_EXAMPLE
 
 _c = st.floats(-1e3, 1e3, allow_nan=False)
 _a = st.floats(-10.0, 10.0, allow_nan=False)
@@ -34,7 +34,7 @@ def test_pose_round_trip(dx: float, dy: float, dyaw: float, x: float, y: float, 
 
 
 def test_map_origin_is_the_dock() -> None:
-    site = load_site(default_site_path())
+    site = load_site(SITE_EXAMPLE)
     site = msgspec.structs.replace(
         site, frame=FrameConfig(name="survey", dock=DockConfig(x_m=3.0, y_m=-2.0, yaw_deg=90.0))
     )
@@ -43,7 +43,7 @@ def test_map_origin_is_the_dock() -> None:
     # One metre ahead of the start pose is one metre along +y in the site frame.
     assert f.pose_to_site(1.0, 0.0, 0.0)[:2] == pytest.approx((3.0, -1.0))
     assert f.point_to_map(3.0, -1.0) == pytest.approx((1.0, 0.0))
-    assert site_from_map(load_site(default_site_path())).is_identity
+    assert site_from_map(load_site(SITE_EXAMPLE)).is_identity
 
 
 def test_lever_arm() -> None:

@@ -13,7 +13,6 @@ from hypothesis import strategies as st
 from companion.features import FEATURE_NAMES
 from companion.fusion import FusionCycle, FusionOutput, Pose2D
 from shared.config import AnchorConfig
-from shared.errors import ConfigError
 from shared.records import RangeFlag, RangeUpdate
 
 from .helpers import pose, site, stamp, true_range, update
@@ -209,8 +208,6 @@ def test_switch_restarts_transition_ramp() -> None:
 
 
 def test_invalid_config_rejected() -> None:
-    with pytest.raises(ConfigError, match="drift_scale_m"):
-        FusionCycle(site(drift_scale_m=0.0), "uwb")
     with pytest.raises(ValueError, match="mode"):
         FusionCycle(site(), "fancy")  # type: ignore[arg-type]
 

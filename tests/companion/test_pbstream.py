@@ -24,7 +24,8 @@ from companion.pbstream import (
     site_landmarks,
     write_site_pbstream,
 )
-from shared.config import DockConfig, FrameConfig, RobotConfig, default_site_path, load_site
+from shared.config import DockConfig, FrameConfig, RobotConfig, load_site
+from tests.conftest import SITE_EXAMPLE
 
 TWO = [LandmarkPose("B", 9.0, 1.13, 1.7), LandmarkPose("A", 27.0, -0.5, 0.0)]
 
@@ -193,7 +194,7 @@ def test_errors_name_the_problem() -> None:
 
 
 def test_site_landmarks_in_the_start_pose_map_frame() -> None:
-    site = load_site(default_site_path())
+    site = load_site(SITE_EXAMPLE)
     site = msgspec.structs.replace(
         site,
         frame=FrameConfig(dock=DockConfig(x_m=10.0, y_m=1.0, yaw_deg=90.0)),
@@ -210,7 +211,7 @@ def test_site_landmarks_in_the_start_pose_map_frame() -> None:
 def test_write_and_check_cli(tmp_path: Path) -> None:
     out = tmp_path / "anchors.pbstream"
     runner = CliRunner()
-    res = runner.invoke(app, ["anchors-pbstream", "--site", str(default_site_path()),
+    res = runner.invoke(app, ["anchors-pbstream", "--site", str(SITE_EXAMPLE),
                               "--out", str(out)])
     assert res.exit_code == 0, res.output
     pb = read_pbstream(out)
@@ -218,4 +219,4 @@ def test_write_and_check_cli(tmp_path: Path) -> None:
     res = runner.invoke(app, ["anchors-pbstream", "--check", str(out)])
     assert res.exit_code == 0 and "4 landmarks" in res.output and "  D: x=" in res.output
     with pytest.raises(PbstreamError, match=r"\.pbstream"):
-        write_site_pbstream(load_site(default_site_path()), tmp_path / "anchors.pb")
+        write_site_pbstream(load_site(SITE_EXAMPLE), tmp_path / "anchors.pb")

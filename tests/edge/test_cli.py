@@ -186,3 +186,21 @@ def test_replay_of_a_missing_capture_exits_nonzero(
     assert main(["replay", "--site", str(SITE_EXAMPLE), "--protocol", "dwm1001-lec",
                  str(missing)]) == 2  # fmt: skip
     assert str(missing) in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("table", "line", "field"),
+    [("fusion", 'side = "bogus"', "$.fusion.side"), ("edge", "dead_s = -1.0", "$.edge.dead_s"),
+     ("robot", "max_speed_mps = 0.0", "$.robot.max_speed_mps")],
+)
+def test_check_config_validates_every_table(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], table: str, line: str, field: str
+) -> None:
+    bad = tmp_path / "bad.toml"
+    text = "\n".join(x for x in SITE_EXAMPLE.read_text().splitlines()
+                     if not x.startswith(line.split(" =")[0] + " ="))
+    bad.write_text(text.replace(f"[{table}]\n", f"[{table}]\n{line}\n"))
+    assert main(["check-config", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert str(bad) in err and field in err and err.count("\n") == 1, err
+    assert main(["check-config", str(SITE_EXAMPLE)]) == 0

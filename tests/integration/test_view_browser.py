@@ -35,7 +35,8 @@ def _count(img: np.ndarray, rgb: np.ndarray, tol: int = 40) -> int:
 
 
 def _view(*args: str) -> list[str]:
-    return [sys.executable, "-m", "companion.cli", "view", *args]
+    site = REPO / "deploy" / "site.example.toml"
+    return [sys.executable, "-m", "companion.cli", "view", "--site", str(site), *args]
 
 
 @pytest.fixture(scope="module")

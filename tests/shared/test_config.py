@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import math
+import re
 from pathlib import Path
 
+import msgspec
 import pytest
 
-from shared.config import default_site_path, load_site, parse_site
+from shared.config import load_site, parse_site
 from shared.errors import ConfigError
 
 from ..conftest import SITE_EXAMPLE
@@ -14,7 +17,6 @@ from ..conftest import SITE_EXAMPLE
 
 def test_example_site_is_the_paper_corridor() -> None:
     site = load_site(SITE_EXAMPLE)
-    assert default_site_path() == SITE_EXAMPLE
     assert site.corridor.length_m == 72.0
     assert site.corridor.width_m == 2.54
     assert [a.id for a in site.anchors] == ["B", "A", "C", "D"]
@@ -70,3 +72,106 @@ def test_missing_file(tmp_path: Path) -> None:
 def test_not_toml() -> None:
     with pytest.raises(ConfigError, match="not valid TOML"):
         parse_site("[[[", "bad.toml")
+
+
+def _toml(value: object) -> str:
+    if isinstance(value, str):
+        return f'"{value}"'
+    if isinstance(value, float) and not math.isfinite(value):
+        return "nan" if math.isnan(value) else "inf"
+    return repr(value)
+
+
+def _with(table: str, **fields: object) -> str:
+    """The example site's text with ``[table]`` fields set (replacing the file's own)."""
+    out: list[str] = []
+    current = ""
+    for line in _text().splitlines():
+        if line.startswith("["):
+            current = line.strip("[] ")
+        key = line.split("=")[0].strip()
+        if current == table and key in fields:
+            continue
+        out.append(line)
+        if line.strip() == f"[{table}]":
+            out += [f"{k} = {_toml(v)}" for k, v in fields.items()]
+    if f"[{table}]" not in _text():
+        out += [f"[{table}]", *(f"{k} = {_toml(v)}" for k, v in fields.items())]
+    return "\n".join(out) + "\n"
+
+
+@pytest.mark.parametrize(
+    ("table", "field", "value", "needle"),
+    [
+        ("fusion", "side", "bogus", "Invalid enum value 'bogus'"),
+        ("fusion", "drift_factor", "huber", "Invalid enum value 'huber'"),
+        ("fusion", "max_range_age_s", 0.0, "Expected `float` > 0.0"),
+        ("fusion", "min_confidence", 1.5, "Expected `float` <= 1.0"),
+        ("fusion", "drift_velocity_window", 1, "Expected `int` >= 2"),
+        ("fusion", "w_base", math.nan, "Expected `float` >= 0.0"),
+        ("fusion", "max_weight", math.inf, "Expected `float` <= 1000000000.0"),
+        ("edge", "smoothing_alpha", 0.0, "Expected `float` > 0.0"),
+        ("edge", "kalman_impl", "numpy", "Invalid enum value 'numpy'"),
+        ("edge", "dead_s", -1.0, "Expected `float` > 0.0"),
+        ("robot", "max_speed_mps", 0.0, "Expected `float` > 0.0"),
+        ("robot", "tag_height_m", -0.3, "Expected `float` >= 0.0"),
+        ("corridor", "length_m", -72.0, "Expected `float` > 0.0"),
+        ("companion", "mode", "fast", "Invalid enum value 'fast'"),
+        ("companion", "max_rate_hz", 0, "Expected `float` > 0.0"),
+        ("companion", "queue_size", 0, "Expected `int` >= 1"),
+        ("companion", "typo_s", 1.0, "unknown field `typo_s`"),
+    ],
+)
+def test_every_rule_is_in_the_structs_one_error_naming_file_and_field(
+    table: str, field: str, value: object, needle: str
+) -> None:
+    with pytest.raises(ConfigError) as info:
+        parse_site(_with(table, **{field: value}), "site.toml")
+    text = str(info.value)
+    assert text.startswith("site.toml: ") and needle in text, text
+    assert f"$.{table}.{field}" in text or f"$.{table}" in text, text
+
+
+@pytest.mark.parametrize(
+    ("table", "fields", "needle"),
+    [
+        ("edge", {"consistency_sigma": 3.0, "inconsistent_sigma": 2.0}, "inconsistent_sigma"),
+        ("edge", {"stable_std_x": 3.0, "unstable_std_x": 2.0}, "unstable_std_x"),
+        ("fusion", {"ai_boost_min": 2.0, "ai_boost_max": 1.0}, "ai_boost_min <= ai_boost_max"),
+    ],
+)
+def test_cross_field_rules(table: str, fields: dict[str, object], needle: str) -> None:
+    with pytest.raises(ConfigError, match=needle):
+        parse_site(_with(table, **fields), "site.toml")
+
+
+def test_every_companion_knob_is_settable_from_the_file() -> None:
+    from shared.config import CompanionConfig
+
+    knobs = {"mode": "ai", "pose_source": "tracked_pose", "map_frame": "m", "odom_frame": "",
+             "base_frame": "base_footprint", "max_rate_hz": 10.0, "edge_timeout_s": 0.5,
+             "pose_timeout_s": 1.0, "clock_tolerance_ms": 50.0, "clock_window": 10,
+             "discover_timeout_s": 2.0, "queue_size": 100}
+    assert set(knobs) == set(CompanionConfig.__struct_fields__)
+    site = parse_site(_with("companion", **knobs), "site.toml")
+    assert msgspec.structs.asdict(site.companion) == knobs
+
+
+def test_cli_overrides_are_checked_like_the_file() -> None:
+    from shared.config import with_companion
+
+    site = load_site(SITE_EXAMPLE)
+    assert with_companion(site, mode="baseline").companion.mode == "baseline"
+    with pytest.raises(ConfigError, match=r"options: .*'fast'.*\$\.companion\.mode"):
+        with_companion(site, mode="fast")
+
+
+def test_the_example_shows_the_knobs_a_user_tunes() -> None:
+    text = SITE_EXAMPLE.read_text()
+    for knob in ("w_base", "min_confidence", "max_range_age_s", "side", "mode", "max_rate_hz",
+                 "edge_timeout_s", "range_sigma_m", "tag_height_m"):
+        assert f"{knob} =" in text, knob
+    # commented lines still decode: uncomment all of them and it must still be valid
+    uncommented = "\n".join(line[2:] if re.match(r"# [a-z_]+ = ", line) else line
+                            for line in text.splitlines())
+    parse_site(uncommented, "uncommented.toml")

@@ -297,9 +297,9 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     from companion.fusion import FusionCycle
     from companion.predictor import DriftPredictor
-    from shared.config import default_site_path, load_site
+    from shared.config import load_site
 
-    site = load_site(default_site_path())
+    site = load_site(Path(__file__).resolve().parents[2] / "deploy" / "site.example.toml")
     n = len(FEATURE_NAMES)
     window = site.fusion.ai_window
 

@@ -21,13 +21,14 @@ import os
 import random
 import statistics
 import time
+from pathlib import Path
 from typing import Any
 
 import msgspec
 
 from edge.pipeline import RangePipeline
 from edge.protocols import Frame, get_parser
-from shared.config import SiteConfig, default_site_path, load_site
+from shared.config import SiteConfig, load_site
 from shared.records import AnchorRange, RangeUpdate, encode
 
 DEVICE_IDS = {"B": "022E", "A": "9280", "C": "DCAE", "D": "5431"}
@@ -37,7 +38,7 @@ READ_BYTES = 4096
 
 def bench_site(kalman_impl: str = "inline") -> SiteConfig:
     """The example site with DWM1001 short addresses and a range limit covering it all."""
-    site = load_site(default_site_path())
+    site = load_site(Path(__file__).resolve().parents[2] / "deploy" / "site.example.toml")
     anchors = [
         msgspec.structs.replace(a, device_id=DEVICE_IDS[a.id], max_range_m=100.0)
         for a in site.anchors

@@ -16,7 +16,7 @@ from typing import Literal
 
 import msgspec
 
-from shared.config import SiteConfig, load_site, validate_site
+from shared.config import SiteConfig, load_site
 from shared.errors import ConfigError
 
 SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
@@ -469,12 +469,7 @@ def _resolve_site(s: Scenario, base: Path | None, source: str) -> SiteConfig:
     if (s.site is None) == (s.site_file is None):
         raise ConfigError(f"{source}: give exactly one of site_file and [site]")
     if s.site is not None:
-        # The same checks load_site runs (shared.config has no public name for them).
-        try:
-            validate_site(s.site)
-        except ConfigError as err:
-            raise ConfigError(f"{source}: site: {err}") from err
-        site = s.site
+        site = s.site  # decoded as a SiteConfig: every rule of shared.config already ran
     else:
         assert s.site_file is not None
         path = Path(s.site_file)

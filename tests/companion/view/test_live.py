@@ -64,10 +64,11 @@ def test_view_cli_errors_are_clear(tmp_path: Path) -> None:
     import subprocess
     import sys
 
-    from tests.conftest import REPO
+    from tests.conftest import REPO, SITE_EXAMPLE
 
     def run(*args: str) -> subprocess.CompletedProcess[str]:
-        return subprocess.run([sys.executable, "-m", "companion.cli", "view", *args], cwd=REPO,
+        return subprocess.run([sys.executable, "-m", "companion.cli", "view", "--site",
+                               str(SITE_EXAMPLE), *args], cwd=REPO,
                               capture_output=True, text=True, timeout=60)
 
     r = run(str(tmp_path / "missing"), "--save", str(tmp_path / "x.rrd"))

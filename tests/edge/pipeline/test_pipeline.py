@@ -12,11 +12,12 @@ from hypothesis import strategies as st
 
 from edge.pipeline import RangePipeline
 from edge.protocols.base import Frame, RawRange
-from shared.config import default_site_path, load_site
+from shared.config import load_site
 from shared.errors import ConfigError
 from shared.records import RangeFlag, decode_range_update, encode
+from tests.conftest import SITE_EXAMPLE
 
-from .helpers import DT_NS, NS, feed, make_pipeline, make_site
+from .helpers import DT_NS, NS, feed, make_pipeline
 
 REJECTING = RangeFlag.rejecting()
 
@@ -239,12 +240,18 @@ def test_filterpy_impl_gives_the_same_output() -> None:
      ("min_confidence", 1.5), ("inconsistent_sigma", 1.0), ("dead_s", math.nan)],
 )
 def test_bad_tuning_is_a_config_error(field: str, value: float) -> None:
-    with pytest.raises(ConfigError, match=field if field != "inconsistent_sigma" else "incons"):
-        RangePipeline(make_site(**{field: value}))
+    # The rules live in shared.config's Structs: the decode of the site file rejects it.
+    from shared.config import parse_site
+
+    lines = [x for x in SITE_EXAMPLE.read_text().splitlines() if not x.startswith(f"{field} =")]
+    text = "\n".join(lines).replace("[edge]\n", f"[edge]\n{field} = {value}\n")
+    with pytest.raises(ConfigError, match=r"site\.toml.*" + ("" if field == "inconsistent_sigma"
+                                                              else rf"\$\.edge\.{field}")):
+        parse_site(text, "site.toml")
 
 
 def test_example_site_builds() -> None:
-    p = RangePipeline(load_site(default_site_path()))
+    p = RangePipeline(load_site(SITE_EXAMPLE))
     assert [h.anchor for h in p.anchor_health(0)] == ["B", "A", "C", "D"]
 
 
