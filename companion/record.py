@@ -32,10 +32,10 @@ Log times are the companion's wall clock at arrival/publication.
 
 Public API: ``BagRecorder(path, codec)`` (``write_ranges``, ``write_status``, ``write_tf``,
 ``write_tracked_pose``, ``write_landmarks``, ``write_markers``, ``write_truth``, ``close``;
-a context manager),
-``bag_dir_for(path)``, ``record_to_json``, ``range_update_from_json``,
-``status_from_json``, ``replay_outputs``/``replay_bag(path, site, codec, ...)`` (the bag
-through ``companion.loop.CompanionLoop``), ``TOPICS``.
+a context manager), ``record_to_json``, ``range_update_from_json``, ``status_from_json``,
+``replay_outputs``/``replay_bag(path, site, codec, ...)`` (the bag through
+``companion.loop.CompanionLoop``). The topics and the bag directory naming are
+``companion.bag``'s.
 """
 
 from __future__ import annotations
@@ -48,13 +48,19 @@ from typing import TYPE_CHECKING, Any, Final, Literal
 
 import msgspec
 
+from companion.bag import (
+    TOPIC_LANDMARK,
+    TOPIC_MARKERS,
+    TOPIC_RANGES,
+    TOPIC_STATUS,
+    TOPIC_TF,
+    TOPIC_TRACKED_POSE,
+    TOPIC_TRUTH,
+    TOPICS,
+    bag_dir_for,
+)
 from companion.errors import CompanionError
 from companion.ros.messages import (
-    LANDMARK_LIST,
-    MARKER_ARRAY,
-    POSE_STAMPED,
-    STRING,
-    TF_MESSAGE,
     RosCodec,
 )
 from shared.config import SiteConfig, with_companion
@@ -74,39 +80,11 @@ if TYPE_CHECKING:
     from companion.predictor import DriftPredictor
     from companion.ros.messages import LandmarkList
 
-TOPIC_TF: Final = "/tf"
-TOPIC_TRACKED_POSE: Final = "/tracked_pose"
-TOPIC_LANDMARK: Final = "/landmark"
-TOPIC_RANGES: Final = "/uwbcarto/ranges"
-TOPIC_STATUS: Final = "/uwbcarto/status"
-TOPIC_MARKERS: Final = "/uwb_carto/markers"
-TOPIC_TRUTH: Final = "/uwbcarto/sim/truth"
-TOPICS: Final = {
-    TOPIC_TF: TF_MESSAGE,
-    TOPIC_TRACKED_POSE: POSE_STAMPED,
-    TOPIC_LANDMARK: LANDMARK_LIST,
-    TOPIC_RANGES: STRING,
-    TOPIC_STATUS: STRING,
-    TOPIC_MARKERS: MARKER_ARRAY,
-    TOPIC_TRUTH: POSE_STAMPED,
-}
-"""Topic → message type of every recording."""
-
 _JSON_ENC: Final = msgspec.json.Encoder()
 
 
 class RecordingError(CompanionError):
     """A bag cannot be written or read."""
-
-
-def bag_dir_for(path: Path | str) -> Path:
-    """The rosbag2 directory for a requested ``OUT.mcap``: ``OUT/`` (with ``OUT/OUT.mcap``).
-
-    A rosbag2 bag is a directory (``metadata.yaml`` + the storage file); a ``.mcap``
-    suffix is dropped so ``record run1.mcap`` gives ``run1/run1.mcap``.
-    """
-    p = Path(path)
-    return p.with_suffix("") if p.suffix == ".mcap" else p
 
 
 def _to_obj(value: Any) -> Any:

@@ -4,7 +4,7 @@ Four real processes, time-scaled so the 144 m run takes about a minute:
 
 * ``python -m tools.sim.virtual_cartographer``: the simulated world on a wall clock; it
   drives the virtual tag (a pty writing real DWM1001 ``lec`` lines), publishes ``/tf``
-  and feeds the landmarks it receives into its pose graph (engineer F);
+  and feeds the landmarks it receives into its pose graph (``tools.sim``);
 * ``uwb-edge run``: the real edge daemon reading the pty, filtering, publishing ranges;
 * ``uwb-carto run --mode ai``: the real companion (zones, drift, weight, LandmarkList);
 * this process: subscribes to the companion's status records and shows them live.
@@ -154,9 +154,9 @@ class StatusWatcher:
     def close(self) -> None:
         """Undeclare and close the session."""
         try:
-            self._sub.undeclare()
+            self._sub.undeclare()  # type: ignore[no-untyped-call]
         finally:
-            self.session.close()
+            self.session.close()  # type: ignore[no-untyped-call]
 
 
 def _fmt(v: float | None, nd: int = 2) -> str:

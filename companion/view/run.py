@@ -84,16 +84,11 @@ def view_recording(path: Path | str, model: ViewModel, sink: RerunSink, codec: R
     Raises:
         RecordingError: the bag cannot be opened.
     """
-    from companion.record import (
-        TOPIC_LANDMARK,
-        TOPIC_RANGES,
-        TOPIC_STATUS,
-        TOPIC_TF,
-        iter_bag,
-    )
+    from companion.bag import TOPIC_LANDMARK, TOPIC_RANGES, TOPIC_STATUS, TOPIC_TF, TOPIC_TRUTH
+    from companion.record import iter_bag
 
     kinds = {TOPIC_STATUS: "status", TOPIC_RANGES: "ranges", TOPIC_TF: "tf",
-             TOPIC_LANDMARK: "landmark", "/uwbcarto/sim/truth": "truth"}
+             TOPIC_LANDMARK: "landmark", TOPIC_TRUTH: "truth"}
     counts: Counter[str] = Counter()
     bad = 0
     sink.log(model.layout_frame())

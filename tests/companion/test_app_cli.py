@@ -66,7 +66,7 @@ def test_record_command_writes_a_bag(tmp_path: Path) -> None:
     assert f"recorded {tmp_path / 'live'}" in res.output
     from rosbags.highlevel import AnyReader
 
-    from companion.record import TOPICS
+    from companion.bag import TOPICS
 
     with AnyReader([tmp_path / "live"]) as reader:
         assert {c.topic for c in reader.connections} == set(TOPICS)

@@ -9,11 +9,9 @@ from pathlib import Path
 import pytest
 
 from companion.app import AppConfig, CompanionApp
+from companion.bag import TOPIC_TRUTH, TOPICS, bag_dir_for
 from companion.record import (
-    TOPIC_TRUTH,
-    TOPICS,
     BagRecorder,
-    bag_dir_for,
     range_update_from_json,
     record_live,
     record_to_json,

@@ -221,7 +221,7 @@ class Bench:
             self.proc.kill()
         self.log.close()
         self.tag.stop()
-        self.session.close()
+        self.session.close()  # type: ignore[no-untyped-call]
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -30,6 +30,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO))
@@ -77,10 +78,10 @@ def marker_figures() -> dict[str, int]:
     from companion.ros.markers import MarkerCodec, cycle_markers, site_markers
     from companion.ros.messages import get_codec
     from companion.scene import cycle_view, site_layout
-    from shared.config import default_site_path, load_site
+    from shared.config import load_site
     from shared.records import SCHEMA_VERSION, CompanionStatus
 
-    lay = site_layout(load_site(default_site_path()))
+    lay = site_layout(load_site(REPO / "deploy" / "site.example.toml"))
     st = CompanionStatus(v=SCHEMA_VERSION, stamp_ns=1, seq=1, mode="ai", zone="A", anchor="A",
                          reason=None, x=20.0, y=1.27, drift_m=0.2, drift_velocity_mps=0.0,
                          weight=8.0, factors=None, ai_source="model", landmarks=1,
@@ -129,7 +130,7 @@ def main(argv: list[str] | None = None) -> int:
     shares = [(b[1] - a[1]) / (b[0] - a[0]) for a, b in itertools.pairwise(samples)
               if a[0] - samples[0][0] >= 5.0]
     rss = [s[2] for s in samples]
-    summary = next((json.loads(line) for line in tail.splitlines()
+    summary: dict[str, Any] = next((json.loads(line) for line in tail.splitlines()
                     if line.startswith('{"kind": "demo"')), {})
     res = {
         "view_cpu_median_pct": round(100 * statistics.median(shares), 1) if shares else None,

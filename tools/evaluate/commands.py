@@ -110,7 +110,7 @@ def cmd_evaluate_dataset(name: str, out: Path, datasets: Path | None = None,
         return 0
     out.mkdir(parents=True, exist_ok=True)
     if name in ("trolley", "walker"):
-        # Engineer B's edge tool evaluates both (range filtering, fault flags).
+        # tools.evaluate.edge_realdata evaluates both (range filtering, fault flags).
         from tools.evaluate import edge_realdata
 
         return int(edge_realdata.main(["--datasets", str(root), "--out", str(out)]))

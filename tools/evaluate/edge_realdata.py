@@ -425,7 +425,8 @@ def _walker_rows(path: Path) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     lines = path.read_text().splitlines()
     header = lines[0].split(",")
     idx = {h: i for i, h in enumerate(header)}
-    t, cols = [], {b: [] for b in WALKER_BEACONS}
+    t: list[float] = []
+    cols: dict[str, list[float]] = {b: [] for b in WALKER_BEACONS}
     for line in lines[1:]:
         cells = line.split(",")
         if len(cells) != len(header):
@@ -504,7 +505,7 @@ def evaluate_walker(
             extreme = (x < 0) | (x > WALKER_DIAGONAL_M + 5.0)
             rejected = (flags & REJECTING) != 0
             flagged_stuck = (flags & int(RangeFlag.STUCK)) != 0
-            row = {
+            row: dict[str, Any] = {
                 "run": run,
                 "beacon": b,
                 "n": len(x),

@@ -23,7 +23,7 @@ Figures of a map (``map_quality``):
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -255,7 +255,8 @@ def quality_figure(rows: Sequence[dict[str, Any]], path: Path, title: str = "") 
     for r in rows:
         if r["mode"] not in modes:
             modes.append(r["mode"])
-    metrics = [("|length error| (m)", lambda q: abs(q["length_error_m"])),
+    metrics: list[tuple[str, Callable[[dict[str, Any]], float]]] = [
+               ("|length error| (m)", lambda q: abs(q["length_error_m"])),
                ("start wall spread (m)", lambda q: q["end_walls"]["start"]["spread_m"]),
                ("wall thickness p95 (m)", lambda q: q["wall_thickness_m"]["p95"]),
                ("recess ghosting (m)", lambda q: q["feature_ghost_mean_m"])]

@@ -79,11 +79,11 @@ def mark_events(axes: Sequence[Any], t: np.ndarray, anchor: np.ndarray | None = 
     if reason is not None:
         ax = shade if shade is not None else axes[-1]
         seen: set[str] = set()
-        for a, b, why in runs_of(t, reason):
-            if b - a < min_span_s:
+        for t0, t1, why in runs_of(t, reason):
+            if t1 - t0 < min_span_s:
                 continue
             col = REASON_COLORS.get(why, "#cccccc")
-            ax.axvspan(a, b, color=col, alpha=0.6, lw=0, zorder=0)
+            ax.axvspan(t0, t1, color=col, alpha=0.6, lw=0, zorder=0)
             if why not in seen:
                 seen.add(why)
                 handles.append(mpatches.Patch(color=col, alpha=0.6, label=f"empty: {why}"))
@@ -171,9 +171,11 @@ def drift_figure(job: Any, path: Path, title: str = "") -> Path:
 
 
 def _corridor(ax: Any, site: dict[str, Any]) -> None:
+    from matplotlib.patches import Rectangle
+
     c = site["corridor"]
     x0, length, width = c["origin_m"], c["length_m"], c["width_m"]
-    ax.add_patch(plt.Rectangle((x0, 0), length, width, fill=True, fc="#f2f2f2", ec="#555555",
+    ax.add_patch(Rectangle((x0, 0), length, width, fill=True, fc="#f2f2f2", ec="#555555",
                                lw=1.2, zorder=0))
     for z in site["zones"]:
         for edge in (z["start_m"],):

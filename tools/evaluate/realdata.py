@@ -302,7 +302,9 @@ def reference_smoother(rec: Recording, tune: SiteTuning, range_sigma_m: float,
         idx = np.append(idx, rec.t.size - 1)
     g = gtsam.NonlinearFactorGraph()
     v = gtsam.Values()
-    X = lambda i: gtsam.symbol("x", i)  # noqa: E731
+    def X(i: int) -> int:
+        return int(gtsam.symbol("x", i))
+
     L = {a: gtsam.symbol("l", j) for j, a in enumerate(rec.anchors)}
     poses = [gtsam.Pose2(*map(float, rec.local[i])) for i in idx]
     g.add(gtsam.PriorFactorPose2(X(0), poses[0], gtsam.noiseModel.Isotropic.Sigma(3, 1e-3)))
@@ -314,8 +316,8 @@ def reference_smoother(rec: Recording, tune: SiteTuning, range_sigma_m: float,
             g.add(gtsam.BetweenFactorPose2(X(j - 1), X(j), poses[j - 1].between(p),
                                            gtsam.noiseModel.Diagonal.Sigmas(sig)))
     for a, (ax, ay, _az) in rec.anchors.items():
-        v.insert(L[a], gtsam.Point2(ax, ay))
-        g.add(gtsam.PriorFactorPoint2(L[a], gtsam.Point2(ax, ay),
+        v.insert(L[a], gtsam.Point2(ax, ay))  # type: ignore[no-untyped-call]
+        g.add(gtsam.PriorFactorPoint2(L[a], gtsam.Point2(ax, ay),  # type: ignore[no-untyped-call]
                                       gtsam.noiseModel.Isotropic.Sigma(2, 1e-3)))
     tidx = rec.t[idx]
     meas: list[tuple[int, str, float]] = []
@@ -397,10 +399,10 @@ def _plot(out: Path, rec: Recording, series: dict[str, np.ndarray], title: str) 
     a2.legend(fontsize=8)
     fig.suptitle(title)
     fig.tight_layout()
-    p = out / f"{rec.name}.png"
-    fig.savefig(p, dpi=110)
+    png = out / f"{rec.name}.png"
+    fig.savefig(png, dpi=110)
     plt.close(fig)
-    return p
+    return png
 
 
 def evaluate_recording(rec: Recording, tune: SiteTuning, out: Path, smoother_sigma: float,

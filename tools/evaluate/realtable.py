@@ -185,9 +185,10 @@ def aggregate(runs: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
                     }
         if "virtual" in row and "real" in row:
             row["real_vs_virtual"] = {}
-            for m, k in METRICS:
-                v, r_ = row["virtual"][f"{m}_{k}"]["mean"], row["real"][f"{m}_{k}"]["mean"]
-                row["real_vs_virtual"][f"{m}_{k}"] = (r_ / v - 1.0) if v > 0 else math.nan
+            for metric, stat in METRICS:
+                name = f"{metric}_{stat}"
+                v, r_ = row["virtual"][name]["mean"], row["real"][name]["mean"]
+                row["real_vs_virtual"][name] = (r_ / v - 1.0) if v > 0 else math.nan
         rows.append(row)
     return rows
 

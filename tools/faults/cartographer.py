@@ -155,7 +155,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     carto.close()
     print(f"lists={carto.lists_total} nonempty={carto.nonempty_total} tf={carto.tf_sent}",
           flush=True)
-    session.close()
+    session.close()  # type: ignore[no-untyped-call]
     return 0
 
 

@@ -26,7 +26,8 @@ from pathlib import Path
 from typing import Any
 
 from shared import keys
-from shared.records import CompanionStatus, EdgeHealth, RangeFlag, RecordError, decode
+from shared.errors import RecordError
+from shared.records import CompanionStatus, EdgeHealth, RangeFlag, decode
 from tools.faults.cartographer import FakeCartographer
 from tools.faults.procs import Proc, companion_cmd, edge_cmd, endpoint, free_port, wait_port
 from tools.faults.tag import NOMINAL_HZ, POSE, TagDriver
@@ -276,5 +277,5 @@ class Rig:
         self.carto.close()
         for s in self._subs:
             with contextlib.suppress(Exception):
-                s.undeclare()
-        self.session.close()
+                s.undeclare()  # type: ignore[no-untyped-call]
+        self.session.close()  # type: ignore[no-untyped-call]

@@ -131,7 +131,7 @@ def run(
     )
     s = ep.write(out)
     if map_:
-        from tools.sim.real_backend import write_map
+        from tools.sim.real_run import write_map
 
         write_map(ep, out)
     real = f" upstream {s.upstream_commit}" if s.cartographer == "real" else ""

@@ -40,7 +40,8 @@ def stats(values: np.ndarray) -> Stats:
 
 def position_errors(est_xy: np.ndarray, true_xy: np.ndarray) -> np.ndarray:
     """Horizontal position error per sample (m)."""
-    return np.hypot(est_xy[:, 0] - true_xy[:, 0], est_xy[:, 1] - true_xy[:, 1])
+    err: np.ndarray = np.hypot(est_xy[:, 0] - true_xy[:, 0], est_xy[:, 1] - true_xy[:, 1])
+    return err
 
 
 def write_tum(path: Path, t: np.ndarray, x: np.ndarray, y: np.ndarray, yaw: np.ndarray) -> None:

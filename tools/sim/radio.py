@@ -55,7 +55,8 @@ class RadioTrace:
     @property
     def error(self) -> np.ndarray:
         """Measured minus true range (NaN where absent)."""
-        return self.measured - self.true_range
+        err: np.ndarray = self.measured - self.true_range
+        return err
 
 
 def tag_positions(truth: Truth, t: np.ndarray, tag_height: float) -> np.ndarray:
@@ -68,7 +69,8 @@ def tag_positions(truth: Truth, t: np.ndarray, tag_height: float) -> np.ndarray:
 def true_ranges(site: SiteConfig, tag_xyz: np.ndarray) -> np.ndarray:
     """True 3D tag-to-anchor ranges, (N × anchors)."""
     a = np.array([[an.x, an.y, an.z] for an in site.anchors])
-    return np.linalg.norm(tag_xyz[:, None, :] - a[None, :, :], axis=2)
+    r: np.ndarray = np.linalg.norm(tag_xyz[:, None, :] - a[None, :, :], axis=2)
+    return r
 
 
 def _nlos_states(n: int, cfg: RadioConfig, rng: np.random.Generator) -> np.ndarray:

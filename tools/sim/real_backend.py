@@ -28,7 +28,8 @@
 Runs are reproducible: the driver waits until Cartographer's background work for each
 piece of data is done before simulated time advances (``deterministic=True``).
 
-``run_real(scenario, seed, mode, overrides)`` is the one-call Python entry point.
+``tools.sim.real_run.run_real(scenario, seed, mode, overrides)`` is the one-call Python
+entry point (it lives above ``tools.sim.lockstep``, which this module sits under).
 """
 
 from __future__ import annotations
@@ -51,7 +52,6 @@ from tools.sim.world import Odometry, Truth
 
 if TYPE_CHECKING:
     from tools.evaluate.mapquality import OccupancyGrid
-    from tools.sim.lockstep import Episode, Mode
 
 Pose2 = tuple[float, float, float]
 OptionValue = float | int | bool | str
@@ -290,49 +290,3 @@ class RealBackend:
         c = self._carto
         return BackendStats(c.num_optimizations, len(c.node_poses()),
                             sum(int(v.observations) for v in c.landmark_nodes().values()))
-
-
-def run_real(scenario: LoadedScenario | str | Path, seed: int, mode: Mode = "uwb",
-             overrides: Mapping[str, OptionValue] | None = None, *,
-             frozen: bool | None = None, optimize_every: int | None = None,
-             predictor: Any = None, with_smoother: bool = False) -> Episode:
-    """One lockstep run on the real Cartographer (the Python entry point of this backend).
-
-    Args:
-        scenario: A loaded scenario, a scenario file, or a shipped scenario's name.
-        seed: The run's seed.
-        mode: ``baseline``, ``uwb`` or ``ai``.
-        overrides: Cartographer option overrides (dotted Lua paths).
-        frozen: Load the surveyed anchors as frozen landmarks (a pbstream).
-        optimize_every: ``POSE_GRAPH.optimize_every_n_nodes``.
-        predictor: Drift predictor for ``ai``.
-        with_smoother: Also run the reference smoother.
-
-    Raises:
-        NotBuiltError: the library or its driver is not built.
-    """
-    from tools.sim.lockstep import run_episode
-
-    return run_episode(scenario, mode, seed=seed, frozen=frozen, optimize_every=optimize_every,
-                       predictor=predictor, with_smoother=with_smoother, cartographer="real",
-                       overrides=dict(overrides or {}))
-
-
-def write_map(ep: Episode, out: Path) -> dict[str, Any]:
-    """Write a real run's occupancy grid as ``map.png`` and its map quality as ``map.json``."""
-    import json
-
-    from tools.evaluate.mapquality import fig5, map_quality
-    from tools.sim.lidar import corridor_segments
-
-    backend = ep.backend
-    if not isinstance(backend, RealBackend) or backend.grid is None:
-        raise ValueError("write_map needs a real run with want_map=True")
-    loaded = ep.world.scenario
-    q = map_quality(backend.grid, backend.site_from_map, loaded.site.corridor,
-                    loaded.scenario.lidar)
-    fig5({ep.mode: (backend.grid, backend.site_from_map)}, corridor_segments(loaded),
-         out / "map.png", title=f"{loaded.scenario.name} seed {loaded.scenario.seed} "
-         f"{ep.mode}: real Cartographer occupancy grid")
-    (out / "map.json").write_text(json.dumps(q, indent=1) + "\n")
-    return q

@@ -115,7 +115,7 @@ def smooth(
         dz = a.z - tag_h
         off = float(radio.offsets[j]) if cfg.known_offsets else 0.0
         col = radio.measured[:, j]
-        for i in np.flatnonzero(np.isfinite(col)):
+        for i in np.flatnonzero(np.isfinite(col)).tolist():
             slant = float(col[i]) - off
             h2 = slant * slant - dz * dz
             if slant <= 0.0 or h2 <= 0.01:

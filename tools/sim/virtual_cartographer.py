@@ -3,7 +3,7 @@ r"""Live stand-ins: a virtual Cartographer on Zenoh (and the simulated tag on a 
 One process runs the simulated world on a wall clock ``--time-scale`` times faster
 than real time and speaks to the real programs at their process boundaries:
 
-* the tag: with ``--tag LINK`` it drives engineer D's pty ``tools.virtual_tag.VirtualTag``
+* the tag: with ``--tag LINK`` it drives the pty ``tools.virtual_tag.VirtualTag``
   (boots in TLV mode; the real ``uwb-edge run`` brings it up with ``\\r\\r`` + ``lec``)
   and writes each simulated update as a real ``lec`` line at its scaled time;
 * Cartographer: it publishes ``/tf`` (``map→odom`` + ``odom→base_link`` in one
@@ -226,12 +226,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             carto.carto.optimize()
         carto.finish()
     finally:
-        sub.undeclare()
-        session.close()
+        sub.undeclare()  # type: ignore[no-untyped-call]
+        session.close()  # type: ignore[no-untyped-call]
         if tag is not None:
             tag.stop()
     ts_arr = np.array(t_sim)
-    err = stats(position_errors(np.array(est).reshape(-1, 2), np.stack(
+    err_st = stats(position_errors(np.array(est).reshape(-1, 2), np.stack(
         [np.interp(ts_arr, truth.t, truth.x), np.interp(ts_arr, truth.t, truth.y)], axis=1)))
     st = carto.stats()
     lms = carto.carto.landmark_poses() if isinstance(carto, VirtualBackend) else {}
@@ -250,7 +250,7 @@ def main(argv: Sequence[str] | None = None) -> int:
            "optimizations": st.optimizations, "nodes": st.nodes,
            "cartographer": carto.kind, "upstream_commit": carto.upstream_commit,
            "tag_lines": tag.lines_written if tag is not None else 0,
-           "error_mean_m": err.mean, "error_max_m": err.max,
+           "error_mean_m": err_st.mean, "error_max_m": err_st.max,
            "landmarks": {k: list(v) for k, v in lms.items()}})
     return 0
 

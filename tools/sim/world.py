@@ -166,7 +166,7 @@ def _plan(m: MotionConfig) -> list[_Piece]:
             yaw_now = math.atan2(sl, float(direction))
             yaw_next = math.atan2(sl, float(-direction))
             d = (yaw_next - yaw_now) % (2.0 * math.pi)
-            y0 = yaw + wrap(yaw_now - yaw)  # type: ignore[operator]
+            y0 = yaw + float(wrap(yaw_now - yaw))
             tp = m.turnaround_pause_s
             pieces.append(_Piece(tp, PHASE_TURN, s0=s, x0=x, yaw0=y0, turn_index=turns))
             pieces.append(

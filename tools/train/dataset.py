@@ -19,10 +19,9 @@ training.
 
 from __future__ import annotations
 
-import hashlib
 import multiprocessing as mp
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
@@ -30,10 +29,8 @@ import numpy as np
 import numpy.typing as npt
 
 from companion.features import N_FEATURES
-from tools.train.expert import Expert, ExpertInput
-
-F32 = npt.NDArray[np.float32]
-F64 = npt.NDArray[np.float64]
+from tools.train.episode import F32, F64, Episode, Job
+from tools.train.expert import Expert
 
 Split = Literal["train", "val", "test"]
 SPLIT_SEEDS: dict[str, int] = {"train": 1000, "val": 2000, "test": 3000}
@@ -46,143 +43,6 @@ def split_seeds(split: Split, n: int) -> list[int]:
         raise ValueError("a split has 0..999 seeds")
     base = SPLIT_SEEDS[split]
     return list(range(base, base + n))
-
-
-@dataclass(frozen=True)
-class Job:
-    """One episode to simulate.
-
-    Attributes:
-        scenario: Scenario file path (string, so jobs pickle cheaply).
-        seed: Random seed.
-        mode: ``uwb``, ``ai`` (shipped or given model) or ``expert`` (``ai`` mode with the
-            expert's label injected through ``boost_override``), or ``baseline``.
-        expert: The expert for ``expert`` mode.
-        model: ONNX model bytes for ``ai`` mode (None: the shipped file).
-    """
-
-    scenario: str
-    seed: int
-    mode: Literal["baseline", "uwb", "ai", "expert"]
-    expert: Expert | None = None
-    model: bytes | None = field(default=None, repr=False)
-
-    def key(self) -> str:
-        """A stable identity for caching and sorting."""
-        h = hashlib.sha256()
-        h.update(Path(self.scenario).read_bytes())
-        h.update(repr((self.seed, self.mode, self.expert)).encode())
-        if self.model is not None:
-            h.update(self.model)
-        return f"{Path(self.scenario).stem}-{self.mode}-{self.seed}-{h.hexdigest()[:12]}"
-
-
-@dataclass
-class Episode:
-    """Per-cycle arrays of one simulated run (length T, one entry per fusion cycle).
-
-    Attributes:
-        scenario: Scenario name.
-        seed: Seed.
-        mode: Job mode (``expert`` for expert-driven runs).
-        expert: Expert name for expert runs, else None.
-        features: ``[T, N_FEATURES]`` float32, NaN rows where the cycle gave None.
-        valid: Cycle returned features (the predictor pushed a vector).
-        landmark: Cycle produced a landmark (the boost mattered).
-        pose_err_along: Estimate − truth along the corridor (m).
-        pose_err: Horizontal position error (m).
-        range_err: Active range's filtered − true range (m), NaN when none.
-        turnaround: In a turnaround area.
-        cycles_since_switch: From the status record.
-        boost: ai_boost the cycle applied (1 outside ``ai`` mode).
-        wall_s: Wall time of the simulation.
-    """
-
-    scenario: str
-    seed: int
-    mode: str
-    expert: str | None
-    features: F32
-    valid: npt.NDArray[np.bool_]
-    landmark: npt.NDArray[np.bool_]
-    pose_err_along: F64
-    pose_err: F64
-    range_err: F64
-    turnaround: npt.NDArray[np.bool_]
-    cycles_since_switch: npt.NDArray[np.int64]
-    boost: F64
-    wall_s: float = 0.0
-
-    def __len__(self) -> int:
-        return len(self.valid)
-
-    def labels(self, expert: Expert) -> F64:
-        """The expert's boost for every cycle of this episode."""
-        out = np.empty(len(self), np.float64)
-        for t in range(len(self)):
-            r = self.range_err[t]
-            out[t] = expert(
-                ExpertInput(
-                    pose_err_along_m=float(self.pose_err_along[t]),
-                    pose_err_m=float(self.pose_err[t]),
-                    range_err_m=None if np.isnan(r) else float(r),
-                    turnaround=bool(self.turnaround[t]),
-                    cycles_since_switch=int(self.cycles_since_switch[t]),
-                )
-            )
-        return out
-
-    def metrics(self) -> dict[str, float]:
-        """True position error of the run: mean, max, RMSE (m)."""
-        e = self.pose_err[np.isfinite(self.pose_err)]
-        if len(e) == 0:
-            return {"mean_m": float("nan"), "max_m": float("nan"), "rmse_m": float("nan")}
-        return {
-            "mean_m": float(np.mean(e)),
-            "max_m": float(np.max(e)),
-            "rmse_m": float(np.sqrt(np.mean(e * e))),
-        }
-
-    def save(self, path: Path) -> None:
-        """Write the episode as ``.npz``."""
-        path.parent.mkdir(parents=True, exist_ok=True)
-        meta = np.array([self.scenario, str(self.seed), self.mode, self.expert or ""])
-        np.savez_compressed(
-            path,
-            meta=meta,
-            wall_s=np.array(self.wall_s),
-            features=self.features,
-            valid=self.valid,
-            landmark=self.landmark,
-            pose_err_along=self.pose_err_along,
-            pose_err=self.pose_err,
-            range_err=self.range_err,
-            turnaround=self.turnaround,
-            cycles_since_switch=self.cycles_since_switch,
-            boost=self.boost,
-        )
-
-    @classmethod
-    def load(cls, path: Path) -> Episode:
-        """Read an episode written by ``save``."""
-        with np.load(path) as z:
-            scenario, seed, mode, expert = (str(v) for v in z["meta"])
-            return cls(
-                scenario=scenario,
-                seed=int(seed),
-                mode=mode,
-                expert=expert or None,
-                features=z["features"],
-                valid=z["valid"],
-                landmark=z["landmark"],
-                pose_err_along=z["pose_err_along"],
-                pose_err=z["pose_err"],
-                range_err=z["range_err"],
-                turnaround=z["turnaround"],
-                cycles_since_switch=z["cycles_since_switch"],
-                boost=z["boost"],
-                wall_s=float(z["wall_s"]),
-            )
 
 
 @dataclass

@@ -19,7 +19,7 @@ import numpy as np
 
 from companion.zones import ZoneMap, ZoneTracker
 from shared.config import SiteConfig
-from tools.train.dataset import Episode, Job
+from tools.train.episode import Episode, Job
 from tools.train.expert import Expert, ExpertInput
 
 

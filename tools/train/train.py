@@ -30,6 +30,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 
@@ -110,7 +111,7 @@ def _name(path: str) -> str:
 
 def summarise(episodes: Sequence[object]) -> dict[str, dict[str, float]]:
     """Mean over episodes of each episode's mean/max/RMSE true error, per scenario."""
-    from tools.train.dataset import Episode
+    from tools.train.episode import Episode
 
     per: dict[str, list[dict[str, float]]] = {}
     for ep in episodes:
@@ -131,7 +132,7 @@ def overall(table: dict[str, dict[str, float]]) -> dict[str, float]:
 
 def ratio_score(cand: Sequence[object], ref: Sequence[object]) -> float:
     """Mean over paired episodes of mean-error(candidate) / mean-error(reference)."""
-    from tools.train.dataset import Episode
+    from tools.train.episode import Episode
 
     pairs = {(e.scenario, e.seed): e for e in ref if isinstance(e, Episode)}
     ratios = []
@@ -144,7 +145,7 @@ def ratio_score(cand: Sequence[object], ref: Sequence[object]) -> float:
 
 def paired(cand: Sequence[object], ref: Sequence[object]) -> dict[str, float]:
     """Per-episode comparison on the same (scenario, seed): mean ratio, wins, count."""
-    from tools.train.dataset import Episode
+    from tools.train.episode import Episode
 
     pairs = {(e.scenario, e.seed): e for e in ref if isinstance(e, Episode)}
     ratios = []
@@ -165,8 +166,9 @@ def run(cfg: PipelineConfig) -> dict[str, object]:
     """Run the whole regeneration (see the module docstring) and return the report."""
     import torch
 
-    from tools.train.dataset import Job, build_windows, generate, norm_stats, split_seeds
-    from tools.train.expert import CANDIDATES, by_name
+    from tools.train.dataset import build_windows, generate, norm_stats, split_seeds
+    from tools.train.episode import Episode, Job
+    from tools.train.expert import CANDIDATES, Expert, by_name
     from tools.train.export import (
         export_onnx,
         normalise,
@@ -193,18 +195,20 @@ def run(cfg: PipelineConfig) -> dict[str, object]:
         "config": asdict(cfg) | {"scenarios": [_name(s) for s in scen], "source_rev": rev},
         "seeds": {"search": search, "train": tr_seeds, "val": va_seeds, "test": te_seeds},
     }
-    gen = {"processes": cfg.processes, "cache": cache}
+    def gen(job_list: list[Job], desc: str) -> list[Episode]:
+        return generate(job_list, desc=desc, processes=cfg.processes, cache=cache)
 
-    def jobs(mode: str, seeds: Sequence[int], expert: object = None, model: bytes | None = None):
-        return [Job(s, seed, mode, expert, model) for s in scen for seed in seeds]  # type: ignore[arg-type]
+    def jobs(mode: Literal["baseline", "uwb", "ai", "expert"], seeds: Sequence[int],
+             expert: Expert | None = None, model: bytes | None = None) -> list[Job]:
+        return [Job(s, seed, mode, expert, model) for s in scen for seed in seeds]
 
     # 1. expert search on training seeds.
-    uwb_search = generate(jobs("uwb", search), desc="search: uwb", **gen)
+    uwb_search = gen(jobs("uwb", search), desc="search: uwb")
     cands = list(CANDIDATES) if cfg.expert == "auto" else [by_name(cfg.expert)]
     search_rows: dict[str, dict[str, object]] = {}
-    cand_eps: dict[str, list[object]] = {}
+    cand_eps: dict[str, list[Episode]] = {}
     for c in cands:
-        eps = generate(jobs("expert", search, c), desc=f"search: {c.name}", **gen)
+        eps = gen(jobs("expert", search, c), desc=f"search: {c.name}")
         cand_eps[c.name] = eps
         search_rows[c.name] = {
             "ratio_to_uwb": ratio_score(eps, uwb_search),
@@ -223,12 +227,12 @@ def run(cfg: PipelineConfig) -> dict[str, object]:
 
     # 2-3. data: the teacher's runs and uwb runs on train and validation seeds.
     rest = [s for s in tr_seeds if s not in search]
-    exp_train = cand_eps[teacher.name] + generate(
-        jobs("expert", rest, teacher), desc="train: expert", **gen
+    exp_train = cand_eps[teacher.name] + gen(
+        jobs("expert", rest, teacher), desc="train: expert"
     )
-    uwb_train = uwb_search + generate(jobs("uwb", rest), desc="train: uwb", **gen)
-    exp_val = generate(jobs("expert", va_seeds, teacher), desc="val: expert", **gen)
-    uwb_val = generate(jobs("uwb", va_seeds), desc="val: uwb", **gen)
+    uwb_train = uwb_search + gen(jobs("uwb", rest), desc="train: uwb")
+    exp_val = gen(jobs("expert", va_seeds, teacher), desc="val: expert")
+    uwb_val = gen(jobs("uwb", va_seeds), desc="val: uwb")
     report["expert_check_val"] = {
         "uwb": overall(summarise(uwb_val)),
         "expert": overall(summarise(exp_val)),
@@ -247,9 +251,9 @@ def run(cfg: PipelineConfig) -> dict[str, object]:
     fit_s = time.monotonic() - t_fit
 
     # 6a. test episodes of uwb and expert (also the test split for the equivalence check).
-    uwb_test = generate(jobs("uwb", te_seeds), desc="test: uwb", **gen)
-    base_test = generate(jobs("baseline", te_seeds), desc="test: baseline", **gen)
-    exp_test = generate(jobs("expert", te_seeds, teacher), desc="test: expert", **gen)
+    uwb_test = gen(jobs("uwb", te_seeds), desc="test: uwb")
+    base_test = gen(jobs("baseline", te_seeds), desc="test: baseline")
+    exp_test = gen(jobs("expert", te_seeds, teacher), desc="test: expert")
     test_w = build_windows(exp_test + uwb_test, teacher, window)
 
     # 5. export + equivalence.
@@ -305,7 +309,7 @@ def run(cfg: PipelineConfig) -> dict[str, object]:
                        if Path(cfg.out).is_relative_to(REPO) else Path(cfg.out).name}
 
     # 6b. the shipped model in closed loop.
-    ai_test = generate(jobs("ai", te_seeds, None, onnx_bytes), desc="test: ai", **gen)
+    ai_test = gen(jobs("ai", te_seeds, None, onnx_bytes), desc="test: ai")
     figs: dict[str, object] = {}
     for mode, eps in (("baseline", base_test), ("uwb", uwb_test), ("ai", ai_test),
                       ("expert", exp_test)):

@@ -226,7 +226,8 @@ def test_running_companion_publishes_and_records_markers(tmp_path) -> None:  # t
     import threading
 
     from companion.app import AppConfig, CompanionApp
-    from companion.record import TOPIC_MARKERS, BagRecorder, iter_bag
+    from companion.bag import TOPIC_MARKERS
+    from companion.record import BagRecorder, iter_bag
     from shared.config import load_site, with_companion
     from tests.companion.ros.loopback import wait_for
     from tests.companion.test_app import ROBOT, World

@@ -9,12 +9,12 @@ import pytest
 
 from companion.features import N_FEATURES
 from tools.train.dataset import (
-    Episode,
     build_windows,
     episode_windows,
     norm_stats,
     split_seeds,
 )
+from tools.train.episode import Episode
 from tools.train.expert import Expert
 
 

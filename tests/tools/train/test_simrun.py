@@ -9,7 +9,8 @@ import pytest
 
 from companion.features import N_FEATURES
 from tests.conftest import REPO
-from tools.train.dataset import Job, build_windows
+from tools.train.dataset import build_windows
+from tools.train.episode import Job
 from tools.train.expert import Expert
 
 pytest.importorskip("tools.sim.lockstep", reason="the simulator (tools.sim) is not available")

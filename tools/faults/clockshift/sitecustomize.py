@@ -19,18 +19,19 @@ if _PATH:
 
     _real_time_ns = _time.time_ns
     _mono = _time.monotonic
-    _state = [0, -1.0]  # offset ns, monotonic time of the last read
+    _offset = [0]  # offset ns
+    _last_read = [-1.0]  # monotonic time of the last read
 
     def _offset_ns() -> int:
         now = _mono()
-        if now - _state[1] >= 0.01:
-            _state[1] = now
+        if now - _last_read[0] >= 0.01:
+            _last_read[0] = now
             try:
-                with open(_PATH) as f:
-                    _state[0] = int(f.read().strip() or 0)
+                with open(_PATH) as f:  # type: ignore[arg-type]  # set: inside `if _PATH`
+                    _offset[0] = int(f.read().strip() or 0)
             except (OSError, ValueError):
                 pass  # keep the last offset while the file is being rewritten
-        return _state[0]
+        return _offset[0]
 
     def _time_ns() -> int:
         return _real_time_ns() + _offset_ns()

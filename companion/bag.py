@@ -1,0 +1,48 @@
+"""The layout of a recording: its topics, their message types, and the bag a name gives."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Final
+
+from companion.ros.messages import (
+    LANDMARK_LIST,
+    MARKER_ARRAY,
+    POSE_STAMPED,
+    STRING,
+    TF_MESSAGE,
+)
+
+TOPIC_TF: Final = "/tf"
+TOPIC_TRACKED_POSE: Final = "/tracked_pose"
+TOPIC_LANDMARK: Final = "/landmark"
+TOPIC_RANGES: Final = "/uwbcarto/ranges"
+TOPIC_STATUS: Final = "/uwbcarto/status"
+TOPIC_MARKERS: Final = "/uwb_carto/markers"
+TOPIC_TRUTH: Final = "/uwbcarto/sim/truth"
+TOPICS: Final = {
+    TOPIC_TF: TF_MESSAGE,
+    TOPIC_TRACKED_POSE: POSE_STAMPED,
+    TOPIC_LANDMARK: LANDMARK_LIST,
+    TOPIC_RANGES: STRING,
+    TOPIC_STATUS: STRING,
+    TOPIC_MARKERS: MARKER_ARRAY,
+    TOPIC_TRUTH: POSE_STAMPED,
+}
+"""Topic → message type of every recording."""
+
+
+def bag_dir_for(path: Path | str) -> Path:
+    """The rosbag2 directory for a requested ``OUT.mcap``: ``OUT/`` (with ``OUT/OUT.mcap``).
+
+    A rosbag2 bag is a directory (``metadata.yaml`` + the storage file); a ``.mcap``
+    suffix is dropped so ``record run1.mcap`` gives ``run1/run1.mcap``.
+    """
+    p = Path(path)
+    return p.with_suffix("") if p.suffix == ".mcap" else p
+
+
+__all__ = [
+    "TOPICS", "TOPIC_LANDMARK", "TOPIC_MARKERS", "TOPIC_RANGES", "TOPIC_STATUS", "TOPIC_TF",
+    "TOPIC_TRACKED_POSE", "TOPIC_TRUTH", "bag_dir_for",
+]
