@@ -109,6 +109,7 @@ build_library() {
   # Keep only what a client needs: headers (sources), generated headers, the archive, Lua defaults.
   find "$tmp/build" -name '*.o' -delete
   echo "$EXPECTED_SHA256" >"$tmp/.complete"
+  chmod 755 "$tmp"  # mktemp makes it private; the cache is shared by the machine's users
   rm -rf "$LIB_DIR"
   mv "$tmp" "$LIB_DIR"
   trap - EXIT
@@ -130,7 +131,10 @@ build_driver() {
   # edited driver is rebuilt and an unchanged one costs nothing.
   local key
   key="$(cat "$src" "$0" "$LIB_DIR/.complete" <(echo "$ext_suffix $py_inc") | sha256sum | cut -c1-16)"
-  local out_dir="$LIB_DIR/driver"
+  # One folder per driver source (its sha256 prefix), so checkouts with different driver
+  # versions share the cached library without overwriting each other's extension; the
+  # Python side computes the same name from the driver.cc it ships with.
+  local out_dir="$LIB_DIR/driver-$(sha256sum "$src" | cut -c1-16)"
   local out="$out_dir/_cartodriver$ext_suffix"
   if [[ -f "$out" && "$(cat "$out_dir/.key" 2>/dev/null)" == "$key" ]]; then
     say "driver up to date: $out"

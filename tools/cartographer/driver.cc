@@ -25,10 +25,13 @@
 #include <zlib.h>
 
 #include <cmath>
+#include <cstdlib>
 #include <condition_variable>
 #include <cstdint>
 #include <deque>
 #include <fstream>
+#include <iostream>
+#include <streambuf>
 #include <map>
 #include <memory>
 #include <mutex>
@@ -364,6 +367,20 @@ std::vector<LoadedLandmark> ReadLandmarkOnlyPbstream(const std::string& path) {
 
 // ---------------------------------------------------------------------------------------------
 
+// PoseGraph2D::WaitForAllComputations (final optimization, destruction) prints a progress line
+// to std::cout, which would corrupt a command's stdout (JSON, TUM). Swallowed while it runs.
+class QuietStdout {
+ public:
+  QuietStdout() : saved_(std::cout.rdbuf(&null_)) {}
+  ~QuietStdout() { std::cout.rdbuf(saved_); }
+
+ private:
+  struct NullBuffer : std::streambuf {
+    int overflow(int c) override { return traits_type::not_eof(c); }
+  } null_;
+  std::streambuf* saved_;
+};
+
 py::tuple Pose2(const carto::transform::Rigid3d& pose) {
   return py::make_tuple(pose.translation().x(), pose.translation().y(),
                         carto::transform::GetYaw(pose));
@@ -444,15 +461,21 @@ class Driver {
   }
 
   ~Driver() {
+    // Cartographer's collator CHECKs at destruction that every queue was finished.
+    FinishTrajectoryNoGil();
     // Order matters: the builder feeds the pose graph, the pose graph needs the pool.
     builder_.reset();
     if (pose_graph_) pool_->WaitIdle();
-    pose_graph_.reset();
+    {
+      QuietStdout quiet;
+      pose_graph_.reset();
+    }
     collator_.reset();
     pool_.reset();
   }
 
   void AddOdometry(int64_t ticks, double x, double y, double yaw) {
+    RequireActive();
     RequireFinite({x, y, yaw}, "odometry");
     if (!use_odometry_) throw py::value_error("odometry given but use_odometry is false");
     CheckTime(ticks, &last_odom_, "odometry");
@@ -463,6 +486,7 @@ class Driver {
 
   void AddScan(int64_t ticks, py::array_t<double, py::array::c_style | py::array::forcecast> xy,
                py::object offsets, double origin_x, double origin_y) {
+    RequireActive();
     RequireFinite({origin_x, origin_y}, "scan origin");
     if (xy.ndim() != 2 || xy.shape(1) != 2) {
       throw py::value_error("scan points must be an (N, 2) array");
@@ -515,6 +539,7 @@ class Driver {
       const std::vector<std::tuple<std::string, std::tuple<double, double, double>,
                                    std::tuple<double, double, double, double>, double, double>>&
           observations) {
+    RequireActive();
     if (!use_landmarks_) throw py::value_error("landmarks given but use_landmarks is false");
     carto::sensor::LandmarkData data;
     data.time = carto::common::FromUniversal(ticks);
@@ -547,8 +572,18 @@ class Driver {
     pool_->WaitIdle();
   }
 
+  // MapBuilder::FinishTrajectory: flush the collator (data still waiting for other sensors is
+  // dispatched), then mark the trajectory finished in the pose graph. No input after this.
+  void FinishTrajectory() {
+    py::gil_scoped_release release;
+    FinishTrajectoryNoGil();
+  }
+
+  bool finished() const { return finished_; }
+
   void RunFinalOptimization() {
     py::gil_scoped_release release;
+    QuietStdout quiet;
     pose_graph_->RunFinalOptimization();
     pool_->WaitIdle();
   }
@@ -581,7 +616,8 @@ class Driver {
                                  carto::transform::GetYaw(l)});
     }
     const py::ssize_t n = static_cast<py::ssize_t>(ticks.size());
-    py::array_t<int64_t> t_arr(n);
+    // An explicit shape: array_t(count) gives a zero-stride (broadcast) array here.
+    py::array_t<int64_t> t_arr(std::vector<py::ssize_t>{n});
     py::array_t<double> g_arr({n, py::ssize_t{3}});
     py::array_t<double> l_arr({n, py::ssize_t{3}});
     std::copy(ticks.begin(), ticks.end(), t_arr.mutable_data());
@@ -680,6 +716,18 @@ class Driver {
             odometry_filter));
   }
 
+  void FinishTrajectoryNoGil() {
+    if (finished_ || !builder_) return;
+    finished_ = true;
+    collator_->FinishTrajectory(kTrajectoryId);
+    pose_graph_->FinishTrajectory(kTrajectoryId);
+    pool_->WaitIdle();
+  }
+
+  void RequireActive() const {
+    if (finished_) throw py::value_error("the trajectory is finished; no more input");
+  }
+
   // Cartographer's collator aborts on data older than what it already dispatched; refuse
   // out-of-order data per sensor here instead.
   static void CheckTime(int64_t ticks, absl::optional<int64_t>* last, const char* what) {
@@ -691,6 +739,7 @@ class Driver {
 
   const bool use_odometry_;
   const bool use_landmarks_;
+  bool finished_ = false;
   carto::mapping::proto::MapBuilderOptions map_builder_options_;
   carto::mapping::proto::TrajectoryBuilderOptions trajectory_options_;
   std::unique_ptr<IdlePool> pool_;
@@ -709,9 +758,15 @@ class Driver {
 }  // namespace
 
 PYBIND11_MODULE(_cartodriver, m) {
+  // Cartographer logs every submap and optimization at INFO; keep warnings and errors only
+  // unless the caller asks for more (UWB_CARTO_LOG_LEVEL=0 for everything).
+  int level = 1;
+  if (const char* env = std::getenv("UWB_CARTO_LOG_LEVEL")) level = std::atoi(env);
+  FLAGS_minloglevel = level;
+  FLAGS_logtostderr = true;
   m.doc() = "Upstream Cartographer 2D SLAM driven like cartographer_ros (see tools/cartographer).";
   // Bumped whenever the Python-facing interface changes, so a stale build is detected.
-  m.attr("ABI") = 1;
+  m.attr("ABI") = 2;
   m.attr("UTS_EPOCH_OFFSET_S") = carto::common::kUtsEpochOffsetFromUnixEpochInSeconds;
   m.attr("CONFIG_DIR") = UWB_CARTO_CONFIG_DIR;
   py::class_<Driver>(m, "Driver")
@@ -723,6 +778,8 @@ PYBIND11_MODULE(_cartodriver, m) {
       .def("add_scan", &Driver::AddScan)
       .def("add_landmarks", &Driver::AddLandmarks)
       .def("wait_idle", &Driver::WaitIdle)
+      .def("finish_trajectory", &Driver::FinishTrajectory)
+      .def_property_readonly("finished", &Driver::finished)
       .def("run_final_optimization", &Driver::RunFinalOptimization)
       .def("local_slam", &Driver::LocalSlam)
       .def("local_to_global", &Driver::LocalToGlobal)

@@ -13,6 +13,7 @@ machine were infinitely fast, and the same input gives the same output.
 
 from __future__ import annotations
 
+import hashlib
 import importlib.machinery
 import importlib.util
 import math
@@ -50,7 +51,7 @@ UPSTREAM_COMMIT: Final = "877157a0d91788a7700221d87232d412cb3c1ef4"
 ARCHIVE_SHA256: Final = "c5f4152ce96b158a31848508b275965b6be87fff4459424ec33bbefe21a31826"
 """sha256 of ``cartographer-877157a0.tar.gz``; the cache folder is keyed by its prefix."""
 
-DRIVER_ABI: Final = 1
+DRIVER_ABI: Final = 2
 """Interface version the extension must report (``driver.cc``: ``ABI``)."""
 
 DEFAULT_OVERRIDES: Final[Mapping[str, OptionValue]] = {
@@ -70,13 +71,21 @@ def cache_dir() -> Path:
     return Path(base) / "uwb-carto" / f"cartographer-{ARCHIVE_SHA256[:12]}"
 
 
+DRIVER_SOURCE: Final = Path(__file__).resolve().parent / "driver.cc"
+
+
 def extension_path() -> Path:
-    """Where the driver extension is expected (``$UWB_CARTO_DRIVER`` or the cache)."""
+    """Where the driver extension is expected (``$UWB_CARTO_DRIVER`` or the cache).
+
+    ``build.sh`` builds into ``<cache>/driver-<sha256 prefix of driver.cc>/``, so this
+    checkout's driver source selects its own build (and an edited source needs a rebuild).
+    """
     override = os.environ.get(ENV_DRIVER)
     if override:
         return Path(override)
     suffix = sysconfig.get_config_var("EXT_SUFFIX") or ".so"
-    return cache_dir() / "driver" / f"_cartodriver{suffix}"
+    key = hashlib.sha256(DRIVER_SOURCE.read_bytes()).hexdigest()[:16]
+    return cache_dir() / f"driver-{key}" / f"_cartodriver{suffix}"
 
 
 def available() -> bool:
@@ -134,6 +143,22 @@ def config_dir(module: ModuleType | None = None) -> Path:
         return baked
     raise NotBuiltError(f"Cartographer's configuration_files not found at {here}: "
                         "run `make cartographer`")
+
+
+LandmarkInput = (LandmarkEntry | LandmarkObservationData
+                 | tuple[str, tuple[float, float, float], float, float])
+"""What ``RealCartographer.add_landmarks`` accepts per entry."""
+
+
+def _observation(e: LandmarkInput) -> LandmarkObservationData:
+    if isinstance(e, LandmarkObservationData):
+        return e
+    if isinstance(e, LandmarkEntry):
+        return landmark_observation_from_entry(e)
+    lid, (x, y, z), tw, rw = e
+    return landmark_observation_from_entry(LandmarkEntry(
+        id=str(lid), x=float(x), y=float(y), z=float(z), qx=0.0, qy=0.0, qz=0.0, qw=1.0,
+        translation_weight=float(tw), rotation_weight=float(rw)))
 
 
 class LandmarkNode(msgspec.Struct, frozen=True):
@@ -256,12 +281,14 @@ class RealCartographer:
             raise CartographerInputError(str(e)) from e
         self._after()
 
-    def add_landmarks(
-        self, t: float, entries: Iterable[LandmarkEntry | LandmarkObservationData]
-    ) -> None:
-        """One LandmarkList's entries observed at ``t`` (s), in the tracking frame."""
-        obs = [e if isinstance(e, LandmarkObservationData) else landmark_observation_from_entry(e)
-               for e in entries]
+    def add_landmarks(self, t: float, entries: Iterable[LandmarkInput]) -> None:
+        """One LandmarkList's entries observed at ``t`` (s), in the tracking frame.
+
+        Each entry is a ``LandmarkEntry`` (a decoded message's), a ``LandmarkObservationData``,
+        or a tuple ``(id, (x, y, z), translation_weight, rotation_weight)`` with identity
+        rotation (what the companion publishes).
+        """
+        obs = [_observation(e) for e in entries]
         self.add_landmark_data(LandmarkData(time=seconds_to_universal(t),
                                             observations=tuple(obs)))
 
@@ -281,6 +308,16 @@ class RealCartographer:
         """Block until the pose graph has finished all background work."""
         self._driver.wait_idle()
 
+    def finish_trajectory(self) -> None:
+        """``MapBuilder::FinishTrajectory``: flush data the collator still holds (e.g. the last
+        scan, waiting for newer odometry) and finish the trajectory; no input afterwards."""
+        self._driver.finish_trajectory()
+
+    @property
+    def finished(self) -> bool:
+        """True after ``finish_trajectory``."""
+        return bool(self._driver.finished)
+
     def optimize(self) -> None:
         """``PoseGraph::RunFinalOptimization`` (as cartographer_ros does at shutdown)."""
         self._driver.run_final_optimization()
@@ -297,6 +334,12 @@ class RealCartographer:
         ticks, pose, _count = res
         return universal_to_seconds(int(ticks)), (float(pose[0]), float(pose[1]),
                                                   float(pose[2]))
+
+    local_slam_pose = local_pose
+
+    def local_to_map(self) -> Pose2:
+        """The same as ``map_to_odom`` (Cartographer's name: local-to-global transform)."""
+        return self.map_to_odom
 
     @property
     def num_local_results(self) -> int:

@@ -57,6 +57,21 @@ class OccupancyGrid(msgspec.Struct, frozen=True):
     origin: tuple[float, float]
     resolution: float
 
+    @property
+    def prob(self) -> npt.NDArray[np.float32]:
+        """Alias of ``probability``."""
+        return self.probability
+
+    @property
+    def x0(self) -> float:
+        """Map x of the grid's left edge."""
+        return self.origin[0]
+
+    @property
+    def y0(self) -> float:
+        """Map y of the grid's bottom edge."""
+        return self.origin[1]
+
     def extent(self) -> tuple[float, float, float, float]:
         """``(left, right, bottom, top)`` in map metres, for ``matplotlib.imshow``."""
         h, w = self.probability.shape

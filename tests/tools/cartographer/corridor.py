@@ -41,14 +41,17 @@ class CorridorRun:
 
 def make_run(duration_s: float = 20.0, speed: float = 1.0, odo_scale: float = 1.04,
              seed: int = 0, max_range: float = 8.0, range_noise: float = 0.01) -> CorridorRun:
-    """A run along the corridor with a small lateral weave (so local SLAM has turns)."""
+    """A run along the corridor with a small lateral weave (so local SLAM sees turns)."""
     rng = np.random.default_rng(seed)
     dt = 0.02
     t = np.arange(0.0, duration_s + 1e-9, dt)
-    x = speed * t
-    y = 0.15 * np.sin(2 * math.pi * t / 10.0)
-    vy = np.gradient(y, dt)
-    yaw = np.arctan2(vy, speed)
+    # Standing at the origin heading +x for the first 0.5 s: Cartographer's map frame is the
+    # pose of the first scan, so the map frame is the truth frame.
+    tau = np.maximum(t - 0.5, 0.0)
+    x = speed * tau
+    y = 0.15 * (1.0 - np.cos(2 * math.pi * tau / 10.0))
+    yaw = np.where(t > 0.5, np.arctan2(0.15 * 2 * math.pi / 10.0
+                                       * np.sin(2 * math.pi * tau / 10.0), speed), 0.0)
     truth = np.column_stack([t, x, y, yaw])
     # Odometry: the true increments in the body frame, scaled (wheel radius error).
     odo = np.zeros_like(truth)
@@ -96,7 +99,10 @@ def observations(run: CorridorRun, t: float, weight: float,
 
 def feed(carto: RealCartographer, run: CorridorRun, landmark_weight: float | None = None,
          landmark_period_s: float = 0.5) -> list[tuple[float, tuple[float, float, float]]]:
-    """Feed the run in time order; returns the published pose after every scan.
+    """Feed the run in time order; returns ``(t, published pose)`` after every scan.
+
+    ``t`` is the time of the newest local SLAM result (the scan before the one just fed: the
+    collator holds a scan until odometry newer than it arrives).
 
     ``landmark_weight`` None feeds no landmarks at all.
     """
@@ -114,9 +120,9 @@ def feed(carto: RealCartographer, run: CorridorRun, landmark_weight: float | Non
             carto.add_odometry(t, float(ox), float(oy), float(oyaw))
         elif kind == 1:
             carto.add_scan(t, run.scans[i][1])
-            pose = carto.published_pose()
-            if pose is not None:
-                published.append((t, pose))
+            local, pose = carto.local_pose(), carto.published_pose()
+            if local is not None and pose is not None:
+                published.append((local[0], pose))
         else:
             assert landmark_weight is not None
             carto.add_landmarks(t, observations(run, t, landmark_weight))

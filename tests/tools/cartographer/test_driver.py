@@ -78,7 +78,7 @@ def test_bad_input_is_refused_not_aborted() -> None:
     with pytest.raises(CartographerInputError, match="backwards"):
         carto.add_odometry(0.5, 0.0, 0.0, 0.0)
     with pytest.raises(CartographerInputError, match="non-decreasing"):
-        carto.add_scan(1.0, [[1.0, 0.0], [2.0, 0.0]], [-0.05, -0.1])
+        carto.add_scan(1.0, [[1.0, 0.0], [2.0, 0.0], [3.0, 0.0]], [-0.05, -0.1, 0.0])
     with pytest.raises(CartographerInputError, match="one value per point"):
         carto.add_scan(1.0, [[1.0, 0.0], [2.0, 0.0]], [-0.05])
     with pytest.raises(CartographerInputError, match=r"\(N, 2\)"):
@@ -113,19 +113,33 @@ def test_zero_weight_landmarks_give_the_baseline(run: corridor.CorridorRun,
 
 
 def test_frozen_anchors_pull_nodes_onto_truth(run: corridor.CorridorRun, tmp_path: Path) -> None:
+    # Small submaps, so optimized submap poses (hence map→odom) change within the run: the
+    # local-to-global transform comes from the newest optimized submap, and the first submap
+    # is held fixed, so with the default 90 range data per submap nothing would reach the
+    # published pose in 20 s.
+    overrides = {**LANDMARK_FRIENDLY, "TRAJECTORY_BUILDER_2D.submaps.num_range_data": 20}
     pb = _pbstream(tmp_path, corridor.ANCHORS)
-    base = RealCartographer(LANDMARK_FRIENDLY, load_state=pb)
-    corridor.feed(base, run)
+    base = RealCartographer(overrides, load_state=pb)
+    pub_base = corridor.feed(base, run)
     base.optimize()
-    fused = RealCartographer(LANDMARK_FRIENDLY, load_state=pb)
-    corridor.feed(fused, run, landmark_weight=1e3)
+    fused = RealCartographer(overrides, load_state=pb)
+    # Perfect observations with a weight far above the chain's, so the Huber loss (scale 10
+    # on the weighted residual) still lets them dominate.
+    pub_fused = corridor.feed(fused, run, landmark_weight=1e5)
     fused.optimize()
     e_base = corridor.node_errors(base, run)
     e_fused = corridor.node_errors(fused, run)
     assert e_base.mean() > 0.3
-    assert e_fused.mean() < 0.1
+    assert e_fused.mean() < 0.05
     assert e_fused.max() < 0.25
     assert all(n.frozen for n in fused.landmark_nodes().values())
+    assert fused.map_to_odom != (0.0, 0.0, 0.0)
+
+    def published_error(pub: list[tuple[float, tuple[float, float, float]]]) -> float:
+        return float(np.mean([math.hypot(p[0] - run.truth_at(t)[0], p[1] - run.truth_at(t)[1])
+                              for t, p in pub]))
+
+    assert published_error(pub_fused) < 0.8 * published_error(pub_base)
 
 
 def test_same_input_twice_same_output(run: corridor.CorridorRun, tmp_path: Path) -> None:
@@ -133,7 +147,7 @@ def test_same_input_twice_same_output(run: corridor.CorridorRun, tmp_path: Path)
     outs = []
     for _ in range(2):
         carto = RealCartographer(LANDMARK_FRIENDLY, load_state=pb)
-        published = corridor.feed(carto, run, landmark_weight=1e3)
+        published = corridor.feed(carto, run, landmark_weight=1e5)
         outs.append((np.array([p for _, p in published]), carto.node_poses(),
                      carto.num_optimizations))
     assert outs[0][2] == outs[1][2] > 5
