@@ -309,8 +309,11 @@ class RealCartographer:
         self._driver.wait_idle()
 
     def finish_trajectory(self) -> None:
-        """``MapBuilder::FinishTrajectory``: flush data the collator still holds (e.g. the last
-        scan, waiting for newer odometry) and finish the trajectory; no input afterwards."""
+        """``MapBuilder::FinishTrajectory``: flush the collator, then finish the trajectory.
+
+        Data the collator still holds (e.g. the last scan, waiting for newer odometry) is
+        processed first; no input is accepted afterwards.
+        """
         self._driver.finish_trajectory()
 
     @property
