@@ -29,12 +29,23 @@ package is not a project dependency, and every machine that deploys already has
 whose robot id is ``robot`` and whose certificate paths point at ``tls_dir`` (the
 install location on the target machine) or, by default, into ``site_dir``.
 ``check_machine(dir)`` checks a deployed credential folder.
+
+A fleet on one router (``--robots N`` or ``--robots a,b,c``; ``generate_fleet``):
+one CA, one router certificate (CN ``router.fleet``), and per robot
+``<robot>/{edge,companion,ros}/``; the router's config is the shipped one with
+its access-control list rebuilt per robot (``fleet_acl``): each robot's rules
+name only its own keys, ``uwbcarto/<robot>/...`` and the ROS topics under the
+robot's namespace (``<robot>/landmark``, ``<robot>/tf``; ``*/<robot>/...`` for
+rmw_zenoh), so robot A's certificates can neither publish nor subscribe under
+robot B's keys. Each robot's bridge (and companion, ``--namespace <robot>``)
+must therefore use the robot id as its ROS namespace.
 """
 
 from __future__ import annotations
 
 import argparse
 import ipaddress
+import json
 import re
 import secrets
 import shutil
@@ -440,6 +451,178 @@ def render_configs(
     return written
 
 
+FLEET_ROUTER = "fleet"
+"""The ``robot`` part of the fleet router's CN (``router.fleet``)."""
+
+FLEET_ROLES = ("edge", "companion", "ros")
+"""Certificates made per robot of a fleet."""
+
+
+def fleet_robots(spec: str) -> list[str]:
+    """``"3"`` → ``robot1..robot3``; ``"a,b"`` → ``a, b`` (each a valid, distinct robot id).
+
+    Raises:
+        CertError: an invalid or repeated robot id, or fewer than one robot.
+    """
+    spec = spec.strip()
+    names = [f"robot{i}" for i in range(1, int(spec) + 1)] if spec.isdigit() else [
+        n.strip() for n in spec.split(",") if n.strip()
+    ]
+    if not names:
+        raise CertError(f"--robots {spec!r}: no robot")
+    if len(set(names)) != len(names):
+        raise CertError(f"--robots {spec!r}: a robot id is repeated")
+    for name in names:
+        try:
+            check_robot(name)
+        except UwbCartoError as err:
+            raise CertError(str(err)) from err
+        if name == FLEET_ROUTER:
+            raise CertError(f"robot id {FLEET_ROUTER!r} is reserved for the fleet router")
+    return names
+
+
+def _ros_key_for(robot: str, key: str) -> str | None:
+    """A template ACL key for one robot: its own prefix and namespace, never a wildcard.
+
+    ``uwbcarto/robot1/...`` → ``uwbcarto/<robot>/...``; a ROS topic ``landmark`` →
+    ``<robot>/landmark`` (ros2dds bridge namespace); ``*/landmark/**`` →
+    ``*/<robot>/landmark/**`` (rmw_zenoh: domain, namespace); ``*/*/landmark/**``
+    is dropped (its first ``*`` would match another robot's namespace).
+    """
+    if key.startswith("uwbcarto/"):
+        return re.sub(rf"^uwbcarto/{re.escape(DEFAULT_ROBOT)}/", f"uwbcarto/{robot}/", key)
+    if key.startswith("@"):
+        return key
+    parts = key.split("/")
+    if len(parts) == 1:
+        return f"{robot}/{key}"
+    if len(parts) == 3 and parts[0] == "*" and parts[2] == "**":
+        return f"*/{robot}/{parts[1]}/**"
+    return None
+
+
+def fleet_acl(template_acl: dict[str, object], robots: Sequence[str]) -> dict[str, object]:
+    """The shipped single-robot ACL turned into one set of rules per robot.
+
+    Every rule naming a robot's keys is copied per robot (id ``<rule>@<robot>``)
+    with the keys of ``_ros_key_for``; a rule on ``@...`` keys only (the rmw_zenoh
+    graph) stays shared. Subjects ``<role>@<robot>`` match the CN
+    ``<role>.<robot>``; policies link them the way the template does.
+    """
+    rules_in = list(template_acl.get("rules", []))  # type: ignore[call-overload]
+    subjects_in = list(template_acl.get("subjects", []))  # type: ignore[call-overload]
+    policies_in = list(template_acl.get("policies", []))  # type: ignore[call-overload]
+    shared = {r["id"] for r in rules_in if all(k.startswith("@") for k in r["key_exprs"])}
+    rules: list[dict[str, object]] = [dict(r) for r in rules_in if r["id"] in shared]
+    subjects: list[dict[str, object]] = []
+    policies: list[dict[str, object]] = []
+    for robot in robots:
+        for r in rules_in:
+            if r["id"] in shared:
+                continue
+            keys = [k for k in (_ros_key_for(robot, k) for k in r["key_exprs"]) if k]
+            rules.append({**r, "id": f"{r['id']}@{robot}", "key_exprs": sorted(set(keys))})
+        for subj in subjects_in:
+            role = subj["id"]
+            subjects.append({"id": f"{role}@{robot}", "cert_common_names": [f"{role}.{robot}"]})
+        for pol in policies_in:
+            policies.append({
+                "id": f"{pol['id']}@{robot}",
+                "rules": [x if x in shared else f"{x}@{robot}" for x in pol["rules"]],
+                "subjects": [f"{x}@{robot}" for x in pol["subjects"]],
+            })  # fmt: skip
+    return {**template_acl, "rules": rules, "subjects": subjects, "policies": policies}
+
+
+@dataclass(frozen=True)
+class FleetCerts:
+    """Everything ``generate_fleet`` wrote.
+
+    Attributes:
+        out: Output folder.
+        robots: Robot ids, in order.
+        router: The router's credentials (``<out>/router``).
+        router_config: ``<out>/router/zenoh.json5`` (ACL for every robot).
+        machines: ``(robot, role)`` → credentials (``<out>/<robot>/<role>``).
+        configs: ``(robot, role)`` → rendered Zenoh config (edge, companion, ros).
+        ca_cert: The CA certificate.
+        ca_key: The CA key.
+    """
+
+    out: Path
+    robots: tuple[str, ...]
+    router: MachineCert
+    router_config: Path
+    machines: dict[tuple[str, str], MachineCert]
+    configs: dict[tuple[str, str], Path]
+    ca_cert: Path
+    ca_key: Path
+
+
+def generate_fleet(
+    site: str,
+    out: Path,
+    robots: Sequence[str],
+    days: int = 825,
+    router_sans: Sequence[str] = (),
+    tls_dir: str | None = None,
+    deploy_dir: Path = DEPLOY_DIR,
+) -> FleetCerts:
+    """A site CA, one router and, per robot, edge/companion/ros certificates and configs.
+
+    Args:
+        site: Site name (in the CA's subject).
+        out: Output folder.
+        robots: Robot ids (``fleet_robots``).
+        days: Validity in days.
+        router_sans: Extra names/IPs of the router.
+        tls_dir: Credential folder on the target machines; None = the folders in ``out``.
+        deploy_dir: Folder of the shipped templates.
+
+    Raises:
+        CertError: a bad name, an openssl failure, or a template Zenoh rejects.
+    """
+    import zenoh
+
+    robots = fleet_robots(",".join(robots))
+    base = generate_site(site, out, robot=FLEET_ROUTER, days=days, router_sans=router_sans)
+    for role in ("edge", "companion"):  # the single-robot leaves generate_site also made
+        shutil.rmtree(Path(out) / role, ignore_errors=True)
+    router = base.machines["router"]
+    machines: dict[tuple[str, str], MachineCert] = {}
+    configs: dict[tuple[str, str], Path] = {}
+    for robot in robots:
+        for role in FLEET_ROLES:
+            rdir = Path(out) / robot
+            m = _make_leaf(role, robot, site, rdir, base.ca_cert, base.ca_key, days, ())
+            machines[robot, role] = m
+            template = deploy_dir / CONFIG_FOR_ROLE["companion" if role == "ros" else role]
+            text = render_config(template, m.directory, robot, tls_dir)
+            path = m.directory / "zenoh.json5"
+            head = f"// Rendered by tools/certs.py from {template.name} for {robot}.\n"
+            path.write_text(head + text)
+            configs[robot, role] = path
+    template = deploy_dir / CONFIG_FOR_ROLE["router"]
+    text = render_config(template, router.directory, DEFAULT_ROBOT, tls_dir)
+    try:
+        conf = zenoh.Config.from_json5(text)
+        full = json.loads(str(conf))
+        full["access_control"] = fleet_acl(json.loads(conf.get_json("access_control")), robots)
+        zenoh.Config.from_json5(json.dumps(full))  # Zenoh accepts the result
+    except Exception as err:  # ZError
+        raise CertError(f"fleet router config: {err}") from err
+    router_config = router.directory / "zenoh.json5"
+    router_config.write_text(
+        f"// Rendered by tools/certs.py from deploy/zenoh-router.json5 for the fleet "
+        f"{', '.join(robots)}: one ACL section per robot.\n" + json.dumps(full, indent=2) + "\n"
+    )
+    return FleetCerts(
+        out=Path(out), robots=tuple(robots), router=router, router_config=router_config,
+        machines=machines, configs=configs, ca_cert=base.ca_cert, ca_key=base.ca_key,
+    )  # fmt: skip
+
+
 def check_machine(directory: Path, warn_days: int = 30) -> list[str]:
     """Check one machine folder (``ca.pem``, ``cert.pem``, ``key.pem``) as deployed.
 
@@ -492,6 +675,13 @@ def _parser() -> argparse.ArgumentParser:
         "--robot",
         default=DEFAULT_ROBOT,
         help=f"robot id used in the CNs and Zenoh keys (default {DEFAULT_ROBOT})",
+    )
+    p.add_argument(
+        "--robots",
+        metavar="N|ID,ID,...",
+        help="a fleet on one router: N robots (robot1..robotN) or a list of ids; writes "
+        "router/ (with the ACL for all of them) and <robot>/{edge,companion,ros}/ with "
+        "their zenoh.json5 (credential paths as --render, or --render-local)",
     )
     p.add_argument("--days", type=int, default=825, help="validity in days (default 825)")
     p.add_argument(
@@ -553,6 +743,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     if (args.ca_cert is None) != (args.ca_key is None):
         print("error: --ca-cert and --ca-key go together", file=sys.stderr)
         return 2
+    if args.robots:
+        try:
+            fleet = generate_fleet(
+                args.site, args.out, fleet_robots(args.robots), days=args.days,
+                router_sans=args.router_san,
+                tls_dir=None if args.render_local else INSTALL_DIR,
+            )  # fmt: skip
+        except CertError as err:
+            print(f"error: {err}", file=sys.stderr)
+            return 1
+        print(f"CA: {fleet.ca_cert} (key {fleet.ca_key}: keep it off the robots)")
+        print(f"router     CN={fleet.router.common_name:24s} config {fleet.router_config}")
+        for (robot, role), m in fleet.machines.items():
+            print(f"{role:10s} CN={m.common_name:24s} config {fleet.configs[robot, role]}")
+        return 0
     try:
         result = generate_site(
             args.site,

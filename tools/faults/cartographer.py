@@ -40,16 +40,22 @@ class FakeCartographer:
         pose: Robot position (x, y) in the map frame (m).
         hz: /tf rate.
         keep: Keep at most this many received lists (older ones are counted only).
+        namespace: The bridge namespace (a fleet: the robot id; keys ``<ns>/tf``...).
     """
 
     def __init__(
-        self, session: Any, pose: tuple[float, float] = POSE, hz: float = 20.0, keep: int = 20000
+        self,
+        session: Any,
+        pose: tuple[float, float] = POSE,
+        hz: float = 20.0,
+        keep: int = 20000,
+        namespace: str = "",
     ) -> None:
         from companion.ros.bridge import BridgeConfig, plan
         from companion.ros.messages import get_codec
 
         self.codec = get_codec("jazzy")
-        self.plan = plan(BridgeConfig(), self.codec)
+        self.plan = plan(BridgeConfig(namespace=namespace), self.codec)
         self.session = session
         self.pose = pose
         self.hz = hz

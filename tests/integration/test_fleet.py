@@ -1,0 +1,182 @@
+"""A fleet of three robots on one router (mutual TLS, an ACL per robot): isolation and a short soak.
+
+The router runs the config ``tools.certs.generate_fleet`` renders (deploy/zenoh-router.json5
+with one ACL section per robot); every session below uses a rendered per-robot
+config and certificate. Each negative check runs while the legitimate path on the
+same subscriber is shown working (positive control), so a check cannot pass
+because nothing flows at all.
+"""
+
+from __future__ import annotations
+
+import shutil
+import threading
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from shared import keys
+from shared.zenoh_session import ZenohOptions, open_session
+from tools.certs import FleetCerts, fleet_acl, fleet_robots, generate_fleet
+from tools.faults.procs import free_port
+from tools.fleet import FleetRouter, run_fleet, tls_endpoint
+
+zenoh = pytest.importorskip("zenoh")
+
+pytestmark = [
+    pytest.mark.integration,
+    pytest.mark.timeout(120),
+    pytest.mark.skipif(shutil.which("openssl") is None, reason="needs openssl"),
+]
+
+ROBOTS = ("ra", "rb", "rc")
+
+
+class Inbox:
+    """Payloads a subscriber received."""
+
+    def __init__(self) -> None:
+        self.items: list[bytes] = []
+        self.lock = threading.Lock()
+
+    def __call__(self, sample: Any) -> None:
+        with self.lock:
+            self.items.append(bytes(sample.payload.to_bytes()))
+
+    def has(self, marker: bytes) -> bool:
+        with self.lock:
+            return marker in self.items
+
+
+@pytest.fixture(scope="module")
+def fleet(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[FleetCerts, int]]:
+    tmp = tmp_path_factory.mktemp("fleet")
+    certs = generate_fleet("fleet-test", tmp / "certs", list(ROBOTS))
+    port = free_port()
+    router = FleetRouter(certs, port, tmp)
+    try:
+        yield certs, port
+    finally:
+        router.stop()
+        router.kill()
+
+
+@pytest.fixture
+def open_as(fleet: tuple[FleetCerts, int]) -> Iterator[Callable[[str, str], Any]]:
+    certs, port = fleet
+    opened: list[Any] = []
+
+    def open_(robot: str, role: str) -> Any:
+        s = open_session(ZenohOptions(config_file=str(certs.configs[robot, role]),
+                                      connect=(tls_endpoint(port),)))  # fmt: skip
+        opened.append(s)
+        return s
+
+    yield open_
+    for s in reversed(opened):
+        s.close()
+
+
+def _until(pred: Callable[[], bool], put: Callable[[], None], timeout: float = 8.0) -> bool:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        put()
+        time.sleep(0.05)
+        if pred():
+            return True
+    return False
+
+
+def _isolated(put_legit: Callable[[], None], put_forged: Callable[[], None], inbox: Inbox) -> None:
+    """The legitimate marker arrives; the forged one, published as long, never does."""
+
+    def both() -> None:
+        put_legit()
+        put_forged()
+
+    assert _until(lambda: inbox.has(b"legit"), both), "the legitimate path is broken"
+    end = time.monotonic() + 1.0
+    while time.monotonic() < end:
+        both()
+        time.sleep(0.05)
+    assert not inbox.has(b"forged"), "the router let another robot's certificate through"
+
+
+def test_fleet_acl_names_only_each_robots_own_keys() -> None:
+    template = {
+        "rules": [
+            {"id": "p", "key_exprs": ["uwbcarto/robot1/edge/**", "landmark", "*/landmark/**",
+                                      "*/*/landmark/**"]},
+            {"id": "g", "key_exprs": ["@ros2_lv/**"]},
+        ],
+        "subjects": [{"id": "edge"}],
+        "policies": [{"id": "e", "rules": ["p", "g"], "subjects": ["edge"]}],
+    }  # fmt: skip
+    acl = fleet_acl(template, ["ra", "rb"])
+    by_id = {r["id"]: r["key_exprs"] for r in acl["rules"]}  # type: ignore[attr-defined]
+    assert by_id["p@ra"] == ["*/ra/landmark/**", "ra/landmark", "uwbcarto/ra/edge/**"]
+    assert by_id["g"] == ["@ros2_lv/**"]
+    assert {"id": "edge@rb", "cert_common_names": ["edge.rb"]} in acl["subjects"]  # type: ignore[operator]
+    assert fleet_robots("3") == ["robot1", "robot2", "robot3"]
+
+
+def test_an_edge_cannot_publish_under_another_robots_keys(open_as: Any) -> None:
+    inbox = Inbox()
+    open_as("rb", "companion").declare_subscriber(keys.ranges("rb"), inbox)
+    legit, forged = open_as("rb", "edge"), open_as("ra", "edge")
+    _isolated(lambda: legit.put(keys.ranges("rb"), b"legit"),
+              lambda: forged.put(keys.ranges("rb"), b"forged"), inbox)  # fmt: skip
+
+
+def test_a_companion_cannot_subscribe_to_another_robots_edge(open_as: Any) -> None:
+    mine, theirs = Inbox(), Inbox()
+    open_as("rb", "companion").declare_subscriber(keys.ranges("rb"), mine)
+    open_as("ra", "companion").declare_subscriber(keys.ranges("rb"), theirs)
+    edge = open_as("rb", "edge")
+    assert _until(lambda: mine.has(b"legit"), lambda: edge.put(keys.ranges("rb"), b"legit"))
+    for _ in range(20):
+        edge.put(keys.ranges("rb"), b"legit")
+        time.sleep(0.05)
+    assert not theirs.items, "robot A's companion received robot B's ranges"
+
+
+def test_a_companion_cannot_publish_another_robots_landmarks(open_as: Any) -> None:
+    inbox = Inbox()
+    open_as("rb", "ros").declare_subscriber("rb/landmark", inbox)
+    legit, forged = open_as("rb", "companion"), open_as("ra", "companion")
+    _isolated(lambda: legit.put("rb/landmark", b"legit"),
+              lambda: forged.put("rb/landmark", b"forged"), inbox)  # fmt: skip
+    # Nor the un-namespaced single-robot key, which no fleet rule allows.
+    other = Inbox()
+    open_as("rc", "ros").declare_subscriber("landmark", other)
+    for _ in range(20):
+        forged.put("landmark", b"forged")
+        time.sleep(0.05)
+    assert not other.items
+
+
+def test_a_companion_cannot_read_another_robots_pose_and_ros_cannot_forge_it(
+    open_as: Any,
+) -> None:
+    mine, theirs = Inbox(), Inbox()
+    open_as("rb", "companion").declare_subscriber("rb/tf", mine)
+    open_as("ra", "companion").declare_subscriber("rb/tf", theirs)
+    legit, forged = open_as("rb", "ros"), open_as("ra", "ros")
+    _isolated(lambda: legit.put("rb/tf", b"legit"), lambda: forged.put("rb/tf", b"forged"), mine)
+    assert not theirs.items, "robot A's companion received robot B's /tf"
+
+
+def test_short_soak_of_three_robots_through_one_router(tmp_path: Path) -> None:
+    fig = run_fleet(list(ROBOTS), seconds=4.0, rate_x=10.0, sample_s=0.5, work=tmp_path)
+    print(f"\nFLEET {fig}")
+    assert set(fig["robots"]) == set(ROBOTS)
+    for name, f in fig["robots"].items():
+        assert f["exit_codes"] == [0, 0], (name, f)
+        assert f["edge_restarts"] == 0 and f["out_of_order"] == 0, (name, f)
+        assert f["seq_gaps"] == 0 and f["seq_gaps_observer_window"] == 0, (name, f)
+        assert f["ranges_at_companion"] > 0 and f["landmark_nonempty_share"] > 0.9, (name, f)
+        assert f["rss_growth_edge_mb"] < 5 and f["rss_growth_companion_mb"] < 5, (name, f)
+    assert 0 < fig["router_cpu_percent"] < 100
