@@ -45,7 +45,8 @@ if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
 from shared import keys  # noqa: E402
-from shared.records import RecordError, decode_range_update  # noqa: E402
+from shared.errors import RecordError  # noqa: E402
+from shared.records import decode_range_update  # noqa: E402
 from tools.certs import FleetCerts, fleet_robots, generate_fleet  # noqa: E402
 from tools.faults.procs import Proc, ProcStats, final_counters, free_port, wait_port  # noqa: E402
 from tools.faults.rig import RangeProbe  # noqa: E402
@@ -118,8 +119,8 @@ class Robot:
         comp_code = self.companion.stop()
         self.carto.close()
         with contextlib.suppress(Exception):
-            self.ros.close()
-            self.obs.close()
+            self.ros.close()  # type: ignore[no-untyped-call]
+            self.obs.close()  # type: ignore[no-untyped-call]
         self.tag.stop()
         return {"exit_codes": [edge_code, comp_code], **final_counters(self.companion.output())}
 
@@ -129,8 +130,8 @@ class Robot:
             p.kill()
         with contextlib.suppress(Exception):
             self.carto.close()
-            self.ros.close()
-            self.obs.close()
+            self.ros.close()  # type: ignore[no-untyped-call]
+            self.obs.close()  # type: ignore[no-untyped-call]
         self.tag.stop()
 
 
@@ -250,7 +251,7 @@ def _router_main(config: str, endpoint: str) -> int:
     print(f"router listening on {endpoint}", flush=True)
     with contextlib.suppress(KeyboardInterrupt):
         stop.wait()
-    session.close()
+    session.close()  # type: ignore[no-untyped-call]
     return 0
 
 
