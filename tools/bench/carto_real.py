@@ -71,6 +71,8 @@ def main() -> None:
     scans = [lidar.scan(i) for i in range(lidar.count)]
     odo = np.column_stack([od.x, od.y, od.yaw])
     sim_s = float(truth.t[-1])
+    # Peak RSS before any Cartographer exists: Python, numpy and the simulated scans.
+    rss_before_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     overrides: dict[str, bool | int | float | str] = {}
     walls, runs = [], []
     for _ in range(max(1, args.repeat)):
@@ -88,13 +90,15 @@ def main() -> None:
           f"{len(truth.t)} odometry samples, {len(scans)} scans "
           f"({lidar.points.shape[0] / max(1, len(scans)):.0f} returns/scan)")
     print(f"wall {min(walls):.2f} s (runs: {', '.join(f'{w:.2f}' for w in walls)}), "
-          f"real-time factor {sim_s / min(walls):.1f}x, peak RSS {rss_mb:.0f} MB")
+          f"real-time factor {sim_s / min(walls):.1f}x, peak RSS {rss_mb:.0f} MB "
+          f"({rss_before_mb:.0f} MB before Cartographer was created)")
     print(f"published pose error: mean {err.mean():.3f} m, max {err.max():.3f} m")
     if len(runs) > 1:
         print(f"same input twice: max |difference| of published poses {repeat_diff}")
     print(json.dumps({
         "scenario": args.scenario, "seed": args.seed, "sim_s": sim_s,
         "wall_s": min(walls), "realtime_factor": sim_s / min(walls), "peak_rss_mb": rss_mb,
+        "peak_rss_before_carto_mb": rss_before_mb,
         "mean_error_m": float(err.mean()), "max_error_m": float(err.max()),
         "repeat_max_diff_m_rad": repeat_diff,
     }))

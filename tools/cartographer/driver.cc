@@ -758,9 +758,10 @@ class Driver {
 }  // namespace
 
 PYBIND11_MODULE(_cartodriver, m) {
-  // Cartographer logs every submap and optimization at INFO; keep warnings and errors only
-  // unless the caller asks for more (UWB_CARTO_LOG_LEVEL=0 for everything).
-  int level = 1;
+  // Cartographer logs every submap and optimization at INFO, and Ceres warns at every
+  // optimization that it caps num_threads to the machine's cores: keep errors only unless the
+  // caller asks for more (UWB_CARTO_LOG_LEVEL=1 adds warnings, 0 everything).
+  int level = 2;
   if (const char* env = std::getenv("UWB_CARTO_LOG_LEVEL")) level = std::atoi(env);
   FLAGS_minloglevel = level;
   FLAGS_logtostderr = true;
