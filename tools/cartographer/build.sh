@@ -39,7 +39,7 @@ PACKAGES=(
   libceres-dev libabsl-dev libprotobuf-dev protobuf-compiler liblua5.3-dev
   libgoogle-glog-dev libgflags-dev libboost-iostreams-dev libeigen3-dev libcairo2-dev
   libsuitesparse-dev libgmock-dev libgtest-dev googletest zlib1g-dev
-  pybind11-dev
+  pybind11-dev python3-dev
 )
 
 die() { echo "build.sh: error: $*" >&2; exit 1; }
@@ -92,6 +92,18 @@ build_library() {
     return 0
   fi
   mkdir -p "$CACHE_ROOT"
+  # One build at a time per cache; a second caller waits, then finds the finished build.
+  exec 9>"$CACHE_ROOT/.lock"
+  if ! flock -n 9; then
+    say "another build holds $CACHE_ROOT/.lock; waiting for it"
+    flock 9
+  fi
+  if [[ -f "$LIB_DIR/.complete" ]]; then
+    say "library cached: $LIB_DIR"
+    return 0
+  fi
+  # Left over by a build that was killed outright (the trap below did not run).
+  rm -rf "$CACHE_ROOT"/.building-lib.*
   # Build in a temporary sibling and rename at the end: the cache either holds a complete build or
   # nothing, even when the build is interrupted.
   local tmp
