@@ -40,6 +40,7 @@ a context manager), ``record_to_json``, ``range_update_from_json``, ``status_fro
 
 from __future__ import annotations
 
+import functools
 import math
 from collections import Counter
 from collections.abc import Iterator
@@ -102,11 +103,17 @@ def record_to_json(record: RangeUpdate | CompanionStatus) -> str:
     return _JSON_ENC.encode(_to_obj(record)).decode()
 
 
+@functools.cache
+def _float_fields(cls: type[msgspec.Struct]) -> tuple[str, ...]:
+    # msgspec.structs.fields evaluates annotations on every call: once per class is enough.
+    return tuple(f.name for f in msgspec.structs.fields(cls) if f.type is float)
+
+
 def _floats_back(cls: type[msgspec.Struct], obj: dict[str, Any]) -> dict[str, Any]:
     out = dict(obj)
-    for f in msgspec.structs.fields(cls):
-        if f.type is float and out.get(f.name, 0.0) is None:
-            out[f.name] = math.nan  # JSON has no NaN: it was written as null
+    for name in _float_fields(cls):
+        if out.get(name, 0.0) is None:
+            out[name] = math.nan  # JSON has no NaN: it was written as null
     return out
 
 

@@ -385,7 +385,7 @@ def run_demo(args: argparse.Namespace) -> dict[str, Any]:
         if args.view:
             # The viewer follows the live loop beside it (a window, or the web viewer).
             view_cmd = [py, "-m", "companion.cli", "view", "--site", str(site), "--robot", ROBOT,
-                        "--connect", ep, "--no-scouting"]
+                        "--connect", ep, "--no-scouting", "--zenoh-mode", "client"]
             if args.view == "web":
                 view_cmd += ["--web", "--web-port", str(args.web_port), "--grpc-port",
                              str(free_port())]
@@ -453,7 +453,11 @@ def run_demo(args: argparse.Namespace) -> dict[str, Any]:
                 summary["max_error"]["error_m"] = final.get("error_max_m")
         figs = _plots(out, records, trace, scale, final)
         summary["figures"] = [str(p) for p in figs]
-        summary["ok"] = bool(final) and not stop.is_set()
+        # A companion that died (e.g. --record into an existing bag) publishes nothing.
+        summary["ok"] = bool(final) and not stop.is_set() and bool(records)
+        if not records:
+            print("demo: no status record arrived; the companion's log:\n"
+                  + children[0].tail(), file=sys.stderr)
     finally:
         if watcher is not None:
             # Closing must not hide the real error.

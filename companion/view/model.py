@@ -13,7 +13,8 @@ Entity paths (``<robot>`` is the robot id of the keys):
 ``world/site/zones``             one filled box per zone, labelled (static)
 ``world/site/turnarounds``       the turnaround areas (static)
 ``world/anchors``                anchors with their ids (static)
-``world/robots/<robot>/pose``    Cartographer's pose (arrow when the heading is known)
+``world/robots/<robot>/pose``    Cartographer's pose (a point, labelled with the zone)
+``world/robots/<robot>/heading`` its heading, an arrow (when ``/tf`` gives it)
 ``world/robots/<robot>/trail``   its trail
 ``world/robots/<robot>/active_anchor`` the anchor used (or considered), highlighted
 ``world/robots/<robot>/range``   the range circle around it (horizontal range)
@@ -175,6 +176,11 @@ class _Robot:
         self.truth: tuple[int, float, float] | None = None
         self.reason: str | None = "start"
         self.anchor: str | None = None
+        # The status and its list travel on different keys: whichever comes second draws
+        # the exact ray. ``pending`` is a status still waiting for its list.
+        self.pending: CompanionStatus | None = None
+        self.lists_seen = False
+        self.last_world = -(10**18)
         self.last_trail_log = -(10**18)
 
 
@@ -190,6 +196,8 @@ class ViewModel:
         map_frame: Cartographer's map frame in ``/tf``.
         odom_frame: The odom frame ("" when Cartographer publishes map→base directly).
         base_frame: The tracking frame; None = ``site.fusion.tracking_frame``.
+        world_hz: The picture (pose, circle, ray...) is redrawn at most this often per
+            robot (stamp time); the time series keep every cycle.
     """
 
     def __init__(
@@ -201,8 +209,10 @@ class ViewModel:
         map_frame: str = "map",
         odom_frame: str = "odom",
         base_frame: str | None = None,
+        world_hz: float = 10.0,
     ) -> None:
         self.site = site
+        self._world_period = round(1e9 / world_hz) if world_hz > 0 else 0
         self.layout: SiteLayout = site_layout(site)
         self._frames = SiteFrames.of(site)
         self._trail_points = trail_points
@@ -260,9 +270,17 @@ class ViewModel:
         return None
 
     def on_landmarks(self, robot: str, lst: LandmarkList) -> Frame | None:
-        """Keep a published LandmarkList, matched to its cycle's status by stamp."""
-        self._robot(robot).lists.append(lst)
-        return None
+        """Keep a published LandmarkList; draws the exact ray when its status came first."""
+        r = self._robot(robot)
+        r.lists.append(lst)
+        r.lists_seen = True
+        st = r.pending
+        if st is None or st.stamp_ns != lst.stamp_ns:
+            return None
+        r.pending = None
+        entries = tuple(Entry(e.id, e.x, e.y, e.translation_weight) for e in lst.landmarks)
+        cv = cycle_view(self.layout, st, self._yaw(r, st.stamp_ns), entries)
+        return Frame(st.stamp_ns, (self._ray(f"world/robots/{robot}", cv),))
 
     def _yaw(self, r: _Robot, stamp_ns: int) -> float | None:
         try:
@@ -281,7 +299,14 @@ class ViewModel:
             Entry(e.id, e.x, e.y, e.translation_weight) for e in lst.landmarks)
         cv = cycle_view(self.layout, st, self._yaw(r, st.stamp_ns), entries)
         items: list[Item] = []
-        items += self._world(r, base, cv, st.stamp_ns)
+        draw = (st.stamp_ns - r.last_world >= self._world_period
+                or st.stamp_ns < r.last_world or st.reason != r.reason)
+        if draw:
+            r.last_world = st.stamp_ns
+            # Lists are flowing but this cycle's has not arrived yet: it draws the ray.
+            wait = lst is None and r.lists_seen and st.landmarks > 0
+            r.pending = st if wait else None
+            items += self._world(r, base, cv, st.stamp_ns, ray=not wait)
         for name, v in (("drift", st.drift_m), ("drift_velocity", st.drift_velocity_mps),
                         ("weight", st.weight), ("landmark", 1.0 if st.landmarks else 0.0)):
             items.append(Scalar(f"{plots}/{name}", v))
@@ -302,17 +327,19 @@ class ViewModel:
                                                              st.y - r.truth[2])))
         return Frame(st.stamp_ns, tuple(items))
 
-    def _world(self, r: _Robot, base: str, cv: CycleView, stamp: int) -> list[Item]:
+    def _world(self, r: _Robot, base: str, cv: CycleView, stamp: int, ray: bool = True
+               ) -> list[Item]:
         items: list[Item] = []
         if not (math.isfinite(cv.x) and math.isfinite(cv.y)):
             return [Clear(f"{base}/pose"), Clear(f"{base}/range"), Clear(f"{base}/landmark")]
         label = f"zone {cv.zone or '-'}" + ("" if cv.used else f": no landmark ({cv.reason})")
+        # Position and heading are separate entities: one entity switching between
+        # Points2D and Arrows2D would keep drawing the other archetype's stale data.
+        items.append(Points(f"{base}/pose", ((cv.x, cv.y),), (POSE_COLOR,), (0.2,), (label,)))
         if cv.yaw is not None:
-            items.append(Arrows(f"{base}/pose", ((cv.x, cv.y),),
+            items.append(Arrows(f"{base}/heading", ((cv.x, cv.y),),
                                 ((0.8 * math.cos(cv.yaw), 0.8 * math.sin(cv.yaw)),),
-                                (POSE_COLOR,), (0.08,), (label,)))
-        else:
-            items.append(Points(f"{base}/pose", ((cv.x, cv.y),), (POSE_COLOR,), (0.2,), (label,)))
+                                (POSE_COLOR,), (0.08,)))
         if not r.trail or math.dist(r.trail[-1], (cv.x, cv.y)) >= self._step:
             r.trail.append((cv.x, cv.y))
         if stamp - r.last_trail_log >= self._trail_period and len(r.trail) > 1:
@@ -330,15 +357,19 @@ class ViewModel:
             items.append(Lines(f"{base}/range", (circle(cx, cy, rr),), (RANGE_COLOR,), (0.03,)))
         else:
             items.append(Clear(f"{base}/range"))
-        if cv.ray is not None:
-            ray = cv.ray
-            items.append(Lines(
-                f"{base}/landmark", (((ray.x0, ray.y0), (ray.x1, ray.y1)),), (RAY_COLOR,),
-                (0.02 + min(ray.weight, 50.0) / 500.0,),
-                (f"w {ray.weight:.1f}" + ("" if ray.exact else " (from status)"),)))
-        else:
-            items.append(Clear(f"{base}/landmark"))
+        if ray:
+            items.append(self._ray(base, cv))
         return items
+
+    @staticmethod
+    def _ray(base: str, cv: CycleView) -> Item:
+        ray = cv.ray
+        if ray is None:
+            return Clear(f"{base}/landmark")
+        return Lines(
+            f"{base}/landmark", (((ray.x0, ray.y0), (ray.x1, ray.y1)),), (RAY_COLOR,),
+            (0.02 + min(ray.weight, 50.0) / 500.0,),
+            (f"w {ray.weight:.1f}" + ("" if ray.exact else " (from status)"),))
 
     def on_ranges(self, robot: str, upd: RangeUpdate) -> Frame:
         """The edge's raw and filtered ranges and confidences, per anchor."""

@@ -14,6 +14,7 @@ values but misplaces the labels in 0.41.) The model's values stay in site coordi
 
 from __future__ import annotations
 
+import time
 from typing import Any, Literal
 
 from companion.view.model import (
@@ -85,6 +86,7 @@ class RerunSink:
         application_id: Rerun application id.
         server_memory: ``web``: what the gRPC server keeps for viewers that connect later
             (oldest data dropped first), e.g. ``64MiB``; bounds the command's memory.
+        batch_s: Time series are sent in batches at most this old (wall time).
 
     Raises:
         ViewError: the viewer cannot be started or the file not written.
@@ -100,6 +102,7 @@ class RerunSink:
         open_browser: bool = True,
         application_id: str = "uwb-carto",
         server_memory: str = "64MiB",
+        batch_s: float = 0.25,
     ) -> None:
         import rerun as rr
 
@@ -129,6 +132,11 @@ class RerunSink:
         except Exception as err:  # rerun raises RuntimeError/OSError with its own text
             raise ViewError(f"cannot start the Rerun {target}: {err}") from err
         self._series_named: set[str] = set()
+        # Scalars are batched per entity and sent as columns: one rr.log per value costs
+        # ~30 µs, which at 20 Hz x 20 series was most of the command's CPU.
+        self._scalars: dict[str, tuple[list[float], list[Any]]] = {}
+        self._batch_s = batch_s
+        self._last_send = time.monotonic()
 
     def log(self, frame: Frame | None) -> None:
         """Log every item of a frame at its stamp (static when the stamp is None)."""
@@ -140,7 +148,10 @@ class RerunSink:
             rec.set_time("stamp", timestamp=frame.stamp_ns / 1e9)
         for it in frame.items:
             if isinstance(it, Scalar):
-                rec.log(it.path, rr.Scalars(it.value))
+                if frame.stamp_ns is not None:
+                    ts, vs = self._scalars.setdefault(it.path, ([], []))
+                    ts.append(frame.stamp_ns / 1e9)
+                    vs.append(it.value)
             elif isinstance(it, Points):
                 rec.log(it.path, rr.Points2D(_flip(it.xy), colors=it.colors or None,
                                              radii=it.radii or None,
@@ -163,6 +174,26 @@ class RerunSink:
                 rec.log(it.path, rr.TextLog(it.text, level=it.level))
             elif isinstance(it, Clear):
                 rec.log(it.path, rr.Clear(recursive=False))
+        if time.monotonic() - self._last_send >= self._batch_s:
+            self._send_scalars()
+
+    def _send_scalars(self) -> None:
+        import numpy as np
+
+        rr = self._rr
+        self._last_send = time.monotonic()
+        for path, (ts, vs) in self._scalars.items():
+            if not ts:
+                continue
+            idx = [rr.TimeColumn("stamp", timestamp=np.asarray(ts))]
+            if isinstance(vs[0], tuple):
+                arr = np.asarray(vs, dtype=float)
+                col = rr.Scalars.columns(scalars=arr.ravel()).partition([arr.shape[1]] * len(vs))
+            else:
+                col = rr.Scalars.columns(scalars=np.asarray(vs, dtype=float))
+            self.rec.send_columns(path, indexes=idx, columns=col)
+            ts.clear()
+            vs.clear()
 
     def name_series(self, robot: str, anchors: tuple[str, ...] = ()) -> None:
         """Static series names, so the legends read ``drift``, ``weight``... (once per robot)."""
@@ -180,12 +211,13 @@ class RerunSink:
 
     def flush(self) -> None:
         """Send what is buffered."""
+        self._send_scalars()
         self.rec.flush()
 
     def close(self) -> None:
         """Flush and close the stream (the ``.rrd`` is complete after this)."""
         try:
-            self.rec.flush()
+            self.flush()
         finally:
             self.rec.disconnect()
 

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import queue
 import time
-from collections import Counter
+from collections import Counter, deque
 from pathlib import Path
 from typing import Any
 
@@ -49,19 +49,37 @@ class ViewCounts(msgspec.Struct):
     robots: list[str]
 
 
-def _truth_xy(codec: RosCodec, model: ViewModel, data: bytes) -> tuple[int, float, float]:
-    ps = codec.decode_pose_stamped(data)
-    return ps.stamp_ns, ps.x, ps.y
+class _Lazy:
+    """Per robot: the newest ``/tf`` and true-pose bytes, decoded when a status needs them.
+
+    /tf and the simulator's truth come at the pose rate (3x faster in the demo) but are
+    drawn once per cycle: decoding all of them cost a third of the command's CPU.
+    """
+
+    def __init__(self) -> None:
+        self.tf: dict[str, deque[bytes]] = {}
+        self.truth: dict[str, bytes] = {}
+
+    def flush(self, robot: str, model: ViewModel, sink: RerunSink, codec: RosCodec) -> None:
+        # The status's stamp is that of one of the newest /tf messages (the companion
+        # cycles on them): the two newest bracket it for the interpolation.
+        for raw in self.tf.pop(robot, ()):
+            model.on_tf(robot, codec.decode_tf(raw))
+        raw_truth = self.truth.pop(robot, None)
+        if raw_truth is not None:
+            ps = codec.decode_pose_stamped(raw_truth)
+            sink.log(model.on_truth(robot, ps.stamp_ns, ps.x, ps.y))
 
 
 def _dispatch(kind: str, robot: str, data: bytes, model: ViewModel, sink: RerunSink,
-              codec: RosCodec, json_records: bool) -> None:
+              codec: RosCodec, json_records: bool, lazy: _Lazy) -> None:
     from companion.record import range_update_from_json, status_from_json
     from shared.records import decode_range_update, decode_status
 
     if kind == "status":
         st = (status_from_json(codec.decode_string(data)) if json_records
               else decode_status(data))
+        lazy.flush(robot, model, sink, codec)
         sink.name_series(robot, tuple(a.id for a in model.layout.anchors))
         sink.log(model.on_status(robot, st))
     elif kind == "ranges":
@@ -69,12 +87,11 @@ def _dispatch(kind: str, robot: str, data: bytes, model: ViewModel, sink: RerunS
                else decode_range_update(data))
         sink.log(model.on_ranges(robot, upd))
     elif kind == "tf":
-        model.on_tf(robot, codec.decode_tf(data))
+        lazy.tf.setdefault(robot, deque(maxlen=2)).append(data)
     elif kind == "landmark":
-        model.on_landmarks(robot, codec.decode_landmark_list(data))
+        sink.log(model.on_landmarks(robot, codec.decode_landmark_list(data)))
     elif kind == "truth":
-        stamp, x, y = _truth_xy(codec, model, data)
-        sink.log(model.on_truth(robot, stamp, x, y))
+        lazy.truth[robot] = data
 
 
 def view_recording(path: Path | str, model: ViewModel, sink: RerunSink, codec: RosCodec,
@@ -91,13 +108,14 @@ def view_recording(path: Path | str, model: ViewModel, sink: RerunSink, codec: R
              TOPIC_LANDMARK: "landmark", TOPIC_TRUTH: "truth"}
     counts: Counter[str] = Counter()
     bad = 0
+    lazy = _Lazy()
     sink.log(model.layout_frame())
     for topic, _t, raw in iter_bag(path, codec):
         kind = kinds.get(topic)
         if kind is None:
             continue
         try:
-            _dispatch(kind, robot, raw, model, sink, codec, json_records=True)
+            _dispatch(kind, robot, raw, model, sink, codec, json_records=True, lazy=lazy)
             counts[kind] += 1
         except (CompanionError, RecordError):
             bad += 1
@@ -166,6 +184,7 @@ def view_live(
             subs.append(session.declare_subscriber(lm_key, enq("landmark", robots[0])))
     counts: Counter[str] = Counter()
     bad = 0
+    lazy = _Lazy()
     sink.log(model.layout_frame())
     end = None if duration_s is None else time.monotonic() + duration_s
     try:
@@ -175,7 +194,7 @@ def view_live(
             except queue.Empty:
                 continue
             try:
-                _dispatch(kind, robot, data, model, sink, codec, json_records=False)
+                _dispatch(kind, robot, data, model, sink, codec, json_records=False, lazy=lazy)
                 counts[kind] += 1
             except (CompanionError, RecordError):
                 bad += 1

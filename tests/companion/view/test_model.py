@@ -66,7 +66,9 @@ def test_a_recorded_run_gives_pose_trail_circle_ray_and_every_series(recorded) -
     items = [i for f in frames for i in f.items]
     # With /tf the pose has a heading (an arrow) and the ray is the published entry.
     poses = [i for i in items if i.path == "world/robots/r1/pose"]
-    assert poses and all(isinstance(p, Arrows) for p in poses)
+    heads = [i for i in items if i.path == "world/robots/r1/heading"]
+    assert poses and all(isinstance(p, Points) for p in poses)
+    assert len(heads) == len(poses) and all(isinstance(h, Arrows) for h in heads)
     rays = [i for i in items if i.path == "world/robots/r1/landmark" and isinstance(i, Lines)]
     assert rays and all("from status" not in i.labels[0] for i in rays)
     factors = [i for i in items if i.path == "plots/r1/factors"]
@@ -135,3 +137,27 @@ def test_scene_and_view_model_are_pure(mod: str) -> None:
     from tests.companion.test_purity import FORBIDDEN, imported
 
     assert not imported(mod, top_level_only=False) & (FORBIDDEN | {"rerun"})
+
+
+def test_status_before_its_list_still_gets_the_exact_ray(tmp_path: Path) -> None:
+    # Live, status and LandmarkList come on different keys, in either order.
+    bag = make_bag(tmp_path / "o.mcap", seconds=3.0)
+    msgs = list(iter_bag(bag, CODEC))
+    m = ViewModel(site())
+    rays: list[Lines] = []
+    held = None
+    for topic, _t, raw in msgs:
+        if topic == "/tf":
+            m.on_tf("r", CODEC.decode_tf(raw))
+        elif topic == "/landmark":
+            held = CODEC.decode_landmark_list(raw)  # deliver it after its status
+        elif topic == "/uwbcarto/status":
+            f = m.on_status("r", status_from_json(CODEC.decode_string(raw)))
+            rays += [i for i in f.items if isinstance(i, Lines) and i.path.endswith("landmark")]
+            if held is not None:
+                g = m.on_landmarks("r", held)
+                if g is not None:
+                    rays += [i for i in g.items if isinstance(i, Lines)]
+                held = None
+    exact = [r for r in rays if "from status" not in r.labels[0]]
+    assert len(exact) > 20 and len(exact) >= len(rays) - 2
