@@ -5,7 +5,7 @@ from __future__ import annotations
 import sys
 from enum import StrEnum
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated
+from typing import TYPE_CHECKING, Annotated, overload
 
 import typer
 
@@ -178,11 +178,25 @@ _OdomFrame = Annotated[
 ]
 
 
+@overload
 def _session(
     zenoh_cfg: Path | None, connect: list[str] | None, listen: list[str] | None,
     no_scouting: bool, zmode: ZenohMode | None, insecure: bool = False,
-) -> zenoh.Session:
-    from shared.zenoh_session import open_session, options_from_env
+    wait: None = None,
+) -> zenoh.Session: ...
+@overload
+def _session(
+    zenoh_cfg: Path | None, connect: list[str] | None, listen: list[str] | None,
+    no_scouting: bool, zmode: ZenohMode | None, insecure: bool,
+    wait: threading.Event,
+) -> zenoh.Session | None: ...
+def _session(
+    zenoh_cfg: Path | None, connect: list[str] | None, listen: list[str] | None,
+    no_scouting: bool, zmode: ZenohMode | None, insecure: bool = False,
+    wait: threading.Event | None = None,
+) -> zenoh.Session | None:
+    """Open the session; with ``wait``, retry an unreachable router until it is set."""
+    from shared.zenoh_session import open_session, open_session_waiting, options_from_env
 
     opts = options_from_env(
         config_file=str(zenoh_cfg) if zenoh_cfg else None,
@@ -192,7 +206,7 @@ def _session(
         scouting=False if no_scouting else None,
         insecure=insecure,
     )
-    return open_session(opts)
+    return open_session(opts) if wait is None else open_session_waiting(opts, wait)
 
 
 def _bridge_config(bridge: Bridge, namespace: str, domain: int, distro: Distro) -> BridgeConfig:
@@ -295,13 +309,21 @@ def run(
         raise ConfigError(f"run options: {err}") from err
     cfg = msgspec.structs.replace(cfg, bridge=_bridge_config(bridge, namespace, domain, distro))
     stop = _stop_event()
-    session = _session(zenoh_cfg, connect, listen, no_scouting, zenoh_mode, insecure)
+    # The router may boot after the laptop: wait for it (retrying, logged) instead
+    # of exiting; config mistakes still fail at once.
+    session = _session(zenoh_cfg, connect, listen, no_scouting, zenoh_mode, insecure, stop)
+    if session is None:
+        raise typer.Exit(0)  # stopped while waiting for the network
+    from shared.zenoh_session import LinkWatch
+
+    watch = LinkWatch(session, f"companion {robot}").start()
     try:
         counters = run_companion(
             session, s, cfg, stop, model=None if model is None else str(model),
             record=str(record) if record else None, duration_s=duration,
         )
     finally:
+        watch.stop()
         session.close()  # type: ignore[no-untyped-call]
     typer.echo("uwb-carto run: " + " ".join(f"{k}={v}" for k, v in counters.items()))
 

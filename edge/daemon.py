@@ -489,7 +489,10 @@ class EdgeDaemon:
                 self._first_try.set()
                 self.network = "connecting"
                 self.network_error = str(err)
-                self._net_log.failed(f"{err}; retrying in {backoff:g} s")
+                # Same text every attempt (a changing one would defeat the rate limit).
+                self._net_log.failed(
+                    f"{err} (retrying, at least every {self.net_backoff_max_s:g} s)"
+                )
                 self._set_status(self._status_text())
                 await self._sleep_unless_stopped(backoff)
                 backoff = min(2 * backoff, self.net_backoff_max_s)

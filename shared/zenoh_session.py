@@ -29,6 +29,8 @@ import json
 import logging
 import os
 import re
+import threading
+import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
 
@@ -239,3 +241,101 @@ def open_session(opts: ZenohOptions) -> zenoh.Session:
     except Exception as err:
         src = f"{opts.config_file}: " if opts.config_file else ""
         raise ConfigError(f"{src}cannot open Zenoh session: {clean_zenoh_error(err)}") from err
+
+
+def open_session_waiting(
+    opts: ZenohOptions,
+    stop: threading.Event,
+    backoff_initial_s: float = 0.5,
+    backoff_max_s: float = 5.0,
+    log_every_s: float = 10.0,
+) -> zenoh.Session | None:
+    """Open a session, waiting out an unreachable router (capped exponential backoff).
+
+    Configuration mistakes fail at once; only the opening itself (router down, TLS
+    handshake refused) is retried, logged when it starts, every ``log_every_s``
+    while it lasts, and when it clears.
+
+    Returns:
+        The open session, or None when ``stop`` was set first.
+
+    Raises:
+        ConfigError: the config is invalid (file, TLS paths, open endpoints).
+    """
+    import zenoh
+
+    from shared.logs import Repeating
+
+    build_config(opts)  # fail fast on what no retry fixes
+    rep = Repeating(log, "Zenoh", log_every_s)
+    backoff = backoff_initial_s
+    while not stop.is_set():
+        try:
+            session = zenoh.open(build_config(opts))
+        except Exception as err:
+            # The message must not change from one attempt to the next (that would
+            # defeat the rate limit): the backoff goes in the text as its cap.
+            rep.failed(f"cannot open session: {clean_zenoh_error(err)} (retrying, at "
+                       f"least every {backoff_max_s:g} s)")
+            stop.wait(backoff)
+            backoff = min(2 * backoff, backoff_max_s)
+            continue
+        rep.cleared("session open")
+        return session
+    return None
+
+
+class LinkWatch:
+    """Warns (rate-limited) while a session has no router or peer linked: zero traffic.
+
+    A peer whose ``connect`` endpoint is dead opens fine and then sees nothing; this
+    says so instead of staying silent.
+
+    Args:
+        session: The open session.
+        what: Who is waiting, for the log (``companion robot1``).
+        grace_s: How long without a link before the first warning.
+        every_s: Repeat period of the warning.
+    """
+
+    def __init__(
+        self, session: Any, what: str, grace_s: float = 3.0, every_s: float = 10.0
+    ) -> None:
+        from shared.logs import Repeating
+
+        self._session = session
+        self._rep = Repeating(log, f"{what}: Zenoh link", every_s)
+        self._grace_s = grace_s
+        self._stop = threading.Event()
+        self.linked = False
+        self._thread = threading.Thread(target=self._run, name="zenoh-link-watch", daemon=True)
+
+    def start(self) -> LinkWatch:
+        """Start watching (a daemon thread, one check per second)."""
+        self._thread.start()
+        return self
+
+    def _run(self) -> None:
+        down_since: float | None = None
+        while not self._stop.wait(1.0):
+            try:
+                info = self._session.info
+                up = bool(info.routers_zid()) or bool(info.peers_zid())
+            except Exception:  # the session is closing
+                return
+            self.linked = up
+            now = time.monotonic()
+            if up:
+                down_since = None
+                self._rep.cleared("a router/peer is linked")
+            else:
+                down_since = now if down_since is None else down_since
+                if now - down_since >= self._grace_s:
+                    self._rep.failed("no router or peer linked: nothing is sent or received "
+                                     "(check the connect endpoints and the router)")
+
+    def stop(self) -> None:
+        """Stop watching (idempotent)."""
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(2.0)

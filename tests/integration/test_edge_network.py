@@ -165,3 +165,42 @@ def test_edge_waits_for_a_late_router_and_survives_its_restart(
         daemon.kill()
         if router is not None:
             router.close()
+
+
+def test_companion_waits_for_a_late_router(tmp_path: Path) -> None:
+    """``uwb-carto run`` in client mode with no router: it stays up, says so, and joins later."""
+    (tmp_path / "site.toml").write_text(site_toml())
+    port = free_port()
+    cmd = [
+        sys.executable, "-m", "companion.cli", "run", "--site", str(tmp_path / "site.toml"),
+        "--robot", ROBOT, "--zenoh-mode", "client", "--connect", f"tcp/127.0.0.1:{port}",
+    ]  # fmt: skip
+    comp = Proc("companion", cmd, tmp_path)
+    router: Any = None
+    try:
+        deadline = time.monotonic() + 30.0
+        while "Zenoh: cannot open session" not in comp.output():
+            assert comp.alive() and time.monotonic() < deadline, comp.output()
+            time.sleep(0.1)
+        time.sleep(2.0)
+        assert comp.alive(), "the companion must wait for its router, not exit"
+        conf = zenoh.Config()
+        conf.insert_json5("mode", '"router"')
+        conf.insert_json5("listen/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
+        conf.insert_json5("scouting/multicast/enabled", "false")
+        t_up = time.monotonic()
+        router = zenoh.open(conf)
+        # The companion subscribes to the edge's ranges once its session is open.
+        pub = router.declare_publisher(keys.ranges(ROBOT))
+        while not pub.matching_status.matching:
+            assert time.monotonic() - t_up < 15.0, comp.output()
+            time.sleep(0.05)
+        print(f"\ncompanion subscribed {time.monotonic() - t_up:.2f} s after the late router")
+        logged = comp.output().count("Zenoh: cannot open session")
+        assert logged <= 2, "the retries are rate-limited, not one line per attempt"
+        assert "Zenoh: session open after" in comp.output()
+        assert comp.stop() == 0, comp.output()
+    finally:
+        comp.kill()
+        if router is not None:
+            router.close()

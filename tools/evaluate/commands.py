@@ -99,15 +99,20 @@ DATASETS = ("plaza", "labyrinth", "trolley", "walker", "hanyang")
 
 def cmd_evaluate_dataset(name: str, out: Path, datasets: Path | None = None,
                          held_out: bool = True) -> int:
-    """Evaluate on one real recording set; exit 0 with a message when the folder is absent."""
+    """Evaluate on one real recording set; exit 1 naming the folder when it is absent.
+
+    Nothing evaluated is a failure, not a success: a script that runs this with a
+    mistyped ``--datasets`` must not go on as if it had figures.
+    """
     root = datasets or DEFAULT_DATASETS
     if name not in DATASETS:
         print(f"unknown dataset {name!r}; one of: {', '.join(DATASETS)}", file=sys.stderr)
         return 2
     if not root.is_dir():
-        print(f"skipped: datasets folder {root} not found (the real recordings live in "
-              "../shared/datasets next to the repository)")
-        return 0
+        print(f"error: datasets folder {root} not found: nothing evaluated (the real "
+              "recordings live in ../shared/datasets next to the repository; or pass "
+              "--datasets DIR)", file=sys.stderr)
+        return 1
     out.mkdir(parents=True, exist_ok=True)
     if name in ("trolley", "walker"):
         # tools.evaluate.edge_realdata evaluates both (range filtering, fault flags).

@@ -94,10 +94,10 @@ def test_replay_with_landmarks_beats_dead_reckoning() -> None:
     assert float(np.mean(np.hypot(*(sm[:, :2] - truth).T))) < 0.5 * err
 
 
-def test_missing_datasets_folder_skips_cleanly(tmp_path: Path, capsys: pytest.CaptureFixture[str]
-                                               ) -> None:
-    assert cmd_evaluate_dataset("plaza", tmp_path / "o", tmp_path / "nope") == 0
-    assert "skipped" in capsys.readouterr().out
+def test_missing_datasets_folder_is_an_error(tmp_path: Path, capsys: pytest.CaptureFixture[str]
+                                             ) -> None:
+    assert cmd_evaluate_dataset("plaza", tmp_path / "o", tmp_path / "nope") == 1  # nothing done
+    assert f"{tmp_path / 'nope'} not found: nothing evaluated" in capsys.readouterr().err
     assert cmd_evaluate_dataset("nosuch", tmp_path / "o", tmp_path) == 2
 
 
