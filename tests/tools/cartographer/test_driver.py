@@ -9,13 +9,13 @@ import numpy as np
 import pytest
 
 from companion.pbstream import LandmarkPose, encode_pbstream
-from tests.tools.cartographer import corridor
 from tools.cartographer import (
     CartographerInputError,
     RealCartographer,
     available,
     extension_path,
 )
+from tools.cartographer import synthetic as corridor
 
 pytestmark = pytest.mark.skipif(
     not available(), reason=f"real Cartographer not built ({extension_path()}): make cartographer")
