@@ -83,6 +83,11 @@ def test_bad_input_is_refused_not_aborted() -> None:
         carto.add_scan(1.0, [[1.0, 0.0], [2.0, 0.0]], [-0.05])
     with pytest.raises(CartographerInputError, match=r"\(N, 2\)"):
         carto.add_scan(1.0, [1.0, 2.0, 3.0])
+    carto.add_scan(1.0, np.zeros((0, 2)))  # an empty scan is legal (all out of range)
+    carto.finish_trajectory()
+    assert carto.finished
+    with pytest.raises(CartographerInputError, match="finished"):
+        carto.add_odometry(2.0, 0.0, 0.0, 0.0)
 
 
 def test_load_state_landmarks_frozen(tmp_path: Path) -> None:
