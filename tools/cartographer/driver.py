@@ -197,6 +197,7 @@ class RealCartographer:
         use_landmarks: bool = True,
         num_threads: int | None = None,
         tracking_frame: str = "base_link",
+        optimization_delay_s: float = 0.0,
     ) -> None:
         """Create the pose graph and start the trajectory.
 
@@ -213,6 +214,10 @@ class RealCartographer:
             num_threads: Background threads of the pose graph (default:
                 ``MAP_BUILDER.num_background_threads``).
             tracking_frame: Frame name LandmarkLists must be expressed in.
+            optimization_delay_s: Sim time between the input that changed the pose graph's
+                local-to-global transform and the moment ``map_to_odom`` shows it (0: at
+                once). Models the optimizer's compute time on a real robot, like the virtual
+                Cartographer's ``optimization_delay_s``; needs ``deterministic``.
 
         Raises:
             NotBuiltError: the library is not built.
@@ -223,6 +228,15 @@ class RealCartographer:
         if load_state is not None and not Path(load_state).is_file():
             raise CartographerInputError(f"pbstream {load_state} not found")
         self.deterministic = deterministic
+        if not (math.isfinite(optimization_delay_s) and optimization_delay_s >= 0.0):
+            raise CartographerInputError(f"optimization_delay_s {optimization_delay_s!r} < 0")
+        if optimization_delay_s > 0.0 and not deterministic:
+            raise CartographerInputError("optimization_delay_s needs deterministic=True")
+        self.optimization_delay_s = optimization_delay_s
+        self._t_now = -math.inf
+        self._seen_l2g: Pose2 = (0.0, 0.0, 0.0)
+        self._shown_l2g: Pose2 = (0.0, 0.0, 0.0)
+        self._pending_l2g: list[tuple[float, Pose2]] = []
         self.tracking_frame = tracking_frame
         self.overrides: dict[str, OptionValue] = merged
         try:
@@ -236,9 +250,21 @@ class RealCartographer:
 
     # --- inputs ---------------------------------------------------------------------
 
-    def _after(self) -> None:
+    def _after(self, t: float) -> None:
         if self.deterministic:
             self._driver.wait_idle()
+        self._t_now = max(self._t_now, t)
+        if self.optimization_delay_s > 0.0:
+            l2g = self._read_l2g()
+            if l2g != self._seen_l2g:
+                self._seen_l2g = l2g
+                self._pending_l2g.append((t + self.optimization_delay_s, l2g))
+            while self._pending_l2g and self._pending_l2g[0][0] <= self._t_now:
+                self._shown_l2g = self._pending_l2g.pop(0)[1]
+
+    def _read_l2g(self) -> Pose2:
+        p = self._driver.local_to_global()
+        return (float(p[0]), float(p[1]), float(p[2]))
 
     def add_odometry(self, t: float, x: float, y: float, yaw: float) -> None:
         """Wheel odometry: the pose of the base in the odometry frame at time ``t`` (s)."""
@@ -246,7 +272,7 @@ class RealCartographer:
             self._driver.add_odometry(seconds_to_universal(t), x, y, yaw)
         except ValueError as e:
             raise CartographerInputError(str(e)) from e
-        self._after()
+        self._after(t)
 
     def add_scan(
         self,
@@ -279,7 +305,7 @@ class RealCartographer:
                                   float(origin[1]))
         except ValueError as e:
             raise CartographerInputError(str(e)) from e
-        self._after()
+        self._after(t)
 
     def add_landmarks(self, t: float, entries: Iterable[LandmarkInput]) -> None:
         """One LandmarkList's entries observed at ``t`` (s), in the tracking frame.
@@ -302,7 +328,7 @@ class RealCartographer:
             self._driver.add_landmarks(data.time, flatten_observations(data.observations))
         except ValueError as e:
             raise CartographerInputError(str(e)) from e
-        self._after()
+        self._after(universal_to_seconds(data.time))
 
     def wait_idle(self) -> None:
         """Block until the pose graph has finished all background work."""
@@ -322,8 +348,13 @@ class RealCartographer:
         return bool(self._driver.finished)
 
     def optimize(self) -> None:
-        """``PoseGraph::RunFinalOptimization`` (as cartographer_ros does at shutdown)."""
+        """``PoseGraph::RunFinalOptimization`` (as cartographer_ros does at shutdown).
+
+        Its result is visible at once, whatever ``optimization_delay_s`` says.
+        """
         self._driver.run_final_optimization()
+        self._seen_l2g = self._shown_l2g = self._read_l2g()
+        self._pending_l2g.clear()
 
     run_final_optimization = optimize
 
@@ -352,9 +383,13 @@ class RealCartographer:
 
     @property
     def map_to_odom(self) -> Pose2:
-        """``PoseGraph::GetLocalToGlobalTransform`` of the trajectory (map→odom)."""
-        p = self._driver.local_to_global()
-        return (float(p[0]), float(p[1]), float(p[2]))
+        """``PoseGraph::GetLocalToGlobalTransform`` of the trajectory (map→odom).
+
+        With ``optimization_delay_s`` the value as it was that long ago in sim time.
+        """
+        if self.optimization_delay_s > 0.0:
+            return self._shown_l2g
+        return self._read_l2g()
 
     def published_pose(self) -> Pose2 | None:
         """map→odom ∘ odom→base: the base pose in map a ROS user sees on /tf, or None yet."""

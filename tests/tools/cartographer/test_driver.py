@@ -160,3 +160,32 @@ def test_same_input_twice_same_output(run: corridor.CorridorRun, tmp_path: Path)
     assert np.max(np.abs(outs[0][0] - outs[1][0])) <= 1e-9
     assert np.max(np.abs(outs[0][1] - outs[1][1])) <= 1e-9
     assert math.isfinite(float(outs[0][0].sum()))
+
+
+def test_optimization_delay_holds_map_to_odom_back(run: corridor.CorridorRun,
+                                                   tmp_path: Path) -> None:
+    overrides = {**LANDMARK_FRIENDLY, "TRAJECTORY_BUILDER_2D.submaps.num_range_data": 20}
+    pb = _pbstream(tmp_path, corridor.ANCHORS)
+
+    def changes(delay: float) -> list[tuple[float, tuple[float, float, float]]]:
+        carto = RealCartographer(overrides, load_state=pb, optimization_delay_s=delay)
+        seen: list[tuple[float, tuple[float, float, float]]] = []
+        orig = carto.add_odometry
+
+        def add_odometry(t: float, x: float, y: float, yaw: float) -> None:
+            orig(t, x, y, yaw)
+            if not seen or seen[-1][1] != carto.map_to_odom:
+                seen.append((t, carto.map_to_odom))
+
+        carto.add_odometry = add_odometry  # type: ignore[method-assign]
+        corridor.feed(carto, run, landmark_weight=1e5)
+        return seen
+
+    now, later = changes(0.0), changes(1.0)
+    assert len(now) > 3
+    shown_at = {pose: t for t, pose in later}
+    delays = [shown_at[pose] - t for t, pose in now[1:] if pose in shown_at]
+    assert len(delays) >= len(now) - 2  # the last changes may come within 1 s of the end
+    assert min(delays) >= 1.0 - 0.021 and max(delays) <= 1.0 + 0.021  # one odometry period
+    with pytest.raises(CartographerInputError, match="deterministic"):
+        RealCartographer(optimization_delay_s=0.5, deterministic=False)
