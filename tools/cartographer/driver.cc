@@ -35,6 +35,7 @@
 #include <map>
 #include <memory>
 #include <mutex>
+#include <regex>
 #include <set>
 #include <sstream>
 #include <stdexcept>
@@ -212,6 +213,20 @@ std::string OptionsBody(const std::vector<std::pair<std::string, std::string>>& 
 // or an unknown key; this turns those into a Python ValueError naming the key.
 void ValidateOptions(const std::string& config_dir,
                      const std::vector<std::pair<std::string, std::string>>& overrides) {
+  // The pairs become Lua source: accept only a dotted identifier path and a single literal
+  // (number, boolean or simple double-quoted string), so nothing else can run.
+  static const std::regex kKey(R"([A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)+)");
+  static const std::regex kValue(
+      R"(true|false|-?[0-9]+|-?[0-9]*\.?[0-9]+([eE][-+]?[0-9]+)?|"([^"\\\n]|\\.)*")");
+  for (const auto& kv : overrides) {
+    if (!std::regex_match(kv.first, kKey)) {
+      throw py::value_error("Cartographer options: bad override key '" + kv.first + "'");
+    }
+    if (!std::regex_match(kv.second, kValue)) {
+      throw py::value_error("Cartographer options: override '" + kv.first +
+                            "' is not a single Lua literal: " + kv.second);
+    }
+  }
   static const char kPrelude[] = R"LUA(
 local __dir = ...
 function include(name)

@@ -189,3 +189,19 @@ def test_optimization_delay_holds_map_to_odom_back(run: corridor.CorridorRun,
     assert min(delays) >= 1.0 - 0.021 and max(delays) <= 1.0 + 0.021  # one odometry period
     with pytest.raises(CartographerInputError, match="deterministic"):
         RealCartographer(optimization_delay_s=0.5, deterministic=False)
+
+
+def test_extension_accepts_only_literals() -> None:
+    # The extension itself refuses anything but a dotted key and one Lua literal.
+    from tools.cartographer import require
+    from tools.cartographer.driver import config_dir
+
+    ext = require()
+    for key, value in (("POSE_GRAPH.optimize_every_n_nodes", "1 os.exit(3)"),
+                       ("POSE_GRAPH.x = 1 os.exit(3) --", "1")):
+        with pytest.raises(ValueError, match="override"):
+            ext.Driver(str(config_dir()), [(key, value)], "", True, True, 0)
+    carto = RealCartographer({"POSE_GRAPH.optimization_problem.huber_scale": 5.0,
+                              "POSE_GRAPH.optimize_every_n_nodes": 10,
+                              "TRAJECTORY_BUILDER_2D.max_range": 1e1})
+    assert carto.map_to_odom == (0.0, 0.0, 0.0)
