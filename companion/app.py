@@ -318,7 +318,7 @@ def run_companion(
 
     # Everything that can refuse the configuration comes before the bag is created, so
     # a bad option leaves no half-written bag behind.
-    predictor = load_predictor(site.fusion, model, site.companion.mode)
+    predictor = load_predictor(site.fusion, model) if site.companion.mode == "ai" else None
     app = CompanionApp(session, site, config, predictor=predictor)
     if record:
         from companion.record import BagRecorder

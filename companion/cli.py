@@ -131,7 +131,7 @@ if TYPE_CHECKING:
 
 _ZenohCfg = Annotated[
     Path | None,
-    typer.Option("--zenoh", help="Zenoh JSON5 config [default: $UWBCARTO_ZENOH_CONFIG]"),
+    typer.Option("--zenoh", help="Zenoh JSON5 config (default: $UWBCARTO_ZENOH_CONFIG)"),
 ]
 _Connect = Annotated[
     list[str] | None, typer.Option("--connect", help="endpoint to connect to (repeatable)")
@@ -150,7 +150,7 @@ _Insecure = Annotated[
 _ZMode = Annotated[
     ZenohMode | None,
     typer.Option("--zenoh-mode", help="session mode (client for an rmw_zenohd router) "
-                                      "[default: the config's, else peer]"),
+                                      "(default: the config's, else peer)"),
 ]
 _Robot = Annotated[
     str, typer.Option("--robot", envvar="UWBCARTO_ROBOT", help="robot id (key chunk)")
@@ -161,20 +161,20 @@ _Domain = Annotated[int, typer.Option("--domain", min=0, help="ROS domain id (rm
 _Distro = Annotated[Distro, typer.Option("--distro", help="ROS 2 distribution")]
 _Site = Annotated[Path, typer.Option("--site", help="site TOML file")]
 _SiteMode = Annotated[
-    Mode | None, typer.Option("--mode", help="fusion mode [default: the site's companion.mode]")
+    Mode | None, typer.Option("--mode", help="fusion mode (default: the site's companion.mode)")
 ]
 _Model = Annotated[
     Path | None,
     typer.Option("--model", help="drift predictor ONNX for --mode ai (must exist) "
-                                 "[default: the shipped model]"),
+                                 "(default: the shipped model)"),
 ]
 _MapFrame = Annotated[
-    str | None, typer.Option("--map-frame", help="map frame [default: companion.map_frame]")
+    str | None, typer.Option("--map-frame", help="map frame (default: companion.map_frame)")
 ]
 _OdomFrame = Annotated[
     str | None,
-    typer.Option("--odom-frame", help="odom frame, '' for map->base [default: "
-                                      "companion.odom_frame]"),
+    typer.Option("--odom-frame", help="odom frame, '' for map->base (default: "
+                                      "companion.odom_frame)"),
 ]
 
 
@@ -273,14 +273,14 @@ def run(
     pose_source: Annotated[
         PoseSource | None,
         typer.Option("--pose-source", help="pose from /tf or tracked_pose "
-                                           "[default: companion.pose_source]"),
+                                           "(default: companion.pose_source)"),
     ] = None,
     map_frame: _MapFrame = None,
     odom_frame: _OdomFrame = None,
     base_frame: Annotated[
         str | None,
-        typer.Option("--base-frame", help="robot frame [default: companion.base_frame, else "
-                                          "fusion.tracking_frame]"),
+        typer.Option("--base-frame", help="robot frame (default: companion.base_frame, else "
+                                          "fusion.tracking_frame)"),
     ] = None,
     model: _Model = None,
     record: Annotated[
@@ -288,8 +288,8 @@ def run(
     ] = None,
     duration: Annotated[
         float | None,
-        typer.Option("--duration", min=0, help="stop after this many seconds [default: "
-                                               "until Ctrl-C/SIGTERM]"),
+        typer.Option("--duration", min=0, help="stop after this many seconds (default: "
+                                               "until Ctrl-C/SIGTERM)"),
     ] = None,
     log_level: Annotated[LogLevel, typer.Option("--log-level", help="log level")] = LogLevel.info,
 ) -> None:
@@ -341,7 +341,7 @@ def status(
     timeout: Annotated[
         float | None,
         typer.Option("--timeout", min=0, help="give up after N s without a record "
-                                              "[default: wait until Ctrl-C/SIGTERM]"),
+                                              "(default: wait until Ctrl-C/SIGTERM)"),
     ] = None,
 ) -> None:
     """Live terminal view of the companion's status (zone, anchor, drift, weights, rates)."""
@@ -373,8 +373,8 @@ def record_cmd(
     insecure: _Insecure = False,
     duration: Annotated[
         float | None,
-        typer.Option("--duration", min=0, help="stop after this many seconds [default: "
-                                               "until Ctrl-C/SIGTERM]"),
+        typer.Option("--duration", min=0, help="stop after this many seconds (default: "
+                                               "until Ctrl-C/SIGTERM)"),
     ] = None,
     recover: Annotated[
         bool,
@@ -436,7 +436,7 @@ def replay_cmd(
     s = _site(site, mode=mode, map_frame=map_frame, odom_frame=odom_frame)
     summary = replay_bag(
         bag, s, get_codec(distro.value),
-        predictor=load_predictor(s.fusion, model, s.companion.mode),
+        predictor=load_predictor(s.fusion, model) if s.companion.mode == "ai" else None,
         pose_source=pose_source.value,
     )
     typer.echo(
@@ -466,8 +466,13 @@ def view_cmd(
     web: Annotated[
         bool, typer.Option("--web", help="serve the web viewer locally instead of a window")
     ] = False,
-    web_port: Annotated[int, typer.Option("--web-port")] = 9090,
-    grpc_port: Annotated[int, typer.Option("--grpc-port")] = 9876,
+    web_port: Annotated[
+        int, typer.Option("--web-port", min=1, max=65535, help="--web: the viewer's HTTP port")
+    ] = 9090,
+    grpc_port: Annotated[
+        int, typer.Option("--grpc-port", min=1, max=65535,
+                          help="--web: the port the viewer streams the data from")
+    ] = 9876,
     no_browser: Annotated[
         bool, typer.Option("--no-browser", help="--web: print the address, open nothing")
     ] = False,

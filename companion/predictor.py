@@ -320,15 +320,12 @@ class DriftPredictor:
         return self.predict()
 
 
-def load_predictor(
-    cfg: FusionConfig, model: Path | str | None = None, mode: str = "ai"
-) -> DriftPredictor | None:
-    """The drift predictor every command uses for ``ai`` mode (None in other modes).
+def load_predictor(cfg: FusionConfig, model: Path | str | bytes | None = None) -> DriftPredictor:
+    """The drift predictor of ``ai`` mode, as every command and tool builds it.
 
     Args:
         cfg: The site's fusion tuning (window, ai_boost clip).
-        model: An explicit model file; None = the shipped ``MODEL_PATH``.
-        mode: The fusion mode; only ``ai`` gets a predictor.
+        model: An explicit model (file or ONNX bytes); None = the shipped ``MODEL_PATH``.
 
     Raises:
         ModelError: an explicit ``model`` does not exist, or a model is unusable. The
@@ -336,9 +333,7 @@ def load_predictor(
             predictor falls back to ai_boost 1.0, says so in the log and in the status
             (``ai_source = "fallback:no_model"``).
     """
-    if mode != "ai":
-        return None
-    if model is not None and not Path(model).is_file():
+    if isinstance(model, str | Path) and not Path(model).is_file():
         raise ModelError(f"drift predictor model {model}: no such file")
     pred = DriftPredictor(MODEL_PATH if model is None else model, cfg)
     if pred.fallback_reason is not None:

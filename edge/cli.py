@@ -66,10 +66,29 @@ def _sniff(args: argparse.Namespace) -> int:
     return sniff(args.source, args.site, raw=args.raw, count=args.count)
 
 
+def _sentence(text: str) -> str:
+    return text[:1].upper() + text[1:]
+
+
+class _Formatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Shows each option's default (``--help``), except the ``None`` of optional ones."""
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        if action.default in (None, False, []):
+            return action.help
+        return super()._get_help_string(action)
+
+
 def _add_daemon_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     import os
 
-    p = sub.add_parser("run", help="run the edge daemon (source -> pipeline -> Zenoh)")
+    text = "run the edge daemon (source -> pipeline -> Zenoh)"
+    p = sub.add_parser(
+        "run", help=text, formatter_class=_Formatter,
+        description=f"{_sentence(text)}: reads the tag, validates, filters and scores "
+        "every range, publishes range and health records and a liveliness token; a "
+        "systemd Type=notify service (READY, WATCHDOG). Stops on Ctrl-C or SIGTERM.",
+    )
     p.add_argument("--site", required=True, help="site TOML file")
     p.add_argument(
         "--source",
@@ -80,13 +99,17 @@ def _add_daemon_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser
     p.add_argument(
         "--robot",
         default=os.environ.get("UWBCARTO_ROBOT", "robot1"),
-        help="robot id in the Zenoh keys (default $UWBCARTO_ROBOT or 'robot1', as in "
+        help="robot id in the Zenoh keys ($UWBCARTO_ROBOT, else 'robot1' as in "
         "deploy/zenoh-*.json5)",
     )
-    p.add_argument("--zenoh", help="Zenoh JSON5 config file (default $UWBCARTO_ZENOH_CONFIG)")
-    p.add_argument("--connect", action="append", default=[], help="Zenoh endpoint to connect to")
-    p.add_argument("--listen", action="append", default=[], help="Zenoh endpoint to listen on")
-    p.add_argument("--mode", choices=("peer", "client", "router"), help="Zenoh mode")
+    p.add_argument("--zenoh", help="Zenoh JSON5 config file (default: $UWBCARTO_ZENOH_CONFIG, "
+                   "else loopback only)")
+    p.add_argument("--connect", action="append", default=[],
+                   help="Zenoh endpoint to connect to (repeatable)")
+    p.add_argument("--listen", action="append", default=[],
+                   help="Zenoh endpoint to listen on (repeatable)")
+    p.add_argument("--mode", choices=("peer", "client", "router"),
+                   help="Zenoh mode (default: the config's, else peer)")
     p.add_argument(
         "--no-scouting", action="store_true", help="disable multicast and gossip scouting"
     )
@@ -98,10 +121,16 @@ def _add_daemon_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser
     )
     p.add_argument("--health-period", type=float, default=1.0, help="health period (s)")
     p.add_argument(
-        "--log-level", default="info", choices=("debug", "info", "warning", "error")
+        "--log-level", default="info", choices=("debug", "info", "warning", "error"),
+        help="log level",
     )
     p.set_defaults(handler=_run)
-    p = sub.add_parser("sniff", help="print live parsed (and, with --site, processed) ranges")
+    text = "print live parsed (and, with --site, processed) ranges"
+    p = sub.add_parser(
+        "sniff", help=text, formatter_class=_Formatter,
+        description=f"{_sentence(text)} in the terminal, no Zenoh: for bringing up a tag. "
+        "Stops on Ctrl-C or SIGTERM (or after --count frames).",
+    )
     p.add_argument("--source", required=True, help="source URL (as for run)")
     p.add_argument("--site", help="site TOML: also run the pipeline and show filtered ranges")
     p.add_argument("--raw", action="store_true", help="also print the raw bytes received")
@@ -245,7 +274,8 @@ def _add_capture_commands(sub: argparse._SubParsersAction[argparse.ArgumentParse
         ("parse", _parse_capture, "print the frames a capture file parses to, as JSON lines"),
         ("replay", _replay_capture, "run a capture through parser and pipeline, offline"),
     ):
-        p = sub.add_parser(name, help=text, description=f"{text}. {stamps}")
+        p = sub.add_parser(name, help=text, description=f"{_sentence(text)}. {stamps}",
+                           formatter_class=_Formatter)
         if name == "replay":
             p.add_argument("--site", required=True, help="site TOML file")
             p.add_argument("--json", action="store_true", help="one JSON object per range")
@@ -267,19 +297,14 @@ def build_parser() -> argparse.ArgumentParser:
         prog="uwb-edge", description="UWB tag edge daemon: parse, filter, score, publish."
     )
     sub = parser.add_subparsers(dest="command", required=True)
-    p = sub.add_parser("check-config", help="validate a site config and print a summary")
+    text = "validate a site config (every table) and print a summary"
+    p = sub.add_parser("check-config", help=text, description=_sentence(text) + ".",
+                       formatter_class=_Formatter)
     p.add_argument("site", help="site TOML file")
     p.set_defaults(handler=_check_config)
     _add_daemon_commands(sub)
     _add_capture_commands(sub)
-    for register in _EXTRA_COMMANDS:
-        register(sub)
     return parser
-
-
-# Modules that add subcommands append a registration function here; keeps
-# heavy imports out of ``--help``.
-_EXTRA_COMMANDS: list[Callable[[argparse._SubParsersAction[argparse.ArgumentParser]], None]] = []
 
 
 def main(argv: Sequence[str] | None = None) -> int:

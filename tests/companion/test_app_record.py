@@ -168,7 +168,7 @@ def test_replay_of_a_live_recording_publishes_the_same_landmark_lists(
     w = World()
     rec = BagRecorder(tmp_path / "live.mcap", CODEC)
     app = CompanionApp(w.comp, site, AppConfig(robot=ROBOT), recorder=rec,
-                       predictor=load_predictor(site.fusion, None, mode))
+                       predictor=load_predictor(site.fusion) if mode == "ai" else None)
     try:
         app.start()
         w.edge_token(True)
@@ -184,7 +184,7 @@ def test_replay_of_a_live_recording_publishes_the_same_landmark_lists(
         rec.close()
         w.close()
     published, counters, recorded = replay_outputs(
-        rec.path, site, CODEC, predictor=load_predictor(site.fusion, None, mode)
+        rec.path, site, CODEC, predictor=load_predictor(site.fusion) if mode == "ai" else None
     )
     assert len(recorded) == app.counters()["landmark_lists"] > 40
     assert len(published) == len(recorded)

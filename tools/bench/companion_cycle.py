@@ -296,7 +296,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     import onnxruntime as ort
 
     from companion.fusion import FusionCycle
-    from companion.predictor import DriftPredictor
+    from companion.predictor import load_predictor
     from shared.config import load_site
 
     site = load_site(Path(__file__).resolve().parents[2] / "deploy" / "site.example.toml")
@@ -324,7 +324,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                   + (" from the torch module's weights" if w is not None else ""))
 
         # --- full cycle
-        pred = DriftPredictor(model_path, site.fusion)
+        pred = load_predictor(site.fusion, model_path)
         fc = FusionCycle(site, "ai", pred)
         inputs = _drive_inputs(site, args.cycles + 200)
         sources: dict[str, int] = {}

@@ -135,9 +135,9 @@ def _scaled(loaded: Any, scale: float) -> Any:
 
 
 def _predictor(site: Any, model: str | None) -> Any:
-    from companion.predictor import MODEL_PATH, DriftPredictor
+    from companion.predictor import load_predictor
 
-    return DriftPredictor(model or MODEL_PATH, site.fusion)
+    return load_predictor(site.fusion, model)
 
 
 def model_info(model: str | None) -> dict[str, Any]:

@@ -243,9 +243,9 @@ def replay(rec: Recording, tune: SiteTuning, mode: str = "uwb",
     if mode == "ai":
         # The shipped model was trained on corridor runs; on an open site its features
         # (distances to four anchors in zone order, etc.) are out of its training range.
-        from companion.predictor import MODEL_PATH, DriftPredictor
+        from companion.predictor import load_predictor
 
-        predictor = DriftPredictor(MODEL_PATH, site.fusion)
+        predictor = load_predictor(site.fusion)
     fusion = NearestAnchorFusion(site, mode, tune.hysteresis_m, predictor)
     cfg = msgspec.structs.replace(tune.cartographer, frozen_landmarks=frozen)
     carto = VirtualCartographer(cfg, dict(rec.anchors))

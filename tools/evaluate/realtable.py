@@ -115,9 +115,9 @@ def run_seed(job: SeedJob) -> SeedResult:
         for mode in job.modes:
             pred = None
             if mode == "ai":
-                from companion.predictor import MODEL_PATH, DriftPredictor
+                from companion.predictor import load_predictor
 
-                pred = DriftPredictor(job.model or MODEL_PATH, loaded.site.fusion)
+                pred = load_predictor(loaded.site.fusion, job.model)
             for kind in job.backends:
                 w0 = time.perf_counter()
                 ep = run_episode(loaded, mode, world=world, predictor=pred,  # type: ignore[arg-type]

@@ -112,11 +112,11 @@ def run(
 
     predictor = None
     if mode is SimMode.ai:
-        from companion.predictor import MODEL_PATH, DriftPredictor
+        from companion.predictor import load_predictor
         from tools.sim.scenario import load_scenario
 
         site = load_scenario(scenario).site
-        predictor = DriftPredictor(model or MODEL_PATH, site.fusion)
+        predictor = load_predictor(site.fusion, model)
     ep = run_episode(
         scenario,
         mode.value,  # type: ignore[arg-type]

@@ -125,9 +125,9 @@ def simulate(job: Job) -> Episode:
         policy = ExpertPolicy(job.expert, site, world.radio.anchors)
         ep = run_episode(loaded, "ai", boost_policy=policy, with_smoother=False, world=world)
     elif job.mode == "ai":
-        from companion.predictor import MODEL_PATH, DriftPredictor
+        from companion.predictor import load_predictor
 
-        pred = DriftPredictor(job.model if job.model is not None else MODEL_PATH, site.fusion)
+        pred = load_predictor(site.fusion, job.model)
         if not pred.available:
             raise RuntimeError("ai job without a loadable model")
         ep = run_episode(loaded, "ai", predictor=pred, with_smoother=False)
