@@ -87,6 +87,13 @@ def check_config(
 
     s = load_site(site)
     typer.echo(f"site {s.name!r}: {len(s.anchors)} anchors, {len(s.zones)} zones: ok")
+    d = s.frame.dock
+    if d is None:
+        typer.echo(f"frame {s.frame.name!r}: no [frame.dock]: the robot must start at the "
+                   "frame's origin facing +x (Cartographer's map frame is the start pose)")
+    else:
+        typer.echo(f"frame {s.frame.name!r}: robot starts at x={d.x_m} y={d.y_m} "
+                   f"yaw={d.yaw_deg} deg (Cartographer's map frame)")
 
 
 @app.command("anchors-pbstream")

@@ -20,6 +20,7 @@ the range is measured from, ``landmark_z`` the anchors' height in the tracking f
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 
 from shared.config import AnchorConfig, RobotConfig, SiteConfig
@@ -133,3 +134,166 @@ def anchor_in_map(site: SiteConfig, anchor: AnchorConfig) -> tuple[float, float,
     """A surveyed anchor as a map-frame landmark position (x, y, z)."""
     x, y = SiteFrames.of(site).point_to_map(anchor.x, anchor.y)
     return x, y, landmark_z(anchor, site.robot)
+
+
+def drift_tolerant_residual(
+    measured_m: float, along_m: float, across_m: float, bound_m: float
+) -> float:
+    """How far a horizontal range is from every position an along-corridor drift allows.
+
+    The tag is ``along_m`` along and ``across_m`` across the corridor from the anchor;
+    Cartographer's pose may be off along the corridor (its degenerate direction) by up
+    to ``bound_m``. The predicted range then lies in
+    ``[hypot(min |along ± δ|, across), hypot(max |along ± δ|, across)]``; the residual is
+    the signed distance of the measured range outside that interval (0 inside). Near
+    closest approach the interval is narrow (range insensitive to along errors) and an
+    across or yaw error of the start pose shows in full.
+    """
+    lo_along = max(0.0, abs(along_m) - bound_m)
+    hi_along = abs(along_m) + bound_m
+    lo = math.hypot(lo_along, across_m)
+    hi = math.hypot(hi_along, across_m)
+    if measured_m < lo:
+        return measured_m - lo
+    if measured_m > hi:
+        return measured_m - hi
+    return 0.0
+
+
+@dataclass(frozen=True)
+class FrameVerdict:
+    """The start-pose consistency check's state after one cycle.
+
+    Attributes:
+        state: ``pending`` (not enough ranges yet), ``ok`` or ``mismatch``.
+        residual_m: The largest per-anchor median |measured − predicted| horizontal
+            range over the recent window (m), NaN before an anchor has enough ranges.
+        samples: Ranges in that window.
+        changed: True on the cycle the state became ``ok`` or ``mismatch``.
+        judging: False once the robot has travelled past the check's distance (state frozen).
+    """
+
+    state: str
+    residual_m: float
+    samples: int
+    changed: bool
+    judging: bool
+
+
+class FrameCheck:
+    """Flags a wrong start pose from the first metres of driving (pure, stamp-driven).
+
+    Right after the start Cartographer's pose is nearly exact in its map frame (odometry
+    has had no time to drift), so the site-frame pose the dock gives predicts every
+    anchor's horizontal range. A wrong dock moves (offset) or swings (yaw) that
+    prediction, and the measured ranges disagree with it. The check keeps the residuals
+    ``measured − predicted`` of every fresh, usable range of each anchor over the last
+    ``window_s``; per anchor (the informative anchor is the one being passed, the
+    others say little), with at least ``min_samples`` of them, their median is compared
+    with ``threshold_m``. A median below ``-threshold_m`` (ranges shorter than the
+    geometry allows: no radio effect does that) is a ``mismatch`` at once; one above
+    ``+threshold_m`` is one only on two anchors at a time, or on one anchor for
+    ``persist_s``, because NLOS makes one anchor's ranges too long for a few seconds
+    (measured in the simulator: a 0.6 m NLOS bias at the dock for 3 s). Corridor odometry drifts
+    along the corridor quickly (the scan matcher cannot see that direction; several per
+    cent of the distance in the paper's corridor), so the residual allows an
+    along-corridor error of up to ``along_bound(travelled)`` (``drift_tolerant_residual``):
+    an along error of the dock shows at the dock, before any drift; an across or yaw
+    error shows when the robot passes an anchor, where the range does not depend on the
+    along position. It judges only while the robot has travelled less than ``judge_m``
+    and latches ``mismatch``. Uncalibrated ranges (a scale error of a few per cent) can
+    trip it too, which is worth a warning as well.
+    """
+
+    def __init__(
+        self,
+        *,
+        threshold_m: float = 0.4,
+        window_s: float = 3.0,
+        persist_s: float = 8.0,
+        min_samples: int = 20,
+        judge_m: float = 30.0,
+        along_slack_m: float = 0.2,
+        along_rate: float = 0.25,
+    ) -> None:
+        """Create the check (defaults measured in the simulator, see ``FrameCheck``)."""
+        self.threshold_m = threshold_m
+        self.along_slack_m = along_slack_m
+        self.along_rate = along_rate
+        self._window_ns = round(window_s * 1e9)
+        self.min_samples = min_samples
+        self.judge_m = judge_m
+        self._res: dict[str, deque[tuple[int, float]]] = {}
+        self._long_since: dict[str, int] = {}
+        self._persist_ns = round(persist_s * 1e9)
+        self._samples = 0
+        self._state = "pending"
+        self._travelled = 0.0
+        self._last: tuple[float, float] | None = None
+        self._median = math.nan
+
+    @property
+    def state(self) -> str:
+        """``pending``, ``ok`` or ``mismatch``."""
+        return self._state
+
+    def along_bound(self) -> float:
+        """The along-corridor pose error allowed now (m): slack + rate x distance driven."""
+        return self.along_slack_m + self.along_rate * self._travelled
+
+    @property
+    def travelled_m(self) -> float:
+        """Distance the tag has moved since the first cycle (m)."""
+        return self._travelled
+
+    def update(
+        self, stamp_ns: int, x: float, y: float, residuals: dict[str, float]
+    ) -> FrameVerdict:
+        """Add one cycle: the site-frame tag position and this cycle's residual per anchor."""
+        if self._last is not None:
+            self._travelled += math.hypot(x - self._last[0], y - self._last[1])
+        self._last = (x, y)
+        judging = self._travelled <= self.judge_m and self._state != "mismatch"
+        changed = False
+        if judging:
+            cut = stamp_ns - self._window_ns
+            for aid, r in residuals.items():
+                if math.isfinite(r):
+                    self._res.setdefault(aid, deque()).append((stamp_ns, r))
+            worst = math.nan
+            enough = False
+            n_total = 0
+            too_short = False
+            too_long: list[str] = []
+            for aid, q in self._res.items():
+                while q and q[0][0] < cut:
+                    q.popleft()
+                n_total += len(q)
+                if len(q) < self.min_samples:
+                    self._long_since.pop(aid, None)
+                    continue
+                enough = True
+                vals = sorted(r for _, r in q)
+                n = len(vals)
+                med = (vals[n // 2] + vals[(n - 1) // 2]) / 2.0
+                if not abs(med) <= worst:
+                    worst = abs(med)
+                if med < -self.threshold_m:
+                    too_short = True
+                if med > self.threshold_m:
+                    since = self._long_since.setdefault(aid, stamp_ns)
+                    if stamp_ns - since >= self._persist_ns:
+                        too_long.append(aid)
+                    too_long.append(aid + "?")
+                else:
+                    self._long_since.pop(aid, None)
+            self._median = worst
+            self._samples = n_total
+            persistent = any(not a.endswith("?") for a in too_long)
+            several = sum(1 for a in too_long if a.endswith("?")) >= 2
+            if enough:
+                new = "mismatch" if (too_short or persistent or several) else "ok"
+                changed = new != self._state and (new == "mismatch" or self._state == "pending")
+                if new == "mismatch" or self._state == "pending":
+                    self._state = new
+        return FrameVerdict(self._state, self._median, self._samples, changed, judging)

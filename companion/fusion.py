@@ -9,6 +9,15 @@ this cycle cannot know (``seq``, ``edge_alive``, ``seq_gaps``, clock and rate fi
 keep their defaults for ``companion.loop.CompanionLoop`` to fill in; every status record
 is built by ``make_status``.
 
+Frames. ``step`` takes Cartographer's pose in its ``map`` frame, which is the robot's
+start pose, and converts it first into the site (survey) frame with the site's
+``[frame.dock]`` (``companion.frames``): zones, anchor selection, drift, features and the
+status ``x``/``y`` are all site-frame (``map_x``/``map_y`` keep the map-frame pose). The
+LandmarkList entries are tracking-frame vectors and so the same in either frame. During
+the first metres ``companion.frames.FrameCheck`` compares every anchor's range with the
+site-frame geometry and sets ``frame_check = "mismatch"`` (and logs a warning) when the
+dock is wrong.
+
 One cycle (``step``):
 
 1. zone from the pose's along-corridor coordinate (``companion.zones``);
@@ -34,11 +43,13 @@ One cycle (``step``):
 5. the weight (``companion.weights``) and the landmark entry.
 
 The landmark entry. The anchor's surveyed position ``a`` seen from the tracking frame,
-``p̂ = R(yaw)ᵀ (a_xy − t_xy)`` with ``z = a_z − tag_height``, rescaled so its horizontal part
-has the measured horizontal range ``r_h`` (z kept, so the 3D length is the measured slant
-range unless it was shorter than the height difference), identity rotation,
-``translation_weight = w``, ``rotation_weight = 0``. The tag is assumed at the tracking
-frame's origin horizontally.
+``p̂ = R(yaw)ᵀ (a_xy − t_xy)`` (site-frame anchor and pose) with ``z = a_z − tag_height``,
+rescaled so its horizontal part has the measured horizontal range ``r_h`` (z kept, so the
+3D length is the measured slant range unless it was shorter than the height difference),
+identity rotation, ``translation_weight = w``, ``rotation_weight = 0``. With a tag lever
+arm (``robot.tag_offset_m`` = ``o``) the bearing and the range start at the tag: the entry
+is ``o + (p̂ − o)·k`` with ``k`` scaling the horizontal part of ``p̂ − o`` to ``r_h``, and
+``z = a_z − tag_height + o_z`` (``companion.frames.landmark_z``, also the pbstream's z).
 
 What the weight means in Cartographer. ``LandmarkCostFunction2D`` multiplies the
 tracking-frame translation residual ``e`` (m) by ``translation_weight``, and the residual
@@ -88,6 +99,7 @@ it agrees with the prediction within the uncertainty plus ``drift_bound_m``.
 
 from __future__ import annotations
 
+import logging
 import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Final, Literal, TypedDict, get_args
@@ -96,6 +108,7 @@ import msgspec
 
 from companion.drift import DriftVelocity, SideTracker, compute_drift, horizontal_range
 from companion.features import FeatureBuilder
+from companion.frames import FrameCheck, SiteFrames, drift_tolerant_residual, tag_position
 from companion.weights import compute_weight, geometry_factor
 from companion.zones import ZoneSelector, ZoneTracker
 from shared.config import AnchorConfig, SiteConfig
@@ -112,6 +125,8 @@ from shared.records import (
 
 if TYPE_CHECKING:
     from companion.predictor import DriftPredictor
+
+_log = logging.getLogger(__name__)
 
 Mode = Literal["baseline", "uwb", "ai"]
 MODES: Final[tuple[str, ...]] = get_args(Mode)
@@ -217,6 +232,10 @@ def make_status(
     zone_glitches: int = 0,
     cycles_since_switch: int = -1,
     anchor_switches: int = 0,
+    map_x: float = math.nan,
+    map_y: float = math.nan,
+    frame_check: str = "",
+    frame_residual_m: float = math.nan,
 ) -> CompanionStatus:
     """The one builder of status records (fields: ``shared.records.CompanionStatus``).
 
@@ -230,6 +249,7 @@ def make_status(
         range_age_ms=range_age_ms, horizontal_range_m=horizontal_range_m,
         turnaround=turnaround, zone_glitches=zone_glitches,
         cycles_since_switch=cycles_since_switch, anchor_switches=anchor_switches,
+        map_x=map_x, map_y=map_y, frame_check=frame_check, frame_residual_m=frame_residual_m,
     )
 
 
@@ -240,22 +260,29 @@ def landmark_observation(
     horizontal_range_m: float,
     weight: float,
     min_bearing_distance_m: float,
+    tag_offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0),
 ) -> LandmarkObservation | None:
     """The landmark entry for one anchor range (see the module docstring).
 
+    ``pose`` and ``anchor`` must be in the same frame (the site frame); the entry is in
+    the tracking frame, the same whatever frame they were in. With a tag lever arm
+    ``tag_offset_m`` the range is measured from the tag: the bearing is predicted from
+    the tag, the measured horizontal range laid along it from the tag, and the entry is
+    that point seen from the tracking frame's origin.
+
     Returns:
-        The entry, or None when the pose is horizontally on the anchor (bearing undefined).
+        The entry, or None when the tag is horizontally on the anchor (bearing undefined).
     """
     dx = anchor.x - pose.x
     dy = anchor.y - pose.y
     c = math.cos(pose.yaw)
     s = math.sin(pose.yaw)
-    px = c * dx + s * dy
-    py = -s * dx + c * dy
+    px = c * dx + s * dy - tag_offset_m[0]
+    py = -s * dx + c * dy - tag_offset_m[1]
     h = math.hypot(px, py)
     if h < min_bearing_distance_m or h == 0.0:
         return None
-    return _scaled(anchor, px, py, h, tag_height_m, horizontal_range_m, weight)
+    return _scaled(anchor, px, py, h, tag_height_m, horizontal_range_m, weight, tag_offset_m)
 
 
 def mirrored_observation(
@@ -266,6 +293,7 @@ def mirrored_observation(
     tag_height_m: float,
     horizontal_range_m: float,
     weight: float,
+    tag_offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0),
 ) -> LandmarkObservation | None:
     """The landmark entry seen from the pose moved along the corridor to the UWB fix.
 
@@ -282,24 +310,25 @@ def mirrored_observation(
     dy = anchor.y - fy
     c = math.cos(pose.yaw)
     s = math.sin(pose.yaw)
-    px = c * dx + s * dy
-    py = -s * dx + c * dy
+    px = c * dx + s * dy - tag_offset_m[0]
+    py = -s * dx + c * dy - tag_offset_m[1]
     h = math.hypot(px, py)
     if h == 0.0:
         return None
-    return _scaled(anchor, px, py, h, tag_height_m, horizontal_range_m, weight)
+    return _scaled(anchor, px, py, h, tag_height_m, horizontal_range_m, weight, tag_offset_m)
 
 
 def _scaled(
     anchor: AnchorConfig, px: float, py: float, h: float, tag_height_m: float,
-    horizontal_range_m: float, weight: float,
+    horizontal_range_m: float, weight: float, tag_offset_m: tuple[float, float, float],
 ) -> LandmarkObservation:
+    # (px, py): tag -> anchor in the tracking frame's axes; the entry is anchor - origin.
     k = horizontal_range_m / h
     return LandmarkObservation(
         id=anchor.id,
-        x=px * k,
-        y=py * k,
-        z=anchor.z - tag_height_m,
+        x=tag_offset_m[0] + px * k,
+        y=tag_offset_m[1] + py * k,
+        z=anchor.z - tag_height_m + tag_offset_m[2],
         translation_weight=weight,
         rotation_weight=0.0,
     )
@@ -344,6 +373,13 @@ class FusionCycle:
             )
         self._anchors = {a.id: a for a in site.anchors}
         self._tag_h = site.robot.tag_height_m
+        self._robot = site.robot
+        self._tag_off = site.robot.tag_offset_m
+        self.frames = SiteFrames.of(site)
+        self._frame_check = FrameCheck()
+        self._frame_state = ""
+        self._frame_residual = math.nan
+        self._map_xy = (math.nan, math.nan)
         self._max_age_ns = self._cfg.max_range_age_s * 1e9
         self._zones: ZoneSelector = ZoneTracker(site) if zones is None else zones
         self._features = FeatureBuilder(site)
@@ -429,8 +465,55 @@ class FusionCycle:
             landmarks=landmarks, range_age_ms=range_age_ms,
             horizontal_range_m=horizontal_range_m, turnaround=self._turnaround,
             zone_glitches=self._glitches, cycles_since_switch=self._since,
-            anchor_switches=self._switches,
+            anchor_switches=self._switches, map_x=self._map_xy[0], map_y=self._map_xy[1],
+            frame_check=self._frame_state, frame_residual_m=self._frame_residual,
         )
+
+    def _to_site(self, pose: Pose2D) -> Pose2D:
+        f = self.frames
+        if f.site_from_map.is_identity:
+            return pose
+        return Pose2D(pose.stamp_ns, *f.pose_to_site(pose.x, pose.y, pose.yaw))
+
+    def _check_frame(self, pose: Pose2D) -> None:
+        """Feed the start-pose check with every anchor's fresh range (see ``FrameCheck``)."""
+        fc = self._frame_check
+        if fc.state == "mismatch":
+            return
+        tx, ty = tag_position(self._robot, pose.x, pose.y, pose.yaw)
+        zmap = self._zones.map
+        t_along = zmap.along(tx, ty)
+        t_across = ty if zmap.axis == "x" else tx
+        bound = fc.along_bound()
+        residuals: dict[str, float] = {}
+        for a in self.site.anchors:
+            if a.id not in self._latest:
+                continue
+            sel = self.select(a.id, pose.stamp_ns)
+            if sel.reason is not None or sel.range is None:
+                continue
+            r_h, clamped = horizontal_range(sel.range.filtered_m, a.z - self._tag_h)
+            if not clamped:
+                a_across = a.y if zmap.axis == "x" else a.x
+                residuals[a.id] = drift_tolerant_residual(
+                    r_h, t_along - zmap.along(a.x, a.y), t_across - a_across, bound
+                )
+        v = fc.update(pose.stamp_ns, tx, ty, residuals)
+        self._frame_state = v.state
+        self._frame_residual = v.residual_m
+        if v.changed and v.state == "mismatch":
+            d = self.site.frame.dock
+            dock = (
+                f"[frame.dock] x_m={d.x_m} y_m={d.y_m} yaw_deg={d.yaw_deg}" if d is not None
+                else "no [frame.dock] (start assumed at the site origin facing +x)"
+            )
+            _log.warning(
+                "start pose inconsistent with the ranges: median |measured - predicted| "
+                "horizontal range %.2f m over %d ranges after %.1f m of driving; the site "
+                "says %s. Check the robot's start pose in the %r frame (or calibrate the "
+                "ranges: uwb-carto calibrate)",
+                v.residual_m, v.samples, fc.travelled_m, dock, self.site.frame.name,
+            )
 
     def _reject(self, pose: Pose2D, reason: Reason) -> FusionOutput:
         z = self._zones.current
@@ -458,9 +541,14 @@ class FusionCycle:
             return self._reject(pose, Reason.BAD_POSE)
         prev = self._prev_pose
         if prev is not None and pose.stamp_ns <= prev.stamp_ns:
-            return self._reject(pose, Reason.POSE_OUT_OF_ORDER)
+            return self._reject(self._to_site(pose), Reason.POSE_OUT_OF_ORDER)
+        self._map_xy = (pose.x, pose.y)
+        # Cartographer's pose is in its map frame (the start pose); the zones, anchors,
+        # drift and status all live in the site frame.
+        pose = self._to_site(pose)
         self._prev_pose = pose
         cfg = self._cfg
+        self._check_frame(pose)
 
         zs = self._zones.update(self._zones.map.along(pose.x, pose.y))
         self._glitches = zs.glitches
@@ -489,7 +577,8 @@ class FusionCycle:
         r_h = math.nan
         if sel.range is not None and sel.reason in (None, Reason.LOW_CONFIDENCE):
             r_h, _clamped = horizontal_range(sel.range.filtered_m, anchor.z - self._tag_h)
-            d = compute_drift(anchor.x, anchor.y, pose.x, pose.y, r_h)
+            tx, ty = tag_position(self._robot, pose.x, pose.y, pose.yaw)
+            d = compute_drift(anchor.x, anchor.y, tx, ty, r_h)
             self._drift_vel.add(pose.stamp_ns, d.drift_m)
             confidence = sel.range.confidence
             drift_m = d.drift_m
@@ -574,11 +663,12 @@ class FusionCycle:
             flipped = side * pose_off < 0.0 and meas_off > 0.0
             if flipped:
                 lm = mirrored_observation(
-                    anchor, pose, zmap.axis, fix_along, self._tag_h, r_h, w
+                    anchor, pose, zmap.axis, fix_along, self._tag_h, r_h, w, self._tag_off
                 )
             else:
                 lm = landmark_observation(
-                    anchor, pose, self._tag_h, r_h, w, cfg.min_bearing_distance_m
+                    anchor, pose, self._tag_h, r_h, w, cfg.min_bearing_distance_m,
+                    self._tag_off,
                 )
             if lm is not None:
                 status = self._status(

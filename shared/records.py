@@ -252,8 +252,8 @@ class CompanionStatus(msgspec.Struct, array_like=True, frozen=True, tag="s", tag
         reason: Why no landmark was produced (a ``Reason`` value), or None when a
             landmark was sent. A plain str on the wire, so a newer companion's reason
             still decodes.
-        x: Pose x in the map frame (m).
-        y: Pose y in the map frame (m).
+        x: Pose x in the site (survey) frame (m).
+        y: Pose y in the site (survey) frame (m).
         drift_m: Drift (eq. 2) in m, NaN when not computable.
         drift_velocity_mps: Drift velocity (eq. 3) in m/s.
         weight: Final translation weight (0 when no landmark).
@@ -283,6 +283,12 @@ class CompanionStatus(msgspec.Struct, array_like=True, frozen=True, tag="s", tag
         out_of_order: Range records rejected since start because they were older than
             the last one (a lower or equal sequence number and an older or equal stamp:
             reordered or duplicated on the way), not an edge restart.
+        map_x: Pose x in Cartographer's map frame (m); ``x``/``y`` are the site frame.
+        map_y: Pose y in Cartographer's map frame (m).
+        frame_check: The start-pose consistency check (``companion.frames.FrameCheck``):
+            ``pending``, ``ok`` or ``mismatch`` (the site's ``[frame.dock]`` disagrees
+            with the ranges), "" when not run.
+        frame_residual_m: The check's median |measured − predicted| horizontal range (m).
     """
 
     v: int
@@ -316,6 +322,10 @@ class CompanionStatus(msgspec.Struct, array_like=True, frozen=True, tag="s", tag
     bridge: str = ""
     pose_clock_offset_ms: float = 0.0
     out_of_order: int = 0
+    map_x: float = math.nan
+    map_y: float = math.nan
+    frame_check: str = ""
+    frame_residual_m: float = math.nan
 
 
 Record = RangeUpdate | EdgeHealth | CompanionStatus

@@ -82,3 +82,66 @@ def test_frame_table_is_validated() -> None:
     ):
         with pytest.raises(ConfigError, match=field):
             parse_site(SITE + bad, "site.toml")
+
+
+def test_frame_check_flags_short_ranges_at_once_and_tolerates_one_nlos_anchor() -> None:
+    from companion.frames import FrameCheck, drift_tolerant_residual
+
+    assert drift_tolerant_residual(5.0, 5.0, 0.0, 0.5) == 0.0
+    assert drift_tolerant_residual(4.0, 5.0, 0.0, 0.5) == pytest.approx(-0.5)
+    assert drift_tolerant_residual(1.0, 0.0, 2.0, 3.0) == pytest.approx(-1.0)  # across
+    fc = FrameCheck(min_samples=5)
+    v = None
+    for k in range(10):  # one anchor's ranges 0.6 m too long for 0.5 s: NLOS-like
+        v = fc.update(k * 50_000_000, 0.0, 0.0, {"B": 0.6, "A": 0.0})
+    assert v is not None and v.state == "ok"
+    changed = []
+    for k in range(10, 40):  # ranges shorter than any pose allows
+        v = fc.update(k * 50_000_000, 0.0, 0.0, {"B": -0.8, "A": -0.1})
+        changed.append(v.changed)
+    assert v.state == "mismatch" and changed.count(True) == 1
+    fc2 = FrameCheck(min_samples=5)
+    for k in range(20):  # two anchors too long at once: a pose error, not NLOS
+        v = fc2.update(k * 50_000_000, 0.0, 0.0, {"B": 0.7, "A": 0.6})
+    assert fc2.state == "mismatch"
+    fc3 = FrameCheck(min_samples=5, judge_m=1.0)
+    for k in range(40):  # beyond judge_m nothing is judged any more
+        v = fc3.update(k * 50_000_000, k * 0.5, 0.0, {"B": -2.0} if k > 5 else {})
+    assert fc3.state == "pending" and not v.judging
+
+
+def test_landmark_entries_do_not_depend_on_the_frame() -> None:
+    """The same robot seen through a rotated dock gives the same tracking-frame entries."""
+    from companion.fusion import FusionCycle, Pose2D
+    from tests.companion.helpers import stamp, true_range, update
+
+    plain = load_site(default_site_path())
+    robot = RobotConfig(tag_height_m=0.3, tag_offset_m=(0.25, -0.1, 0.1))
+    plain = msgspec.structs.replace(plain, robot=robot)
+    dock = Rigid2(4.0, 0.9, math.radians(-35.0))
+    docked = msgspec.structs.replace(plain, frame=FrameConfig(
+        dock=DockConfig(x_m=4.0, y_m=0.9, yaw_deg=-35.0)))
+    a, b = FusionCycle(plain, "uwb"), FusionCycle(docked, "uwb")
+    inv = dock.inverse()
+    n_lm = 0
+    for k in range(60):
+        x, y, yaw = 5.0 + 0.05 * k, 1.2, 0.02
+        tx, ty = tag_position(robot, x, y, yaw)
+        u = update(stamp(k), {"B": true_range(plain, "B", tx, ty)})
+        a.on_ranges(u)
+        b.on_ranges(u)
+        oa = a.step(Pose2D(stamp(k), x, y, yaw))
+        m = inv * Rigid2(x, y, yaw)  # the same pose in the docked map frame
+        ob = b.step(Pose2D(stamp(k), m.x, m.y, m.yaw))
+        assert ob.status.x == pytest.approx(x) and ob.status.y == pytest.approx(y)
+        assert ob.status.map_x == pytest.approx(m.x)
+        assert len(oa.landmarks) == len(ob.landmarks)
+        for la, lb in zip(oa.landmarks, ob.landmarks, strict=True):
+            assert (la.x, la.y, la.z) == pytest.approx((lb.x, lb.y, lb.z))
+            n_lm += 1
+            # The entry minus the lever arm has the measured horizontal range from the tag.
+            h = math.hypot(la.x - 0.25, la.y + 0.1)
+            assert h == pytest.approx(oa.status.horizontal_range_m)
+            assert la.z == pytest.approx(2.0 - 0.3 + 0.1)
+        assert oa.status.drift_m == pytest.approx(0.0, abs=0.01)
+    assert n_lm > 30

@@ -197,11 +197,17 @@ def run_job(job: Job) -> JobResult:
         res.runs[mode] = RunResult(mode, summ, sources, keep)
         if out is not None:
             out.mkdir(parents=True, exist_ok=True)
+            # Site frame (the survey frame the truth and anchors are in) and
+            # Cartographer's map frame (the start pose): evo_ape works on either pair.
             write_tum(out / f"{mode}.tum", a["t"], a["est_xy"][:, 0], a["est_xy"][:, 1],
                       a["est_yaw"])
+            write_tum(out / f"{mode}_map.tum", a["t"], a["est_map_xy"][:, 0],
+                      a["est_map_xy"][:, 1], a["est_map_yaw"])
             if k == 0:
                 write_tum(out / "truth.tum", a["t"], a["true_xy"][:, 0], a["true_xy"][:, 1],
                           a["true_yaw"])
+                write_tum(out / "truth_map.tum", a["t"], a["true_map_xy"][:, 0],
+                          a["true_map_xy"][:, 1], a["true_map_yaw"])
         if ep.smoother is not None:
             sxy = ep.smoother.at(a["t"])
             s = stats(position_errors(sxy, a["true_xy"]))

@@ -3,8 +3,10 @@
 The lockstep loop (``tools.sim.lockstep.run_episode``) talks to Cartographer through
 ``Backend``: once per fusion cycle ``advance`` feeds it the sensor data that has arrived
 by the cycle's time, ``published_pose`` is what a ROS user would read from /tf
-(map→odom ∘ odom→base, here in the site frame), and ``add_landmarks`` hands it the
-LandmarkList the fusion produced.
+(map→odom ∘ odom→base, in Cartographer's map frame: the robot's true start pose, as
+``tools.sim.world.Odometry`` hands every pose over), and ``add_landmarks`` hands it the
+LandmarkList the fusion produced. Frozen landmarks are the site's anchors in that map
+frame, as ``uwb-carto anchors-pbstream`` writes them (with the site file's dock).
 
 * ``VirtualBackend`` (default, fast): the local-SLAM pose of the error model in
   ``tools.sim.world`` goes to ``tools.sim.cartographer.VirtualCartographer``.
@@ -52,7 +54,7 @@ class Backend(Protocol):
         """Feed everything up to cycle ``k`` (sim time ``t``)."""
 
     def published_pose(self) -> tuple[float, float, float]:
-        """The pose a ROS user reads now (x, y, yaw in the site frame)."""
+        """The pose a ROS user reads now (x, y, yaw in Cartographer's map frame)."""
         ...
 
     @property
@@ -100,7 +102,7 @@ class VirtualBackend:
                                   float(o.local_yaw[k]))
 
     def published_pose(self) -> tuple[float, float, float]:
-        """map→odom ⊕ the latest local pose (the virtual map frame is the site frame)."""
+        """map→odom ⊕ the latest local pose (map frame)."""
         return self.carto.published_pose()
 
     @property

@@ -40,19 +40,21 @@ from dataclasses import dataclass, field
 import gtsam
 import numpy as np
 
+from companion.pbstream import site_landmarks
 from shared.config import SiteConfig
 from tools.sim.scenario import CartographerConfig
 
 
 def frozen_anchor_positions(site: SiteConfig) -> dict[str, tuple[float, float, float]]:
-    """Surveyed anchor positions as frozen landmark poses in the 2D map frame.
+    """Surveyed anchor positions as frozen landmark poses in Cartographer's map frame.
 
-    The fusion expresses the anchor relative to the tag (``z = anchor z − tag height``,
-    the tracking frame taken at tag height), so a map built from its observations holds
-    the landmark at that z; a frozen landmark uses the same convention.
+    Exactly what ``uwb-carto anchors-pbstream`` writes for the site
+    (``companion.pbstream.site_landmarks``): the surveyed position moved into the map
+    frame with the site's ``[frame.dock]``, z as the observations use it
+    (``companion.frames.landmark_z``). A wrong dock in the site file therefore puts the
+    frozen landmarks where a real deployment with that file would have them.
     """
-    h = site.robot.tag_height_m
-    return {a.id: (a.x, a.y, a.z - h) for a in site.anchors}
+    return {lm.id: (lm.x, lm.y, lm.z) for lm in site_landmarks(site)}
 
 
 def _wrap(a: float) -> float:

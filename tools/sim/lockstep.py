@@ -35,6 +35,7 @@ from typing import TYPE_CHECKING, Literal
 import msgspec
 import numpy as np
 
+from companion.frames import SiteFrames
 from companion.fusion import LandmarkObservation, Pose2D
 from companion.loop import CompanionLoop, first_published
 from edge.pipeline import RangePipeline
@@ -47,7 +48,15 @@ from tools.sim.metrics import Stats, position_errors, stats, write_tum
 from tools.sim.radio import RadioTrace, simulate_radio, tag_positions, true_ranges
 from tools.sim.scenario import LoadedScenario, load_scenario, with_overrides
 from tools.sim.smoother import SmootherResult, smooth
-from tools.sim.world import EPOCH_NS, PHASE_TURN, Odometry, Truth, make_odometry, make_truth
+from tools.sim.world import (
+    EPOCH_NS,
+    PHASE_TURN,
+    Odometry,
+    Truth,
+    make_odometry,
+    make_truth,
+    to_map,
+)
 
 if TYPE_CHECKING:
     from companion.predictor import DriftPredictor
@@ -63,12 +72,13 @@ class CycleTruth(msgspec.Struct, frozen=True):
     Attributes:
         t: Sim time (s).
         stamp_ns: Pose stamp (ns).
-        x: True x (m).
-        y: True y (m).
-        yaw: True heading (rad).
-        est_x: Cartographer's published x this cycle (what the fusion sees).
-        est_y: Cartographer's published y.
-        est_yaw: Cartographer's published heading.
+        x: True x (m, site frame).
+        y: True y (m, site frame).
+        yaw: True heading (rad, site frame).
+        est_x: Cartographer's published x this cycle in the site frame, converted with
+            the site's ``[frame.dock]`` as the companion does (what the fusion uses).
+        est_y: Cartographer's published y (site frame).
+        est_yaw: Cartographer's published heading (site frame).
         speed_mps: True speed.
         turning: Inside a turnaround manoeuvre.
         slip: Odometry slip fraction acting now.
@@ -79,6 +89,9 @@ class CycleTruth(msgspec.Struct, frozen=True):
             update, NaN when there is no filtered value.
         nlos: Whether each anchor's latest update was in an NLOS episode.
         range_age_s: Age of each anchor's latest update (s), NaN if none.
+        est_map_x: Cartographer's published x in its own map frame (the true start pose).
+        est_map_y: Published y in the map frame.
+        est_map_yaw: Published heading in the map frame.
     """
 
     t: float
@@ -97,6 +110,9 @@ class CycleTruth(msgspec.Struct, frozen=True):
     filtered_error_m: tuple[float, ...]
     nlos: tuple[bool, ...]
     range_age_s: tuple[float, ...]
+    est_map_x: float = math.nan
+    est_map_y: float = math.nan
+    est_map_yaw: float = math.nan
 
 
 class CycleRecord(msgspec.Struct, frozen=True):
@@ -273,7 +289,9 @@ class Episode:
     def arrays(self) -> dict[str, np.ndarray]:
         """Per-cycle numpy arrays, one row per cycle.
 
-        Keys: ``t``, ``true_xy``, ``true_yaw``, ``est_xy``, ``est_yaw``, ``error``,
+        Keys: ``t``, ``true_xy``, ``true_yaw``, ``est_xy``, ``est_yaw`` (site frame),
+        ``est_map_xy``, ``est_map_yaw``, ``true_map_xy``, ``true_map_yaw`` (Cartographer's
+        map frame, the true start pose), ``error``,
         ``drift``, ``weight``, ``landmark`` (bool), ``boost``, ``features`` (NaN rows
         where None), ``true_range``, ``raw_error``, ``filtered_error``, ``nlos``,
         ``turning``, ``slip``, ``speed``.
@@ -287,10 +305,17 @@ class Episode:
                 feats[i] = r.features
         true_xy = np.array([[c.x, c.y] for c in tr])
         est_xy = np.array([[c.est_x, c.est_y] for c in tr])
+        true_yaw = np.array([c.yaw for c in tr])
+        mx, my, myaw = to_map(self.world.odometry.site_from_map, true_xy[:, 0], true_xy[:, 1],
+                              true_yaw) if tr else (np.zeros(0), np.zeros(0), np.zeros(0))
         return {
             "t": np.array([c.t for c in tr]),
             "true_xy": true_xy,
-            "true_yaw": np.array([c.yaw for c in tr]),
+            "true_yaw": true_yaw,
+            "est_map_xy": np.array([[c.est_map_x, c.est_map_y] for c in tr]).reshape(-1, 2),
+            "est_map_yaw": np.array([c.est_map_yaw for c in tr]),
+            "true_map_xy": np.stack([mx, my], axis=1),
+            "true_map_yaw": myaw,
             "est_xy": est_xy,
             "est_yaw": np.array([c.est_yaw for c in tr]),
             "error": position_errors(est_xy, true_xy),
@@ -359,14 +384,20 @@ class Episode:
     def write(self, out: Path) -> Summary:
         """Write the run's files into ``out`` and return its summary.
 
-        Files: ``estimate.tum``, ``truth.tum``, ``status.jsonl`` (one ``CycleRecord``
-        per cycle), ``summary.json`` and, when the smoother ran, ``smoother.tum``.
+        Files: ``estimate.tum``, ``truth.tum`` (site frame), ``estimate_map.tum``,
+        ``truth_map.tum`` (Cartographer's map frame: the true start pose, so the truth
+        starts at identity), ``status.jsonl`` (one ``CycleRecord`` per cycle),
+        ``summary.json`` and, when the smoother ran, ``smoother.tum`` (site frame).
         """
         out.mkdir(parents=True, exist_ok=True)
         a = self.arrays()
         t = a["t"]
         write_tum(out / "estimate.tum", t, a["est_xy"][:, 0], a["est_xy"][:, 1], a["est_yaw"])
         write_tum(out / "truth.tum", t, a["true_xy"][:, 0], a["true_xy"][:, 1], a["true_yaw"])
+        write_tum(out / "estimate_map.tum", t, a["est_map_xy"][:, 0], a["est_map_xy"][:, 1],
+                  a["est_map_yaw"])
+        write_tum(out / "truth_map.tum", t, a["true_map_xy"][:, 0], a["true_map_xy"][:, 1],
+                  a["true_map_yaw"])
         if self.smoother is not None:
             s = self.smoother
             write_tum(out / "smoother.tum", s.t, s.x, s.y, s.yaw)
@@ -444,6 +475,7 @@ def run_episode(
     # The companion's own loop (rate gate, degraded mode, status), on the simulated
     # clock: each input arrives at its stamp.
     loop = CompanionLoop(site, predictor, mode=mode)
+    frames = SiteFrames.of(site)
     backend = make_backend(cartographer, loaded, truth, odo, overrides, want_map)
     # True ranges at the pose times, for the per-cycle truth.
     tag = tag_positions(truth, truth.t, site.robot.tag_height_m)
@@ -477,11 +509,12 @@ def run_episode(
                         last_t[j] = float(radio.t[u])
             u += 1
         backend.advance(k, t)
-        ex, ey, eyaw = backend.published_pose()
+        mx, my, myaw = backend.published_pose()
+        ex, ey, eyaw = frames.pose_to_site(mx, my, myaw)
         ctx = CycleTruth(
             t=t, stamp_ns=stamp,
             x=float(truth.x[k]), y=float(truth.y[k]), yaw=float(truth.yaw[k]),
-            est_x=ex, est_y=ey, est_yaw=eyaw,
+            est_x=ex, est_y=ey, est_yaw=eyaw, est_map_x=mx, est_map_y=my, est_map_yaw=myaw,
             speed_mps=float(truth.speed[k]),
             turning=bool(truth.phase[k] == PHASE_TURN),
             slip=float(odo.slip[k]),
@@ -492,7 +525,8 @@ def run_episode(
             range_age_s=tuple(t - lt for lt in last_t),
         )
         boost = boost_policy(ctx) if boost_policy is not None else None
-        out = first_published(loop.on_pose(Pose2D(stamp, ex, ey, eyaw), stamp, boost))
+        # The companion gets the map-frame pose, as from /tf, and converts it itself.
+        out = first_published(loop.on_pose(Pose2D(stamp, mx, my, myaw), stamp, boost))
         if out is None:  # the rate gate skipped this pose (poses above companion.max_rate_hz)
             continue
         if out.landmarks:

@@ -20,10 +20,12 @@
   odom``), then ``map→base = map→odom ∘ O(t)``. cartographer_ros also extrapolates the
   local pose to the wall-clock "now" it publishes at; in lockstep now is the scan time,
   so that step is left out;
-* frames: Cartographer's map frame is the robot's pose when the trajectory started. The
-  site←map transform is the run's true start pose (what a deployment surveys as its
-  ``[frame.dock]``); the fusion gets site-frame poses and the frozen landmarks are
-  written in the map frame (``companion.pbstream`` with that dock).
+* frames: Cartographer's map frame is the robot's pose when the trajectory started, and
+  that is the frame of ``published_pose``/``map_to_odom`` (the ``Backend`` contract); the
+  fusion converts to the site frame with the site's ``[frame.dock]`` as the companion
+  does. ``site_from_map`` is the run's true start pose (for the map's quality figures);
+  the frozen landmarks are written with the site's dock (``companion.pbstream``), as a
+  deployment's ``uwb-carto anchors-pbstream`` would, right or wrong.
 
 Runs are reproducible: the driver waits until Cartographer's background work for each
 piece of data is done before simulated time advances (``deterministic=True``).
@@ -40,7 +42,6 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-import msgspec
 import numpy as np
 
 from shared.errors import UwbCartoError
@@ -129,16 +130,16 @@ def scenario_options(loaded: LoadedScenario) -> dict[str, OptionValue]:
     }
 
 
-def write_frozen_pbstream(loaded: LoadedScenario, tf: Pose2, path: Path) -> Path:
-    """The surveyed anchors as a landmark-only pbstream in this run's map frame."""
-    from companion.pbstream import write_site_pbstream
-    from shared.config import DockConfig
+def write_frozen_pbstream(loaded: LoadedScenario, path: Path) -> Path:
+    """The surveyed anchors as a landmark-only pbstream in the map frame the site implies.
 
-    # The pbstream writer moves the anchors into the map frame through the site's dock.
-    dock = DockConfig(x_m=tf[0], y_m=tf[1], yaw_deg=math.degrees(tf[2]))
-    site = loaded.site
-    write_site_pbstream(msgspec.structs.replace(
-        site, frame=msgspec.structs.replace(site.frame, dock=dock)), path)
+    The pbstream writer moves the anchors into the map frame through the site's
+    ``[frame.dock]`` (the simulator writes the true start pose there unless the scenario's
+    ``site_dock`` makes it wrong on purpose).
+    """
+    from companion.pbstream import write_site_pbstream
+
+    write_site_pbstream(loaded.site, path)
     return path
 
 
@@ -195,8 +196,7 @@ class RealBackend:
         load_state = None
         if loaded.scenario.cartographer.frozen_landmarks:
             self._tmp = tempfile.TemporaryDirectory(prefix="uwb-carto-real-")
-            load_state = (write_frozen_pbstream(
-                loaded, self.site_from_map, Path(self._tmp.name) / "anchors.pbstream"))
+            load_state = write_frozen_pbstream(loaded, Path(self._tmp.name) / "anchors.pbstream")
         self._api = api
         self._carto = api.RealCartographer(self.overrides, load_state=load_state,
                                            deterministic=True)
@@ -205,7 +205,7 @@ class RealBackend:
         self._map_to_odom: Pose2 = (0.0, 0.0, 0.0)
         self._final_stats = BackendStats(0, 0, 0)
         self._finished = False
-        self._pose: Pose2 = self.site_from_map
+        self._pose: Pose2 = (0.0, 0.0, 0.0)
 
     def __getstate__(self) -> dict[str, object]:
         """Pickle support: the library handle and the scans are dropped."""
@@ -240,16 +240,16 @@ class RealBackend:
             # SLAM pose at its scan time, through the pose graph, minus the odometry then.
             self._map_to_odom = _compose(_compose(c.map_to_odom, pose_l),
                                          _inverse(self._odom_at(t_s)))
-        self._pose = _compose(self.site_from_map, _compose(self._map_to_odom, odom))
+        self._pose = _compose(self._map_to_odom, odom)
 
     def published_pose(self) -> Pose2:
-        """map→odom ∘ odom→base of this cycle, in the site frame."""
+        """map→odom ∘ odom→base of this cycle, in Cartographer's map frame."""
         return self._pose
 
     @property
     def map_to_odom(self) -> Pose2:
-        """site←map ∘ map→odom (the odom frame in the site frame)."""
-        return _compose(self.site_from_map, self._map_to_odom)
+        """map→odom (the odom frame in the map frame)."""
+        return self._map_to_odom
 
     @property
     def odom_to_base(self) -> Pose2:

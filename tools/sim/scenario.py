@@ -16,7 +16,7 @@ from typing import Literal
 
 import msgspec
 
-from shared.config import SiteConfig, load_site
+from shared.config import DockConfig, FrameConfig, SiteConfig, load_site
 from shared.errors import ConfigError
 
 SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
@@ -27,7 +27,7 @@ class Stop(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """A planned stop on one leg.
 
     Attributes:
-        x_m: Along-corridor position of the stop (map x).
+        x_m: Along-corridor position of the stop (site x).
         duration_s: How long the robot stands still.
         leg: ``out`` (away from the start) or ``back``.
     """
@@ -41,9 +41,13 @@ class MotionConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """The robot's speed profile: out along the corridor, turn around, back.
 
     Attributes:
-        start_x_m: Start (and end) position along the corridor.
+        start_x_m: Start (and end) position along the corridor (site x).
         far_x_m: Position of the far turnaround.
-        lane_y_m: Lateral position of the path (map y); None = corridor centre.
+        lane_y_m: Lateral position of the path (site y); None = corridor centre.
+        start_yaw_deg: Heading at the start (a dock), degrees; the robot turns in place
+            to the path's heading before driving off (during ``start_pause_s``, longer
+            if the turn needs it). None = the path's heading. The true start pose
+            (``true_start``) is Cartographer's map frame.
         weave_amplitude_m: Amplitude of a slow lateral weave (a real robot is never
             perfectly straight).
         weave_period_m: Along-track period of the weave.
@@ -60,6 +64,7 @@ class MotionConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     start_x_m: float = 0.0
     far_x_m: float = 72.0
     lane_y_m: float | None = None
+    start_yaw_deg: float | None = None
     weave_amplitude_m: float = 0.05
     weave_period_m: float = 20.0
     cruise_speed_mps: float = 1.0
@@ -254,7 +259,7 @@ class LidarFeature(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         kind: ``recess`` (a door recess: an opening in the wall with a box behind
             it), ``pillar`` or ``cabinet`` (a box standing against the wall and
             protruding into the corridor; a pillar is a short one, a cabinet a long one).
-        x_m: Along-corridor centre of the feature (map x).
+        x_m: Along-corridor centre of the feature (site x).
         side: Wall it is on: ``left`` (y = corridor width, left of +x) or ``right`` (y = 0).
         width_m: Its extent along the corridor.
         depth_m: How far a recess goes into the wall, or a box protrudes into the corridor.
@@ -333,6 +338,11 @@ class Scenario(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         cartographer: Virtual Cartographer settings.
         lidar: The simulated 2D LiDAR (used with the real Cartographer).
         smoother: Reference smoother settings.
+        site_dock: The start pose the site file claims, when it should be wrong (to
+            test the start-pose check, or the old "map frame = site frame" assumption
+            with ``x_m = y_m = yaw_deg = 0``). None (default): the simulator writes the
+            true start pose (``true_start``) into the site's ``[frame.dock]``, whatever
+            the site file says, because the scenario decides where the robot starts.
     """
 
     name: str
@@ -349,6 +359,7 @@ class Scenario(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     cartographer: CartographerConfig = msgspec.field(default_factory=CartographerConfig)
     lidar: LidarConfig = msgspec.field(default_factory=LidarConfig)
     smoother: SmootherConfig = msgspec.field(default_factory=SmootherConfig)
+    site_dock: DockConfig | None = None
 
 
 class LoadedScenario(msgspec.Struct, frozen=True):
@@ -358,11 +369,14 @@ class LoadedScenario(msgspec.Struct, frozen=True):
         scenario: The decoded scenario.
         site: The site it runs on (with the device ids the virtual tag prints).
         source: Where it came from (for messages).
+        declared_dock: The start pose the site file itself gives (None: none), before
+            the simulator wrote the true (or ``site_dock``) one into ``site``.
     """
 
     scenario: Scenario
     site: SiteConfig
     source: str
+    declared_dock: DockConfig | None = None
 
 
 def _check(s: Scenario, site: SiteConfig) -> None:
@@ -408,7 +422,7 @@ def _check(s: Scenario, site: SiteConfig) -> None:
     if r.nlos_fraction >= 1.0:
         raise ConfigError("radio.nlos_fraction must be < 1")
     if site.corridor.axis != "x":
-        raise ConfigError("the simulator drives along map x: the site's corridor.axis must be 'x'")
+        raise ConfigError("the simulator drives along site x: the site's corridor.axis must be 'x'")
     if m.far_x_m <= m.start_x_m:
         raise ConfigError("motion.far_x_m must be > motion.start_x_m")
     if m.laps < 1:
@@ -465,7 +479,25 @@ def _check_lidar(s: Scenario, site: SiteConfig) -> None:
         spans[f.side].append((a, b, i))
 
 
-def _resolve_site(s: Scenario, base: Path | None, source: str) -> SiteConfig:
+def true_start(s: Scenario, site: SiteConfig) -> DockConfig:
+    """Where the simulated robot really starts: its dock, Cartographer's map frame.
+
+    Position ``(motion.start_x_m, lane)`` (the weave is 0 there), heading
+    ``motion.start_yaw_deg`` or the path's heading (the weave's slope at the start).
+    """
+    m = s.motion
+    lane = m.lane_y_m if m.lane_y_m is not None else site.corridor.width_m / 2.0
+    if m.start_yaw_deg is not None:
+        yaw_deg = m.start_yaw_deg
+    else:
+        slope = m.weave_amplitude_m * 2.0 * math.pi / m.weave_period_m
+        yaw_deg = math.degrees(math.atan2(slope, 1.0))
+    return DockConfig(x_m=m.start_x_m, y_m=lane, yaw_deg=yaw_deg)
+
+
+def _resolve_site(
+    s: Scenario, base: Path | None, source: str
+) -> tuple[SiteConfig, DockConfig | None]:
     if (s.site is None) == (s.site_file is None):
         raise ConfigError(f"{source}: give exactly one of site_file and [site]")
     if s.site is not None:
@@ -481,7 +513,10 @@ def _resolve_site(s: Scenario, base: Path | None, source: str) -> SiteConfig:
     for a in site.anchors:
         dev = s.radio.device_ids.get(a.id)
         anchors.append(msgspec.structs.replace(a, device_id=dev) if dev else a)
-    return msgspec.structs.replace(site, anchors=anchors)
+    # The site's start pose: the true one unless the scenario makes the site file wrong.
+    dock = s.site_dock if s.site_dock is not None else true_start(s, site)
+    frame = FrameConfig(name=site.frame.name, dock=dock)
+    return msgspec.structs.replace(site, anchors=anchors, frame=frame), site.frame.dock
 
 
 def parse_scenario(text: str | bytes, source: str = "<scenario>", base: Path | None = None) -> (
@@ -503,12 +538,12 @@ def parse_scenario(text: str | bytes, source: str = "<scenario>", base: Path | N
         raise ConfigError(f"{source}: {err}") from err
     except msgspec.DecodeError as err:
         raise ConfigError(f"{source}: not valid TOML: {err}") from err
-    site = _resolve_site(s, base, source)
+    site, declared = _resolve_site(s, base, source)
     try:
         _check(s, site)
     except ConfigError as err:
         raise ConfigError(f"{source}: {err}") from err
-    return LoadedScenario(s, site, source)
+    return LoadedScenario(s, site, source, declared)
 
 
 def load_scenario(path: str | Path) -> LoadedScenario:

@@ -72,9 +72,11 @@ def smooth(
     sc, site = loaded.scenario, loaded.site
     o, sm, rc, cfg = sc.odometry, sc.scan_matching, sc.radio, sc.smoother
     t = radio.t
-    lx = np.interp(t, truth.t, odo.local_x)
-    ly = np.interp(t, truth.t, odo.local_y)
-    lth = np.unwrap(odo.local_yaw)
+    # The smoother knows the anchors in the site frame and the true start: it works there.
+    sx, sy, syaw = odo.local_in_site()
+    lx = np.interp(t, truth.t, sx)
+    ly = np.interp(t, truth.t, sy)
+    lth = np.unwrap(syaw)
     lth = np.interp(t, truth.t, lth)
     n = t.size
     graph = gtsam.NonlinearFactorGraph()

@@ -41,6 +41,7 @@ from typing import Any
 
 import numpy as np
 
+from companion.frames import Rigid2
 from tools.sim.backend import VirtualBackend
 from tools.sim.cartographer import Observation
 from tools.sim.lockstep import make_backend, make_world
@@ -96,9 +97,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     world = make_world(loaded)
     site = loaded.site
     truth, odo, radio = world.truth, world.odometry, world.radio
-    # The real backend publishes /tf in the site frame (site←map ∘ map→odom): the site
-    # the companion runs on names no dock, so its map frame is the site frame.
     carto = make_backend(args.cartographer, loaded, truth, odo)
+    # Backends work in Cartographer's map frame, the true start pose. The companion on the
+    # other end converts with the dock its site file declares (none: the site origin), so
+    # /tf goes out in that declared map frame (declared map←site ∘ site←true map), as if
+    # the robot had started where the file says; the lockstep runner exercises the rest.
+    true_dock = Rigid2(*odo.site_from_map)
+    declared = loaded.declared_dock
+    declared_dock = Rigid2() if declared is None else Rigid2(
+        declared.x_m, declared.y_m, math.radians(declared.yaw_deg))
+    pub_from_map = declared_dock.inverse() * true_dock
     frame = site.fusion.tracking_frame
 
     codec = get_codec(args.distro)
@@ -189,7 +197,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                         for e in lst.landmarks
                     ])
             carto.advance(k, t)
-            mx, my, myaw = carto.map_to_odom
+            m2o = pub_from_map * Rigid2(*carto.map_to_odom)
+            mx, my, myaw = m2o.x, m2o.y, m2o.yaw
             lx, ly, lyaw = carto.odom_to_base
             stamp = time.time_ns()
             payload = codec.encode_tf([
@@ -208,7 +217,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                 truth_pub.put(codec.encode_pose_stamped(PoseStamped(
                     stamp, "site", float(truth.x[k]), float(truth.y[k]), 0.0,
                     *_quat_z(float(truth.yaw[k])))))
-            ex, ey, _ = carto.published_pose()
+            est_site = true_dock * Rigid2(*carto.published_pose())
+            ex, ey = est_site.x, est_site.y
             t_sim.append(t)
             est.append((ex, ey))
             if int(t) != last_print:

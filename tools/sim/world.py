@@ -73,15 +73,20 @@ class Odometry:
         dx: Measured body-frame forward increment per step (step k → k+1; last is 0).
         dy: Measured body-frame lateral increment per step.
         dyaw: Measured yaw increment per step.
-        x: Integrated wheel-odometry pose in its own frame (starts at the true start).
+        x: Integrated wheel-odometry pose in its own frame, which starts at identity
+            at the true start pose like a robot's odom frame (so, like every pose here,
+            it is in Cartographer's map frame, not the site frame).
         y: Integrated wheel-odometry y.
         yaw: Integrated wheel-odometry heading.
         slip: Slip fraction acting on each step (0 when none).
         scale_error: The run's distance scale error.
         along_gain: The run's scan-matcher along-corridor gain (corridor shortening).
-        local_x: Local-SLAM x (Cartographer's local frame = map frame at the start).
+        local_x: Local-SLAM x in Cartographer's map frame (the true start pose;
+            identity at the first sample).
         local_y: Local-SLAM y.
         local_yaw: Local-SLAM heading.
+        site_from_map: The true start pose in the site frame (x, y, yaw): site-frame
+            poses are ``site_from_map ∘`` these.
     """
 
     dx: np.ndarray
@@ -96,6 +101,30 @@ class Odometry:
     local_x: np.ndarray
     local_y: np.ndarray
     local_yaw: np.ndarray
+    site_from_map: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    def local_in_site(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The local-SLAM poses in the site frame (the reference smoother's frame)."""
+        return to_site(self.site_from_map, self.local_x, self.local_y, self.local_yaw)
+
+
+def to_map(
+    site_from_map: tuple[float, float, float], x: np.ndarray, y: np.ndarray, yaw: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Site-frame poses in the map frame whose origin is ``site_from_map``."""
+    x0, y0, th0 = site_from_map
+    c, s = math.cos(th0), math.sin(th0)
+    dx, dy = x - x0, y - y0
+    return c * dx + s * dy, -s * dx + c * dy, np.asarray(wrap(yaw - th0))
+
+
+def to_site(
+    site_from_map: tuple[float, float, float], x: np.ndarray, y: np.ndarray, yaw: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Map-frame poses in the site frame (inverse of ``to_map``)."""
+    x0, y0, th0 = site_from_map
+    c, s = math.cos(th0), math.sin(th0)
+    return x0 + c * x - s * y, y0 + s * x + c * y, np.asarray(wrap(yaw + th0))
 
 
 def _drive_profile(length: float, v: float, a: float) -> tuple[float, float, float, float]:
@@ -140,7 +169,17 @@ def _plan(m: MotionConfig) -> list[_Piece]:
 
     pieces: list[_Piece] = []
     s, x, yaw, turns = 0.0, m.start_x_m, math.atan2(slope(0.0), 1.0), 0
-    pieces.append(_Piece(m.start_pause_s, PHASE_PAUSE, s0=s, x0=x, yaw0=yaw))
+    start_turn = 0.0
+    if m.start_yaw_deg is not None:
+        start_turn = float(wrap(yaw - math.radians(m.start_yaw_deg)))
+    if abs(start_turn) > 1e-12:
+        # Leave the dock: turn in place (shorter way) to the path's heading, within the
+        # start pause if the turn fits at the peak turn rate.
+        d = max(m.start_pause_s, 2.0 * abs(start_turn) / m.turn_rate_radps)
+        pieces.append(_Piece(d, PHASE_TURN, s0=s, x0=x, yaw0=yaw - start_turn,
+                             dyaw=start_turn))
+    else:
+        pieces.append(_Piece(m.start_pause_s, PHASE_PAUSE, s0=s, x0=x, yaw0=yaw))
     for lap in range(m.laps):
         for leg, direction, target in (("out", 1, m.far_x_m), ("back", -1, m.start_x_m)):
             stops = sorted(
@@ -220,9 +259,9 @@ def make_truth(loaded: LoadedScenario) -> Truth:
             x[sel] = p.x0
             direction[sel] = p.direction
             if p.kind == PHASE_TURN:
-                if p.dyaw > 0:
+                if p.dyaw != 0:
                     # yaw(τ) of a cosine yaw-rate profile whose integral is dyaw.
-                    w_p = m.turn_rate_radps
+                    w_p = 2.0 * p.dyaw / p.duration
                     yaw_u[sel] = p.yaw0 + w_p / 2.0 * (
                         tau - p.duration / (2.0 * math.pi)
                         * np.sin(2.0 * math.pi * tau / p.duration)
@@ -322,10 +361,15 @@ def make_odometry(loaded: LoadedScenario, truth: Truth, rng: np.random.Generator
     eth = _ar1(n, rho, innov * sm.yaw_sigma_rad, rng)
     lx, ly = truth.x + ex, truth.y + ey
     lth = np.asarray(wrap(truth.yaw + eth))
+    # Cartographer's map frame is the start pose: hand every pose over in it.
+    dock = (float(truth.x[0]), float(truth.y[0]), float(truth.yaw[0]))
+    lx, ly, lth = to_map(dock, lx, ly, lth)
+    ox, oy, oth = to_map(dock, ox, oy, oth)
     pad = np.zeros(1)
     return Odometry(
         np.concatenate([odx, pad]), np.concatenate([ody, pad]), np.concatenate([odth, pad]),
         ox, oy, oth, np.concatenate([slip, pad]), float(scale), float(gain), lx, ly, lth,
+        dock,
     )
 
 

@@ -34,7 +34,7 @@ def test_modes_share_a_world_and_differ_only_in_fusion() -> None:
     assert np.array_equal(a["true_xy"], b["true_xy"])
     assert not a["landmark"].any() and b["landmark"].mean() > 0.8
     # Baseline: map→odom never moves (no landmarks, no loop closures).
-    assert all(r.map_to_odom == (0.0, 0.0, 0.0) for r in base.records)
+    assert all(np.allclose(r.map_to_odom, 0.0, atol=1e-9) for r in base.records)
     assert any(r.map_to_odom != (0.0, 0.0, 0.0) for r in uwb.records)
     # The fusion ran on the pipeline's ranges: drift (eq. 2) is computed in both modes.
     assert np.isfinite(a["drift"]).mean() > 0.9
@@ -116,3 +116,45 @@ def test_device_ids_go_through_the_pipeline_mapping() -> None:
     s = ep.summary()
     assert s.landmarks_sent > 0.9 * s.cycles
     assert {lm.id for r in ep.records for lm in r.landmarks} == {"B"}
+
+
+def _first(name: str, seconds: float):  # type: ignore[no-untyped-def]
+    base = load_scenario(name)
+    sc = msgspec.structs.replace(base.scenario, duration_s=seconds)
+    return msgspec.structs.replace(base, scenario=sc)
+
+
+def test_rotated_offset_dock_runs_in_the_map_frame(tmp_path: Path) -> None:
+    import math
+
+    loaded = _first("dock-start", 20.0)
+    assert loaded.site.frame.dock is not None and loaded.site.frame.dock.yaw_deg == 120.0
+    world = make_world(loaded)
+    o = world.odometry
+    # Odometry and local SLAM start at identity: Cartographer's map frame is the dock.
+    assert (o.local_x[0], o.local_y[0], o.local_yaw[0]) == (0.0, 0.0, 0.0)
+    assert (o.x[0], o.y[0]) == (0.0, 0.0)
+    assert o.site_from_map == pytest.approx((2.0, 0.82, math.radians(120.0)))
+    ep = run_episode(loaded, "uwb", world=world, with_smoother=False)
+    r0 = ep.records[0].truth
+    assert (r0.est_map_x, r0.est_map_y) == pytest.approx((0.0, 0.0), abs=1e-12)
+    assert (r0.est_x, r0.est_y) == pytest.approx((2.0, 0.82))
+    # Driving +x in the site frame is driving at -120 degrees in the map frame.
+    last = ep.records[-1].truth
+    assert math.cos(last.est_map_yaw - math.radians(-120.0)) > 0.99
+    assert ep.summary().error.mean < 0.5  # true error in the site frame
+    assert ep.summary().landmarks_sent > 100
+    assert ep.records[-1].status.frame_check == "ok"
+    ep.write(tmp_path)
+    tm = read_tum(tmp_path / "truth_map.tum")
+    em = read_tum(tmp_path / "estimate_map.tum")
+    assert np.allclose(tm[0, 1:3], 0.0, atol=1e-9) and np.allclose(em[0, 1:3], 0.0, atol=1e-9)
+    ts = read_tum(tmp_path / "truth.tum")
+    assert ts[0, 1:3] == pytest.approx([2.0, 0.82])
+
+
+def test_a_wrong_dock_is_flagged_within_seconds(caplog: pytest.LogCaptureFixture) -> None:
+    ep = run_episode(_first("dock-start-no-dock", 6.0), "uwb", with_smoother=False)
+    t_flag = next(r.truth.t for r in ep.records if r.status.frame_check == "mismatch")
+    assert t_flag < 3.0
+    assert "start pose inconsistent with the ranges" in caplog.text
