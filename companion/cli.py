@@ -127,6 +127,48 @@ def anchors_pbstream(
         typer.echo(line)
 
 
+@app.command("calibrate")
+def calibrate_cmd(
+    site: Annotated[Path, typer.Option("--site", help="site TOML file (updated with --write)")],
+    points: Annotated[
+        Path | None, typer.Option("--points", help="marked points TOML ([[point]] x_m, y_m, "
+                                  "capture or start_s/end_s)")
+    ] = None,
+    capture: Annotated[
+        Path | None, typer.Option("--capture", help="tag capture file (device lines/bytes, "
+                                  "host stamps optional)")
+    ] = None,
+    reference: Annotated[
+        Path | None, typer.Option("--reference", help="TUM reference trajectory of the drive "
+                                  "(site frame)")
+    ] = None,
+    protocol: Annotated[str, typer.Option("--protocol", help="tag protocol")] = "dwm1001-lec",
+    time_offset: Annotated[
+        float, typer.Option("--time-offset", help="seconds added to the capture's stamps")
+    ] = 0.0,
+    offset_only: Annotated[
+        bool, typer.Option("--offset-only", help="fit offsets only (scale kept at 1)")
+    ] = False,
+    write: Annotated[
+        bool, typer.Option("--write", help="write scale/offset_m into the site TOML")
+    ] = False,
+) -> None:
+    """Fit per-anchor range offset and scale (robust) and print residuals before/after."""
+    from companion.calibrate import calibrate_files, report, write_calibration
+    from shared.config import load_site
+
+    fits, notes = calibrate_files(
+        load_site(site), points=points, capture=capture, reference=reference,
+        protocol=protocol, time_offset_s=time_offset,
+        fit_scale=False if offset_only else None,
+    )
+    for line in [*notes, *report(fits)]:
+        typer.echo(line)
+    if write:
+        write_calibration(site, fits)
+        typer.echo(f"wrote scale/offset_m of {len(fits)} anchors into {site}")
+
+
 # --- run / status / record / replay (heavy imports inside the commands) ---
 if TYPE_CHECKING:
     import threading

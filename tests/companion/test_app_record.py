@@ -56,8 +56,12 @@ def test_records_as_json_round_trip_with_field_names_and_nan() -> None:
     st = _status()
     back = status_from_json(record_to_json(st))
     assert math.isnan(back.drift_m)
+    # NaN != NaN: every NaN field must come back NaN, the rest equal.
+    nans = {f: getattr(back, f) for f in st.__struct_fields__
+            if isinstance(getattr(st, f), float) and math.isnan(getattr(st, f))}
+    assert all(math.isnan(v) for v in nans.values())
     assert back == CompanionStatus(**{**{f: getattr(st, f) for f in st.__struct_fields__},
-                                     "drift_m": back.drift_m})
+                                     **nans})
     with pytest.raises(RecordError):
         range_update_from_json('{"v": 1}')
     with pytest.raises(RecordError):

@@ -478,7 +478,7 @@ def run_episode(
     frames = SiteFrames.of(site)
     backend = make_backend(cartographer, loaded, truth, odo, overrides, want_map)
     # True ranges at the pose times, for the per-cycle truth.
-    tag = tag_positions(truth, truth.t, site.robot.tag_height_m)
+    tag = tag_positions(truth, truth.t, site.robot.tag_height_m, site.robot.tag_offset_m[:2])
     rng_true = true_ranges(site, tag)
     raw_err = [math.nan] * n_anchor
     filt_err = [math.nan] * n_anchor

@@ -59,10 +59,21 @@ class RadioTrace:
         return err
 
 
-def tag_positions(truth: Truth, t: np.ndarray, tag_height: float) -> np.ndarray:
-    """The tag's 3D position at times ``t`` (linear interpolation of the truth)."""
+def tag_positions(
+    truth: Truth, t: np.ndarray, tag_height: float,
+    tag_offset: tuple[float, float] = (0.0, 0.0),
+) -> np.ndarray:
+    """The tag's 3D position at times ``t`` (linear interpolation of the truth).
+
+    ``tag_offset`` is the tag's horizontal lever arm in the tracking frame
+    (``robot.tag_offset_m`` x, y); ``tag_height`` its height above the floor.
+    """
     x = np.interp(t, truth.t, truth.x)
     y = np.interp(t, truth.t, truth.y)
+    ox, oy = tag_offset
+    if ox or oy:
+        th = np.interp(t, truth.t, np.unwrap(truth.yaw))
+        x, y = x + np.cos(th) * ox - np.sin(th) * oy, y + np.sin(th) * ox + np.cos(th) * oy
     return np.stack([x, y, np.full_like(x, tag_height)], axis=1)
 
 
@@ -117,7 +128,7 @@ def simulate_radio(loaded: LoadedScenario, truth: Truth, rng: np.random.Generato
     t_end = float(truth.t[-1])
     t = np.arange(0.0, t_end + 1e-9, period)
     n = t.size
-    tag = tag_positions(truth, t, site.robot.tag_height_m)
+    tag = tag_positions(truth, t, site.robot.tag_height_m, site.robot.tag_offset_m[:2])
     true_r = true_ranges(site, tag)
 
     offsets = np.array([
