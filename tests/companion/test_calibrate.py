@@ -16,7 +16,8 @@ from companion.calibrate import (
     write_calibration,
 )
 from companion.cli import app
-from shared.config import default_site_path, load_site, parse_site
+from shared.config import load_site, parse_site
+from tests.conftest import SITE_EXAMPLE
 
 TRUE_CAL = {"B": (0.97, 0.12), "A": (1.0, -0.25), "C": (1.02, 0.05), "D": (0.99, 0.30)}
 MARKS = [(x, y) for x in (1.0, 8.0, 15.0, 24.0, 33.0, 42.0, 51.0, 60.0, 69.0) for y in (0.5, 2.0)]
@@ -61,7 +62,7 @@ def _lec(ranges: dict[str, float]) -> str:
 
 def _site_copy(tmp: Path) -> Path:
     p = tmp / "site.toml"
-    p.write_text(default_site_path().read_text())
+    p.write_text(SITE_EXAMPLE.read_text())
     return p
 
 
@@ -88,7 +89,7 @@ def test_cli_marked_points_writes_the_toml_keeping_comments(tmp_path: Path) -> N
     assert res.exit_code == 0, res.output
     assert "before: median" in res.output and "wrote" in res.output
     new = site_path.read_text()
-    old = default_site_path().read_text()
+    old = SITE_EXAMPLE.read_text()
     # Every comment line of the original survives, in order.
     assert [ln for ln in old.splitlines() if ln.startswith("#")] == [
         ln for ln in new.splitlines() if ln.startswith("#")]
@@ -99,7 +100,7 @@ def test_cli_marked_points_writes_the_toml_keeping_comments(tmp_path: Path) -> N
 
 
 def test_reference_trajectory_mode(tmp_path: Path) -> None:
-    site = load_site(default_site_path())
+    site = load_site(SITE_EXAMPLE)
     rng = np.random.default_rng(11)
     t = np.arange(0.0, 140.0, 0.1)
     x = 0.5 * t
@@ -127,7 +128,7 @@ def test_reference_trajectory_mode(tmp_path: Path) -> None:
 
 
 def test_ids_the_site_does_not_know_are_named(tmp_path: Path) -> None:
-    site = load_site(default_site_path())
+    site = load_site(SITE_EXAMPLE)
     (tmp_path / "p.log").write_text("\n".join(
         f"{1_718_000_000 + k * 0.1:.1f} {_lec({'1A2B': 5.0, 'C0DE': 9.0})}" for k in range(20)))
     (tmp_path / "pts.toml").write_text('[[point]]\nx_m = 1.0\ny_m = 1.0\ncapture = "p.log"\n')

@@ -115,7 +115,7 @@ def test_landmark_entries_do_not_depend_on_the_frame() -> None:
     from companion.fusion import FusionCycle, Pose2D
     from tests.companion.helpers import stamp, true_range, update
 
-    plain = load_site(default_site_path())
+    plain = load_site(SITE_EXAMPLE)
     robot = RobotConfig(tag_height_m=0.3, tag_offset_m=(0.25, -0.1, 0.1))
     plain = msgspec.structs.replace(plain, robot=robot)
     dock = Rigid2(4.0, 0.9, math.radians(-35.0))

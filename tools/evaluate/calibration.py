@@ -26,8 +26,9 @@ from pathlib import Path
 import numpy as np
 
 from companion.calibrate import AnchorFit, calibrate_files, fit_anchor, report
-from shared.config import default_site_path, load_site
+from shared.config import load_site
 
+SITE_EXAMPLE = Path(__file__).resolve().parents[2] / "deploy" / "site.example.toml"
 TRUE_CAL = {"B": (0.97, 0.12), "A": (1.0, -0.25), "C": (1.02, 0.05), "D": (0.99, 0.30)}
 
 
@@ -48,7 +49,7 @@ def _raw(true: float, aid: str, rng: np.random.Generator) -> float:
 
 def synthetic_points(seed: int, tmp: Path) -> list[AnchorFit]:
     """Marked-points captures for the example site, fitted as ``uwb-carto calibrate``."""
-    site = load_site(default_site_path())
+    site = load_site(SITE_EXAMPLE)
     rng = np.random.default_rng(seed)
     marks = [(x, y) for x in (1.0, 8.0, 15.0, 24.0, 33.0, 42.0, 51.0, 60.0, 69.0)
              for y in (0.5, 2.0)]
@@ -71,7 +72,7 @@ def synthetic_points(seed: int, tmp: Path) -> list[AnchorFit]:
 
 def synthetic_drive(seed: int, tmp: Path) -> list[AnchorFit]:
     """A 70 m drive with a reference trajectory (TUM) and its capture."""
-    site = load_site(default_site_path())
+    site = load_site(SITE_EXAMPLE)
     rng = np.random.default_rng(1000 + seed)
     t = np.arange(0.0, 140.0, 0.1)
     x, y = 0.5 * t, 1.27 + 0.3 * np.sin(t / 10.0)
