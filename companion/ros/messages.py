@@ -17,9 +17,6 @@ Public API (the virtual Cartographer of the simulator uses the same names):
 * ``get_codec(distro)`` – a cached ``RosCodec`` per distro.
 * ``legacy_landmark_list_hash()`` – the RIHS01 hash of the pre-2018 definition (array
   named ``landmark``): same bytes, different hash.
-* Module-level shortcuts on the cached codec: ``encode_tf``, ``decode_tf``,
-  ``encode_pose_stamped``, ``decode_pose_stamped``, ``encode_landmark_list``,
-  ``decode_landmark_list`` (each takes ``distro=`` as a keyword, default ``"jazzy"``).
 * Value types: ``Transform``, ``PoseStamped``, ``LandmarkEntry``, ``LandmarkList`` and the
   ``Observation`` protocol that ``companion.fusion.LandmarkObservation`` satisfies.
 * Converters between the value types and rosbags message objects: ``transform_to_ros``,
@@ -533,42 +530,6 @@ def get_codec(distro: Distro = "jazzy") -> RosCodec:
     return RosCodec(distro)
 
 
-def encode_tf(transforms: Iterable[Transform], *, distro: Distro = "jazzy") -> bytes:
-    """CDR ``tf2_msgs/TFMessage`` (see ``RosCodec.encode_tf``)."""
-    return get_codec(distro).encode_tf(transforms)
-
-
-def decode_tf(data: bytes | memoryview, *, distro: Distro = "jazzy") -> tuple[Transform, ...]:
-    """Transforms of a CDR ``tf2_msgs/TFMessage`` (see ``RosCodec.decode_tf``)."""
-    return get_codec(distro).decode_tf(data)
-
-
-def encode_pose_stamped(pose: PoseStamped, *, distro: Distro = "jazzy") -> bytes:
-    """CDR ``geometry_msgs/PoseStamped``."""
-    return get_codec(distro).encode_pose_stamped(pose)
-
-
-def decode_pose_stamped(data: bytes | memoryview, *, distro: Distro = "jazzy") -> PoseStamped:
-    """A ``PoseStamped`` from CDR."""
-    return get_codec(distro).decode_pose_stamped(data)
-
-
-def encode_landmark_list(
-    stamp_ns: int,
-    frame_id: str,
-    observations: Sequence[Observation],
-    *,
-    distro: Distro = "jazzy",
-) -> bytes:
-    """CDR ``cartographer_ros_msgs/LandmarkList`` (see ``RosCodec.encode_landmark_list``)."""
-    return get_codec(distro).encode_landmark_list(stamp_ns, frame_id, observations)
-
-
-def decode_landmark_list(data: bytes | memoryview, *, distro: Distro = "jazzy") -> LandmarkList:
-    """A ``LandmarkList`` from CDR."""
-    return get_codec(distro).decode_landmark_list(data)
-
-
 __all__ = [
     "LANDMARK_ENTRY",
     "LANDMARK_LIST",
@@ -583,12 +544,6 @@ __all__ = [
     "PoseStamped",
     "RosCodec",
     "Transform",
-    "decode_landmark_list",
-    "decode_pose_stamped",
-    "decode_tf",
-    "encode_landmark_list",
-    "encode_pose_stamped",
-    "encode_tf",
     "get_codec",
     "landmark_list_from_ros",
     "legacy_landmark_list_hash",

@@ -424,7 +424,7 @@ def test_certificate_without_a_role_can_neither_publish_nor_listen(
 # --------------------------------------------------------------- (c) the legitimate pair
 def test_legitimate_edge_and_companion_work(site: Site, router: int, sessions: list[Any]) -> None:
     from companion.ros.bridge import encode_attachment, gid_for, rmw_zenoh_key
-    from companion.ros.messages import decode_landmark_list, encode_landmark_list, get_codec
+    from companion.ros.messages import get_codec
 
     ranges_in, alive_in, ros_in = Inbox(), Inbox(), Inbox()
     companion = _open(sessions, _conf(site.configs["companion"], router))
@@ -467,13 +467,14 @@ def test_legitimate_edge_and_companion_work(site: Site, router: int, sessions: l
         translation_weight: float
         rotation_weight: float = 0.0
 
-    cdr = encode_landmark_list(update.stamp_ns, "base_link", [Obs("A", 3.0, 1.5, 1.7, 42.0)])
+    codec = get_codec("jazzy")
+    cdr = codec.encode_landmark_list(update.stamp_ns, "base_link", [Obs("A", 3.0, 1.5, 1.7, 42.0)])
     _put_until_received(lambda: companion.put("landmark", cdr), ros_in, cdr)
     att = encode_attachment(1, update.stamp_ns, gid_for(rmw_key))
     got_rmw = Inbox()
     ros.declare_subscriber(rmw_key, got_rmw)
     _put_until_received(lambda: companion.put(rmw_key, cdr, attachment=att), got_rmw, cdr)
-    lm = decode_landmark_list(ros_in.payloads()[0])
+    lm = codec.decode_landmark_list(ros_in.payloads()[0])
     assert [e.id for e in lm.landmarks] == ["A"] and lm.landmarks[0].translation_weight == 42.0
 
     # The edge going away is seen at once through its liveliness token.

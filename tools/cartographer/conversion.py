@@ -122,7 +122,7 @@ def landmark_data_from_list(msg: LandmarkList, tracking_frame: str = "base_link"
     no transform silently (what cartographer_ros does when the lookup fails).
 
     Args:
-        msg: A decoded LandmarkList (``companion.ros.messages.decode_landmark_list``).
+        msg: A decoded LandmarkList (``companion.ros.messages.RosCodec.decode_landmark_list``).
         tracking_frame: The tracking frame name (cartographer_ros' ``tracking_frame``).
 
     Raises:
