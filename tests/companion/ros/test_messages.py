@@ -19,10 +19,10 @@ from companion.ros.messages import (
     PoseStamped,
     RosCodec,
     Transform,
-    decode_landmark_list,
-    encode_landmark_list,
     get_codec,
 )
+
+CODEC = get_codec("jazzy")
 
 
 def _bag(datasets: Path) -> Path:
@@ -80,11 +80,11 @@ PINNED_EMPTY = "0001000001000000020000000a000000626173655f6c696e6b00000000000000
 @pytest.mark.parametrize("distro", ["humble", "jazzy"])
 def test_landmark_list_bytes_are_pinned(distro: str) -> None:
     obs = [Obs(id="A", x=1.5, y=-2.25, z=1.7, translation_weight=10.0, rotation_weight=0.0)]
-    data = encode_landmark_list(1_700_000_000_123_456_789, "base_link", obs, distro=distro)  # type: ignore[arg-type]
+    data = get_codec(distro).encode_landmark_list(1_700_000_000_123_456_789, "base_link", obs)  # type: ignore[arg-type]
     assert data.hex() == PINNED_ONE
     assert len(data) == 116
     assert data[:4] == b"\x00\x01\x00\x00"  # CDR little-endian encapsulation header
-    empty = encode_landmark_list(1_000_000_002, "base_link", [], distro=distro)  # type: ignore[arg-type]
+    empty = get_codec(distro).encode_landmark_list(1_000_000_002, "base_link", [])  # type: ignore[arg-type]
     assert empty.hex() == PINNED_EMPTY
 
 
@@ -93,7 +93,7 @@ def test_landmark_list_round_trips() -> None:
         Obs(id="B", x=9.0, y=2.1, z=1.7, translation_weight=12.5, rotation_weight=0.0),
         Obs(id="022E", x=-3.0, y=0.25, z=0.0, translation_weight=1.0, rotation_weight=0.5),
     ]
-    lst = decode_landmark_list(encode_landmark_list(42, "base_link", obs))
+    lst = CODEC.decode_landmark_list(CODEC.encode_landmark_list(42, "base_link", obs))
     assert lst == LandmarkList(
         stamp_ns=42,
         frame_id="base_link",
@@ -134,7 +134,7 @@ def test_landmark_list_round_trip_property(
     entries: list[tuple[str, float, float, float]], stamp: int
 ) -> None:
     obs = [Obs(id=i, x=x, y=y, z=0.3, translation_weight=w) for i, x, y, w in entries]
-    lst = decode_landmark_list(encode_landmark_list(stamp, "base_link", obs))
+    lst = CODEC.decode_landmark_list(CODEC.encode_landmark_list(stamp, "base_link", obs))
     assert lst.stamp_ns == stamp
     assert [(e.id, e.x, e.y, e.translation_weight) for e in lst.landmarks] == entries
 
@@ -158,19 +158,19 @@ def test_tf_and_pose_round_trip() -> None:
 )
 def test_bad_bytes_raise_ros_message_error(data: bytes) -> None:
     with pytest.raises(RosMessageError, match="LandmarkList"):
-        decode_landmark_list(data)
+        CODEC.decode_landmark_list(data)
 
 
 def test_bad_values_raise_ros_message_error() -> None:
     obs = [Obs(id="A", x=float("nan"), y=0.0, z=0.0, translation_weight=1.0)]
     with pytest.raises(RosMessageError, match="non-finite"):
-        encode_landmark_list(1, "base_link", obs)
+        CODEC.encode_landmark_list(1, "base_link", obs)
     with pytest.raises(RosMessageError, match="must not start"):
-        encode_landmark_list(1, "/base_link", [])
+        CODEC.encode_landmark_list(1, "/base_link", [])
     with pytest.raises(RosMessageError, match="negative"):
-        encode_landmark_list(-1, "base_link", [])
+        CODEC.encode_landmark_list(-1, "base_link", [])
     with pytest.raises(RosMessageError, match="does not fit"):
-        encode_landmark_list(2**31 * 10**9, "base_link", [])
+        CODEC.encode_landmark_list(2**31 * 10**9, "base_link", [])
     with pytest.raises(RosMessageError, match="distro"):
         RosCodec("rolling")  # type: ignore[arg-type]
 
@@ -189,7 +189,7 @@ def test_old_landmark_field_name_same_bytes_different_hash() -> None:
     ))
     old.register(types)
     obs = [Obs(id="A", x=1.5, y=-2.25, z=1.7, translation_weight=10.0)]
-    new_bytes = encode_landmark_list(1_700_000_000_123_456_789, "base_link", obs)
+    new_bytes = CODEC.encode_landmark_list(1_700_000_000_123_456_789, "base_link", obs)
     msg = old.deserialize_cdr(new_bytes, LANDMARK_LIST)
     assert msg.landmark[0].id == "A"
     assert bytes(old.serialize_cdr(msg, LANDMARK_LIST)) == new_bytes  # CDR is positional

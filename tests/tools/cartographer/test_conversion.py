@@ -7,7 +7,7 @@ import struct
 
 import pytest
 
-from companion.ros.messages import LandmarkEntry, LandmarkList, decode_landmark_list, get_codec
+from companion.ros.messages import LandmarkEntry, LandmarkList, get_codec
 from tools.cartographer import (
     CartographerInputError,
     compose,
@@ -69,7 +69,7 @@ def test_hand_built_cdr_matches_rosbags() -> None:
 def test_landmark_list_cdr_to_landmark_data_field_by_field() -> None:
     sec, nsec = 1_234_567, 987_654_349  # nsec rounds down to ...543 ticks (FromRos: +50, /100)
     data = landmark_data_from_list(
-        decode_landmark_list(landmark_list_cdr(sec, nsec, "base_link", ENTRIES)))
+        get_codec().decode_landmark_list(landmark_list_cdr(sec, nsec, "base_link", ENTRIES)))
     assert data.time == (sec + UTS_EPOCH_OFFSET_S) * 10_000_000 + 9_876_543
     assert len(data.observations) == 2
     for obs, (eid, pose, tw, rw) in zip(data.observations, ENTRIES, strict=True):
@@ -94,13 +94,14 @@ def test_from_ros_rounding_to_100ns_ticks() -> None:
 def test_landmark_list_frames_refused() -> None:
     cdr = landmark_list_cdr(1, 0, "/base_link", ENTRIES)
     with pytest.raises(CartographerInputError, match="leading slash"):
-        landmark_data_from_list(decode_landmark_list(cdr))
+        landmark_data_from_list(get_codec().decode_landmark_list(cdr))
     cdr = landmark_list_cdr(1, 0, "uwb_tag", ENTRIES)
     with pytest.raises(CartographerInputError, match="tracking frame"):
-        landmark_data_from_list(decode_landmark_list(cdr))
+        landmark_data_from_list(get_codec().decode_landmark_list(cdr))
     bad = [("x", (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 2.0), 1.0, 0.0)]
     with pytest.raises(CartographerInputError, match="norm"):
-        landmark_data_from_list(decode_landmark_list(landmark_list_cdr(1, 0, "base_link", bad)))
+        cdr = landmark_list_cdr(1, 0, "base_link", bad)
+        landmark_data_from_list(get_codec().decode_landmark_list(cdr))
 
 
 def test_lua_literals_and_keys() -> None:
