@@ -181,9 +181,9 @@ class Browser:
                 raise BrowserError(f"timed out after {timeout_s:g} s waiting for {expression!r}")
             time.sleep(poll_s)
 
-    def screenshot(self, path: Path | str) -> Path:
-        """Write a PNG of the page."""
-        data = self._call("Page.captureScreenshot", format="png")["data"]
+    def screenshot(self, path: Path | str, timeout_s: float = 90.0) -> Path:
+        """Write a PNG of the page (a busy software-rendered page can take a while)."""
+        data = self._call("Page.captureScreenshot", timeout_s=timeout_s, format="png")["data"]
         p = Path(path)
         p.write_bytes(base64.b64decode(data))
         return p
