@@ -233,6 +233,9 @@ def explain_max(trace: dict[str, Any], st: dict[str, Any]) -> dict[str, Any] | N
         "next_optimization_s": round(after[0][0] - tm, 1) if after else None,
         "next_correction_m": round(after[0][1], 3) if after else None,
     }
+    below = np.flatnonzero(err[: i + 1] < 0.5 * err[i])
+    if below.size:  # how long the error took to build up to the maximum
+        out["built_from_s"] = round(float(t[below[-1]]), 1)
     ts = st["t"]
     if ts.size:
         j = int(np.argmin(np.abs(ts - tm)))
@@ -262,14 +265,18 @@ def max_sentence(m: dict[str, Any]) -> str:
     """The explanation of ``explain_max`` in one line."""
     parts = [f"max true error {m['error_m']:.2f} m at t = {m['t_s']:.1f} s "
              f"(along {m['along_m']:+.2f} m, across {m['across_m']:+.2f} m)"]
+    if m.get("built_from_s") is not None:
+        parts.append(f"it built up from half that since t = {m['built_from_s']:.1f} s")
     if m.get("since_optimization_s") is not None:
         parts.append(f"{m['since_optimization_s']:.1f} s and {m['moved_since_optimization_m']:.1f}"
                      " m of travel after the last optimization (odometry drift stays in the "
                      "published pose until the next one; nodes, and so optimizations, come "
                      "with travel)")
     if m.get("next_optimization_s") is not None:
-        parts.append(f"the next optimization ({m['next_optimization_s']:.1f} s later) moved "
-                     f"the pose {m['next_correction_m']:.2f} m")
+        when = ("right after" if m["next_optimization_s"] < 0.1
+                else f"{m['next_optimization_s']:.1f} s later")
+        parts.append(f"the next optimization, {when}, moved the pose "
+                     f"{m['next_correction_m']:.2f} m")
     if m.get("reason"):
         parts.append(f"the companion had sent no landmark for {m.get('empty_for_s', 0):.1f} s "
                      f"({m['reason']}, zone {m.get('zone') or '-'})")
@@ -333,7 +340,7 @@ def _plots(out: Path, records: Sequence[Any], trace: dict[str, Any] | None,
     a4.set_ylabel("weight")
     a4.set_xlabel("simulated time (s)")
     a4.set_title("landmark weight; shaded: empty lists by reason; dotted: anchor switches; "
-                 "ticks on top: optimizations", fontsize=9)
+                 "ticks along the top panel's axis: optimizations", fontsize=9)
     a4.grid(alpha=0.3)
     handles = mark_events(axes, st["t"], st["anchor"], st["reason"], opt_t, shade=a4)
     a1.legend(fontsize=8, loc="upper left")

@@ -155,7 +155,8 @@ def drift_figure(job: Any, path: Path, title: str = "") -> Path:
         a = runs[ref].arrays
         ax4.plot(a["t"], a["weight"], color=COLORS[ref], lw=0.8, label=f"{LABELS[ref]} weight")
         ax4.set_title(f"{LABELS[ref]}: landmark weight; shaded: empty lists by reason; "
-                      "dotted: anchor switches; ticks on top: optimizations", fontsize=9)
+                      "dotted: anchor switches; ticks along the top panel's axis: "
+                      "optimizations", fontsize=9)
         handles = mark_events(axes, a["t"], a.get("anchor"), a.get("reason"),
                               a.get("opt_t"), shade=ax4)
     ax4.set_ylabel("weight")

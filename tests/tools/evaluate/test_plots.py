@@ -33,6 +33,7 @@ def test_max_is_explained_with_the_optimizations_and_the_companion_state() -> No
     assert m["empty_for_s"] == 0.9 and abs(m["moved_since_optimization_m"] - 2.45) < 0.01
     text = max_sentence(m)
     assert "6.9 s" in text and "no landmark for 0.9 s (stale" in text
+    assert m["built_from_s"] == 5.9 and "right after" not in text
 
 
 def test_ranges_figure_marks_rejected_and_low_confidence(tmp_path) -> None:  # type: ignore[no-untyped-def]
