@@ -308,8 +308,13 @@ def run_companion(
     model: str | None = None,
     record: str | None = None,
     duration_s: float | None = None,
+    warnings: list[str] | None = None,
 ) -> dict[str, int]:
     """Run the app until ``stop`` is set (or ``duration_s`` passes); return its counters.
+
+    ``warnings``, when given, receives the run's summary warnings
+    (``companion.loop.CompanionLoop.summary_warnings``: no landmark in the whole run, site
+    mistakes), which are also logged at the end.
 
     Raises:
         ModelError: ``model`` names a file that does not exist, or an unusable model.
@@ -332,6 +337,11 @@ def run_companion(
         if app.recorder is not None:
             app.recorder.close()
             log.info("recorded %s: %s", app.recorder.path, dict(app.recorder.counts))
+    said = app.loop.summary_warnings()
+    for w in said:
+        log.warning("run summary: %s", w)
+    if warnings is not None:
+        warnings.extend(said)
     return app.counters()
 
 

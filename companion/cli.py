@@ -367,14 +367,17 @@ def run(
 
     watch = LinkWatch(session, f"companion {robot}").start()
     try:
+        warnings: list[str] = []
         counters = run_companion(
             session, s, cfg, stop, model=None if model is None else str(model),
-            record=str(record) if record else None, duration_s=duration,
+            record=str(record) if record else None, duration_s=duration, warnings=warnings,
         )
     finally:
         watch.stop()
         session.close()  # type: ignore[no-untyped-call]
     typer.echo("uwb-carto run: " + " ".join(f"{k}={v}" for k, v in counters.items()))
+    for w in warnings:
+        typer.echo(f"uwb-carto run: warning: {w}", err=True)
 
 
 @app.command("status")

@@ -390,6 +390,8 @@ class FusionCycle:
         self._side = SideTracker(self._cfg.side_u0_m, self._cfg.side_drift_rate)
         self._latest: dict[str, tuple[int, AnchorRange]] = {}
         self._unknown: dict[str, int] = {}
+        self.reported_ids: set[str] = set()
+        """Site ids of the anchors that have reported at least once."""
         self._prev_pose: Pose2D | None = None
         self._glitches = 0
         self._switches = 0
@@ -413,6 +415,7 @@ class FusionCycle:
                 if len(self._unknown) > _MAX_UNKNOWN_IDS:  # garbage ids must not grow memory
                     del self._unknown[next(iter(self._unknown))]
                 continue
+            self.reported_ids.add(cfg.id)
             held = self._latest.get(cfg.id)
             if held is None or update.stamp_ns >= held[0]:
                 self._latest[cfg.id] = (update.stamp_ns, r)

@@ -29,6 +29,13 @@ Degraded mode: no landmarks while the edge's token is gone (``edge_lost``, once 
 seen) or no range record arrived for ``edge_timeout_s`` (``edge_stale``); it recovers by
 itself when data flows again (not in ``baseline`` mode, which never publishes landmarks).
 
+Site mistakes. Range records whose anchor ids match no anchor of the site for more than
+``UNKNOWN_IDS_AFTER_S`` (a tag whose short addresses were never put into ``device_id``)
+raise a warning Notice once and put ``site_warning``/``unknown_ids`` into every status
+record while they keep coming, naming the ids the tag reports and the ids the site
+expects. ``summary_warnings`` says at the end of a run what went wrong for all of it (a
+landmark mode that published no landmark at all, the unknown ids).
+
 Status. Every status record is built by ``companion.fusion.make_status``; the fusion
 cycle fills the cycle's fields and this loop adds its own once, in ``_publish``
 (``seq``, the edge and clock health, the rates, the bridge). The fields are documented
@@ -59,6 +66,10 @@ COUNTERS: Final = (
     "pose_errors", "cycles", "landmark_lists", "nonempty_lists",
 )
 """The loop's counters (``CompanionLoop.counters``)."""
+UNKNOWN_IDS_AFTER_S: Final = 3.0
+"""Unknown anchor ids for longer than this (companion clock) raise the site warning."""
+_UNKNOWN_GAP_S: Final = 10.0  # no unknown id for this long: the episode is over
+_MAX_UNKNOWN: Final = 16  # bound on the ids remembered (garbage must not grow memory)
 
 
 class Published(msgspec.Struct, frozen=True):
@@ -198,6 +209,12 @@ class CompanionLoop:
         self._pose_errors_noted = 0
         self._counters = dict.fromkeys(COUNTERS, 0)
         self.last_status: CompanionStatus | None = None
+        self._unknown_ids: dict[str, int] = {}
+        self._unknown_since: int | None = None
+        self._unknown_last: int | None = None
+        self._site_warning = ""
+        self._site_warnings_seen: list[str] = []
+        self._reasons: dict[str, int] = {}
 
     def counters(self) -> dict[str, int]:
         """A copy of the counters (``COUNTERS``)."""
@@ -254,6 +271,60 @@ class CompanionLoop:
                 out.append(Notice("info", "edge clock offset back within tolerance "
                                           f"({self._clock.offset_ms:.0f} ms)"))
         self.fusion.on_ranges(update)
+        self._note_unknown(update, now_ns, out)
+        return out
+
+    def _note_unknown(self, update: RangeUpdate, now_ns: int, out: list[Output]) -> None:
+        """Track ids that match no anchor; warn once they persist (module docstring)."""
+        unknown = [r.anchor for r in update.ranges if self.site.anchor(r.anchor) is None]
+        last = self._unknown_last
+        if last is not None and now_ns - last > _UNKNOWN_GAP_S * 1e9:
+            # The episode ended (the ids stopped coming): clear the warning.
+            self._unknown_ids.clear()
+            self._unknown_since = None
+            self._unknown_last = None
+            if self._site_warning:
+                self._site_warning = ""
+                out.append(Notice("info", "no more ranges from unknown anchor ids"))
+        if not unknown:
+            return
+        for aid in unknown:
+            self._unknown_ids.pop(aid, None)
+            self._unknown_ids[aid] = now_ns
+            if len(self._unknown_ids) > _MAX_UNKNOWN:
+                del self._unknown_ids[next(iter(self._unknown_ids))]
+        if self._unknown_since is None:
+            self._unknown_since = now_ns
+        self._unknown_last = now_ns
+        if not self._site_warning and now_ns - self._unknown_since >= UNKNOWN_IDS_AFTER_S * 1e9:
+            expected = sorted(a.device_id or a.id for a in self.site.anchors)
+            known = [a.id for a in self.site.anchors if a.id in self.fusion.reported_ids]
+            self._site_warning = (
+                f"the tag reports anchor ids {sorted(self._unknown_ids)} that match no anchor "
+                f"of the site (for {(now_ns - self._unknown_since) / 1e9:.0f} s); the site "
+                f"expects {expected}"
+                + ("" if known else ", and no anchor of the site has reported at all")
+                + ": set device_id in [[anchors]] to the id the tag prints"
+            )
+            if self._site_warning not in self._site_warnings_seen:
+                self._site_warnings_seen.append(self._site_warning)
+            out.append(Notice("warning", self._site_warning))
+
+    def summary_warnings(self) -> list[str]:
+        """What went wrong for the whole run so far (empty: nothing to say).
+
+        A landmark mode (``uwb``/``ai``) that published no landmark in any cycle says so
+        with the reasons it gave; each site warning raised during the run is repeated.
+        """
+        out: list[str] = []
+        c = self._counters
+        if self.mode != "baseline" and c["cycles"] > 0 and c["nonempty_lists"] == 0:
+            top = sorted(self._reasons.items(), key=lambda kv: -kv[1])[:4]
+            out.append(
+                f"mode {self.mode} published no landmark in {c['cycles']} cycles (reasons: "
+                + ", ".join(f"{k} {n}" for k, n in top) + ")"
+            )
+        out.extend(self._site_warnings_seen)
         return out
 
     # ----------------------------------------------------------------- pose inputs
@@ -420,7 +491,11 @@ class CompanionLoop:
             pose_rate_hz=self._pose_rate.hz(now_ns),
             pose_clock_offset_ms=self._pose_clock.offset_ms,
             bridge=self.bridge_text,
+            site_warning=self._site_warning,
+            unknown_ids=tuple(sorted(self._unknown_ids)) if self._site_warning else (),
         )
+        key = str(status.reason) if status.reason is not None else "landmark"
+        self._reasons[key] = self._reasons.get(key, 0) + 1
         c["cycles"] += 1
         c["landmark_lists"] += 1
         if landmarks:

@@ -289,6 +289,10 @@ class CompanionStatus(msgspec.Struct, array_like=True, frozen=True, tag="s", tag
             ``pending``, ``ok`` or ``mismatch`` (the site's ``[frame.dock]`` disagrees
             with the ranges), "" when not run.
         frame_residual_m: The check's median |measured − predicted| horizontal range (m).
+        site_warning: A site mistake the companion sees, e.g. ranges from anchor ids that
+            match no anchor for seconds ("set device_id"); "" when none.
+        unknown_ids: The anchor ids the tag reports that match no anchor of the site
+            (while ``site_warning`` names them).
     """
 
     v: int
@@ -326,6 +330,8 @@ class CompanionStatus(msgspec.Struct, array_like=True, frozen=True, tag="s", tag
     map_y: float = math.nan
     frame_check: str = ""
     frame_residual_m: float = math.nan
+    site_warning: str = ""
+    unknown_ids: tuple[str, ...] = ()
 
 
 Record = RangeUpdate | EdgeHealth | CompanionStatus

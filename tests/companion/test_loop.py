@@ -138,3 +138,39 @@ def test_status_carries_the_loop_fields_once() -> None:
     assert st.bridge == "ros2dds" and not st.clock_ok
     assert st.clock_offset_ms == pytest.approx(500.0)
     assert [p.status.seq for p in filter(None, (cycle(loop, k) for k in (1, 2)))] == [2, 3]
+
+
+def _run_ids(ids: list[str], seconds: float = 5.0) -> tuple[CompanionLoop, list[object]]:
+    """A loop fed ranges under ``ids`` (the tag's ids) and poses at 20 Hz."""
+    loop = fresh()
+    outs: list[object] = []
+    for k in range(round(seconds * 20)):
+        rs = {i: true_range(loop.site, "B", 10.0, 1.27) for i in ids}
+        outs += loop.on_ranges(update(stamp(k), rs, seq=k), stamp(k))
+        outs += loop.on_pose(pose(k, 10.0), stamp(k))
+    return loop, outs
+
+
+def test_ids_that_match_no_anchor_raise_a_site_warning_naming_both_sets() -> None:
+    loop, outs = _run_ids(["1A2B", "C0DE"])
+    warns = [o for o in outs if isinstance(o, Notice) and "match no anchor" in o.text]
+    assert len(warns) == 1 and warns[0].level == "warning"
+    text = warns[0].text
+    assert "['1A2B', 'C0DE']" in text and "['A', 'B', 'C', 'D']" in text
+    assert "set device_id" in text and "no anchor of the site has reported" in text
+    pubs = [o for o in outs if isinstance(o, Published)]
+    # Not before UNKNOWN_IDS_AFTER_S (3 s), then in every status record.
+    assert pubs[40].status.site_warning == ""
+    assert pubs[-1].status.site_warning == text
+    assert pubs[-1].status.unknown_ids == ("1A2B", "C0DE")
+    assert all(not p.landmarks for p in pubs)
+    said = loop.summary_warnings()
+    assert said[0].startswith("mode uwb published no landmark in 100 cycles (reasons: ")
+    assert "unknown_anchor" in said[0] and said[1] == text
+
+
+def test_known_ids_raise_no_warning() -> None:
+    loop, outs = _run_ids(["B"])
+    assert not [o for o in outs if isinstance(o, Notice) and o.level == "warning"]
+    assert loop.summary_warnings() == []
+    assert any(isinstance(o, Published) and o.landmarks for o in outs)

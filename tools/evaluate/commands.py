@@ -66,6 +66,14 @@ def cmd_evaluate(
     doc, results = corridor.evaluate(scenarios, seeds, settings, out, jobs, progress,
                                      first_seed, command)
     print(corridor.format_table(doc), file=text_out)
+    said: set[str] = set()
+    for r in results:
+        for mode, run in r.runs.items():
+            for w in run.summary.get("warnings", []):
+                line = f"warning: {r.scenario_name} seed {r.seed} {mode}: {w}"
+                if line not in said:
+                    said.add(line)
+                    print(line, file=sys.stderr)
     if plots:
         names: list[str] = []
         for r in results:

@@ -152,6 +152,8 @@ def run(
             f"reference smoother: true error mean {s.smoother.mean:.2f} max {s.smoother.max:.2f} "
             f"rmse {s.smoother.rmse:.2f} m"
         )
+    for w in s.warnings:
+        typer.echo(f"warning: {w}", err=True)
     typer.echo(f"wrote {out}/estimate.tum truth.tum status.jsonl summary.json"
                + (" map.png map.json" if map_ else ""))
 

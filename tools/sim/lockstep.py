@@ -188,6 +188,8 @@ class Summary(msgspec.Struct, frozen=True):
         cartographer: Which Cartographer ran: ``virtual`` or ``real``.
         upstream_commit: The real library's upstream commit (None for virtual).
         overrides: Cartographer option overrides given to the real library.
+        warnings: What went wrong for the whole run (``run_warnings``): a landmark mode
+            that sent no landmark, a start-pose mismatch, site warnings.
     """
 
     scenario: str
@@ -217,6 +219,31 @@ class Summary(msgspec.Struct, frozen=True):
     cartographer: str = "virtual"
     upstream_commit: str | None = None
     overrides: dict[str, float | int | bool | str] = msgspec.field(default_factory=dict)
+    warnings: list[str] = msgspec.field(default_factory=list)
+
+
+def run_warnings(mode: str, records: list[CycleRecord]) -> list[str]:
+    """The whole-run warnings of an episode (its summary says them; see ``Summary``)."""
+    out: list[str] = []
+    reasons: dict[str, int] = {}
+    for r in records:
+        key = r.status.reason or "landmark"
+        reasons[key] = reasons.get(key, 0) + 1
+    if mode != "baseline" and records and "landmark" not in reasons:
+        top = sorted(reasons.items(), key=lambda kv: -kv[1])[:4]
+        out.append(f"mode {mode} published no landmark in {len(records)} cycles (reasons: "
+                   + ", ".join(f"{k} {n}" for k, n in top) + ")")
+    mis = next((r for r in records if r.status.frame_check == "mismatch"), None)
+    if mis is not None:
+        out.append(f"start pose inconsistent with the ranges from t = {mis.truth.t:.1f} s "
+                   f"(frame_check mismatch, residual {mis.status.frame_residual_m:.2f} m): "
+                   "the site's [frame.dock] is wrong")
+    seen: list[str] = []
+    for r in records:
+        w = r.status.site_warning
+        if w and w not in seen:
+            seen.append(w)
+    return out + seen
 
 
 @dataclass
@@ -379,6 +406,7 @@ class Episode:
             cartographer=self.backend.kind,
             upstream_commit=self.backend.upstream_commit,
             overrides=dict(getattr(self.backend, "overrides", {})),
+            warnings=run_warnings(self.mode, self.records),
         )
 
     def write(self, out: Path) -> Summary:

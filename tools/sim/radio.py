@@ -122,7 +122,9 @@ def simulate_radio(loaded: LoadedScenario, truth: Truth, rng: np.random.Generato
     """All tag updates of a run (see the module docstring)."""
     site, cfg = loaded.site, loaded.scenario.radio
     ids = tuple(a.id for a in site.anchors)
-    devs = tuple(a.device_id or a.id for a in site.anchors)
+    # What the tag prints: the scenario's radio.device_ids, else the site's mapping; a
+    # site without the device_id the tag uses is a site mistake the companion must catch.
+    devs = tuple(cfg.device_ids.get(a.id) or a.device_id or a.id for a in site.anchors)
     n_anchor = len(ids)
     period = 1.0 / cfg.update_rate_hz
     t_end = float(truth.t[-1])

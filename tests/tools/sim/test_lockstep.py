@@ -158,3 +158,39 @@ def test_a_wrong_dock_is_flagged_within_seconds(caplog: pytest.LogCaptureFixture
     t_flag = next(r.truth.t for r in ep.records if r.status.frame_check == "mismatch")
     assert t_flag < 3.0
     assert "start pose inconsistent with the ranges" in caplog.text
+
+
+def test_a_site_without_device_ids_says_so_in_the_summary() -> None:
+    """The tag prints short addresses the site file never mapped (no device_id)."""
+    base = _first("paper-corridor", 8.0)
+    ids = {"B": "1A2B", "A": "2B3C", "C": "3C4D", "D": "4D5E"}
+    sc = msgspec.structs.replace(
+        base.scenario, radio=msgspec.structs.replace(base.scenario.radio, device_ids=ids))
+    site = msgspec.structs.replace(base.site, anchors=[
+        msgspec.structs.replace(a, device_id=None) for a in base.site.anchors])
+    ep = run_episode(msgspec.structs.replace(base, scenario=sc, site=site), "uwb",
+                     with_smoother=False)
+    s = ep.summary()
+    assert s.landmarks_sent == 0
+    assert s.warnings[0].startswith("mode uwb published no landmark")
+    assert any("match no anchor" in w and "set device_id" in w for w in s.warnings)
+    base_ep = run_episode(_first("paper-corridor", 8.0), "uwb", with_smoother=False)
+    assert base_ep.summary().warnings == []
+
+
+def test_tag_lever_arm_is_simulated_and_used() -> None:
+    """A tag 0.3 m ahead, 0.15 m left, 0.1 m above the tracking frame: drift stays ~0."""
+    from companion.frames import landmark_z
+
+    base = _first("paper-corridor", 15.0)
+    robot = msgspec.structs.replace(base.site.robot, tag_offset_m=(0.3, 0.15, 0.1))
+    loaded = msgspec.structs.replace(base, site=msgspec.structs.replace(base.site, robot=robot))
+    ep = run_episode(loaded, "uwb", with_smoother=False)
+    a = ep.arrays()
+    # Before any drift (the first 5 s), the fusion's drift is range noise only.
+    early = a["drift"][(a["t"] < 5.0) & np.isfinite(a["drift"])]
+    assert early.size > 50 and float(np.median(early)) < 0.1
+    lms = [lm for r in ep.records for lm in r.landmarks]
+    anchor = loaded.site.anchor(lms[0].id)
+    assert anchor is not None and lms[0].z == pytest.approx(landmark_z(anchor, robot))
+    assert ep.records[-1].status.frame_check == "ok"
