@@ -359,7 +359,13 @@ def status_table(st: CompanionStatus, robot: str, age_s: float | None = None) ->
     t.add_row("cycle", f"#{st.seq}  {state}")
     t.add_row("zone / anchor", f"{st.zone or '–'} / {st.anchor or '–'}"
               + ("  (turnaround)" if st.turnaround else ""))
-    t.add_row("pose", f"x {f(st.x, ' m')}  y {f(st.y, ' m')}")
+    t.add_row("pose", f"x {f(st.x, ' m')}  y {f(st.y, ' m')} (site)  "
+              f"map x {f(st.map_x, ' m')}  y {f(st.map_y, ' m')}")
+    if st.frame_check:
+        fc = "[red]MISMATCH[/red]" if st.frame_check == "mismatch" else st.frame_check
+        t.add_row("start pose", f"{fc}  residual {f(st.frame_residual_m, ' m')}")
+    if st.site_warning:
+        t.add_row("site", f"[red]{st.site_warning}[/red]")
     t.add_row("drift", f"{f(st.drift_m, ' m', 3)}  velocity {f(st.drift_velocity_mps, ' m/s', 3)}")
     t.add_row("range", f"horizontal {f(st.horizontal_range_m, ' m')}  age {st.range_age_ms} ms")
     t.add_row("weight", f(st.weight, "", 3))
