@@ -46,12 +46,17 @@ def cmd_evaluate(
     sweep_mode: str = "ai", model: str | None = None, first_seed: int = 0,
     plots: bool = True, progress: bool = True, cartographer: str = "virtual",
     overrides: dict[str, float | int | bool | str] | None = None,
+    family: str | None = None, count: int = 20,
 ) -> int:
-    """Run the Table I evaluation (and optionally the sweep); print, plot, write JSON."""
+    """Run the Table I evaluation (and optionally the sweep); print, plot, write JSON.
+
+    ``family``/``count``: also ``count`` generated members of a scenario family
+    (``tools.sim.family``), indices ``first_seed ..``; without ``scenarios`` only those.
+    """
     from tools.evaluate import corridor
     from tools.evaluate.plots import scenario_figures
 
-    scenarios = list(scenarios) or ["paper-corridor"]
+    scenarios = list(scenarios) or ([] if family else ["paper-corridor"])
     # Without --frozen the scenario decides (all shipped scenarios: free landmarks).
     if cartographer == "real":
         from tools.sim.real_backend import require
@@ -64,7 +69,7 @@ def cmd_evaluate(
     command = "uwb-carto-dev " + " ".join(sys.argv[1:]) if sys.argv else ""
     text_out = sys.stderr if as_json else sys.stdout
     doc, results = corridor.evaluate(scenarios, seeds, settings, out, jobs, progress,
-                                     first_seed, command)
+                                     first_seed, command, family=family, count=count)
     print(corridor.format_table(doc), file=text_out)
     said: set[str] = set()
     for r in results:

@@ -154,14 +154,15 @@ def model_info(model: str | None) -> dict[str, Any]:
 
 def run_job(job: Job) -> JobResult:
     """Run every mode of one job on one shared world (and the smoother)."""
+    from tools.sim.family import load_any
     from tools.sim.lockstep import make_world, run_episode
     from tools.sim.metrics import position_errors, stats, write_tum
-    from tools.sim.scenario import load_scenario, with_overrides
+    from tools.sim.scenario import with_overrides
 
     w0 = time.perf_counter()
     st = job.settings
     loaded = with_overrides(
-        load_scenario(job.scenario), seed=job.seed, frozen=st.frozen,
+        load_any(job.scenario), seed=job.seed, frozen=st.frozen,
         optimize_every=st.optimize_every,
     )
     loaded = _scaled(loaded, st.weight_scale)
@@ -309,6 +310,10 @@ def aggregate(results: Sequence[JobResult]) -> dict[str, Any]:
                            for r in rs if r.smoother_error and r.smoother_error[k] > 0)
                     for k in ("mean", "rmse")
                 }
+        never_worse: dict[str, Any] = {}
+        if "baseline" in variants:
+            for m in (m for m in modes if m != "baseline"):
+                never_worse[m] = worse_than_baseline(rs, m)
         s0 = rs[0].runs[modes[0]].summary if modes else {}
         out[name] = {
             "source": rs[0].scenario, "seeds": [r.seed for r in rs],
@@ -316,9 +321,33 @@ def aggregate(results: Sequence[JobResult]) -> dict[str, Any]:
             "optimize_every_n_nodes": s0.get("optimize_every_n_nodes"),
             "settings": asdict(rs[0].settings), "variants": variants,
             "smoother": smoother, "reductions_pct": reductions, "ratio_to_smoother": ratio,
+            "vs_baseline": never_worse,
             "job_wall_time_s": _ms(r.wall_time_s for r in rs),
         }
     return out
+
+
+def worse_than_baseline(rs: Sequence[JobResult], mode: str, tol: float = 1e-9) -> dict[str, Any]:
+    """Per seed, ``mode``'s mean and max true error against the baseline's on the same world.
+
+    Returns:
+        ``worst_mean_ratio`` / ``worst_max_ratio`` (largest per-seed ratio to baseline, and
+        its seed), ``worse_seeds`` (seeds where the mean or the max exceeds baseline's) and
+        ``n`` (seeds compared).
+    """
+    worst_mean, worst_max = (-math.inf, -1), (-math.inf, -1)
+    worse: list[int] = []
+    for r in rs:
+        b, o = r.runs["baseline"].summary["error"], r.runs[mode].summary["error"]
+        rm = o["mean"] / b["mean"] if b["mean"] > 0 else math.inf
+        rx = o["max"] / b["max"] if b["max"] > 0 else math.inf
+        worst_mean = max(worst_mean, (rm, r.seed))
+        worst_max = max(worst_max, (rx, r.seed))
+        if o["mean"] > b["mean"] + tol or o["max"] > b["max"] + tol:
+            worse.append(r.seed)
+    return {"worst_mean_ratio": worst_mean[0], "worst_mean_seed": worst_mean[1],
+            "worst_max_ratio": worst_max[0], "worst_max_seed": worst_max[1],
+            "worse_seeds": worse, "n": len(rs)}
 
 
 def _git_commit() -> str | None:
@@ -359,12 +388,23 @@ def seed_list(seeds: int, first: int = 0) -> list[int]:
 def evaluate(
     scenarios: Sequence[str], seeds: int, settings: Settings, out: Path | None,
     n_jobs: int = 2, progress: bool = True, first_seed: int = 0, command: str = "",
+    family: str | None = None, count: int = 0,
 ) -> tuple[dict[str, Any], list[JobResult]]:
-    """Run the full evaluation; returns the JSON-able document and the raw job results."""
+    """Run the full evaluation; returns the JSON-able document and the raw job results.
+
+    With ``family``, ``count`` generated members ``first_seed ..`` of that family
+    (``tools.sim.family``) are evaluated too, each with its index as the seed; they are
+    aggregated as one scenario (``family-<name>``) whose "seeds" are the member indices.
+    """
+    from tools.sim.family import spec
+
     w0 = time.perf_counter()
     runs_dir = str(out / "runs") if out is not None else None
     jobs = [Job(sc, s, settings, out=runs_dir) for sc in scenarios
             for s in seed_list(seeds, first_seed)]
+    if family is not None:
+        jobs += [Job(spec(family, i), i, settings, out=runs_dir)
+                 for i in seed_list(count, first_seed)]
     results = run_jobs(jobs, n_jobs, progress)
     doc = {
         "schema": SCHEMA,
@@ -493,6 +533,12 @@ def format_table(doc: dict[str, Any], paper: bool = True) -> str:
         if paper and name == "paper-corridor":
             lines.append("  paper: uwb vs baseline drift mean 69.6 %, ai vs baseline 85.5 % "
                          "(RMSE 84.8 %), ai vs uwb 52.4 %")
+        for m, nw in sc.get("vs_baseline", {}).items():
+            lines.append(
+                f"{m} vs baseline per seed: worst mean ratio {_f(nw['worst_mean_ratio'])} "
+                f"(seed {nw['worst_mean_seed']}), worst max ratio {_f(nw['worst_max_ratio'])} "
+                f"(seed {nw['worst_max_seed']}); worse in mean or max on "
+                f"{len(nw['worse_seeds'])}/{nw['n']} seeds {nw['worse_seeds'][:12]}")
         if sc["ratio_to_smoother"]:
             lines.append("true error / reference smoother (per seed): " + ", ".join(
                 f"{m} mean {_pm(r['mean'], 1)}x" for m, r in sc["ratio_to_smoother"].items()))

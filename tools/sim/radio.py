@@ -133,19 +133,24 @@ def simulate_radio(loaded: LoadedScenario, truth: Truth, rng: np.random.Generato
     tag = tag_positions(truth, t, site.robot.tag_height_m, site.robot.tag_offset_m[:2])
     true_r = true_ranges(site, tag)
 
+    # Per-anchor models (radio.anchors); the draws are the same as with one shared model,
+    # so a scenario without per-anchor parameters keeps its worlds.
+    own = [cfg.for_anchor(a) for a in ids]
     offsets = np.array([
         cfg.offset_sd_m * rng.standard_normal() + cfg.offsets_m.get(a, 0.0) for a in ids
     ])
-    err = offsets[None, :] + cfg.los_sigma_m * rng.standard_normal((n, n_anchor))
+    los = np.array([c.los_sigma_m for c in own])
+    err = offsets[None, :] + los[None, :] * rng.standard_normal((n, n_anchor))
     nlos = np.zeros((n, n_anchor), dtype=bool)
     for j in range(n_anchor):
-        ep = _nlos_states(n, cfg, rng)
+        cj = own[j]
+        ep = _nlos_states(n, cj, rng)
         in_ep = ep >= 0
         nlos[:, j] = in_ep
         if in_ep.any():
             n_ep = int(ep.max()) + 1
-            bias = cfg.nlos_bias_median_m * np.exp(cfg.nlos_bias_shape * rng.standard_normal(n_ep))
-            err[in_ep, j] += bias[ep[in_ep]] + cfg.nlos_sigma_m * rng.standard_normal(
+            bias = cj.nlos_bias_median_m * np.exp(cj.nlos_bias_shape * rng.standard_normal(n_ep))
+            err[in_ep, j] += bias[ep[in_ep]] + cj.nlos_sigma_m * rng.standard_normal(
                 int(in_ep.sum())
             )
     spike = rng.uniform(size=(n, n_anchor)) < cfg.spike_probability
@@ -155,7 +160,8 @@ def simulate_radio(loaded: LoadedScenario, truth: Truth, rng: np.random.Generato
         err[spike] = sign * mag
     measured = true_r + err
     measured = np.round(measured / cfg.quantum_m) * cfg.quantum_m
-    present = rng.uniform(size=(n, n_anchor)) >= cfg.dropout_probability
+    drop = np.array([c.dropout_probability for c in own])
+    present = rng.uniform(size=(n, n_anchor)) >= drop[None, :]
     present &= true_r <= cfg.max_range_m
     for out in cfg.outages:
         j = ids.index(out.anchor)

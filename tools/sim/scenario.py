@@ -58,6 +58,7 @@ class MotionConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         end_pause_s: Standing still after arriving back.
         turnaround_pause_s: Standing still before and after the rotation.
         laps: Number of out-and-back laps.
+        one_way: Drive out only: the run ends at ``far_x_m`` (one leg, no turnaround).
         stops: Planned stops.
     """
 
@@ -74,6 +75,7 @@ class MotionConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     end_pause_s: float = 1.0
     turnaround_pause_s: float = 0.5
     laps: int = 1
+    one_way: bool = False
     stops: list[Stop] = msgspec.field(default_factory=list)
 
 
@@ -174,6 +176,26 @@ class Outage(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     end_s: float
 
 
+class AnchorRadio(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """Per-anchor radio parameters that replace the ``[radio]`` ones for one anchor.
+
+    A real site has one anchor behind a pillar (NLOS far more often, larger bias) and
+    one mounted in the open; None keeps the ``[radio]`` value. The constant offset of an
+    uncalibrated anchor is ``radio.offsets_m``, its outages ``radio.outages``.
+
+    Attributes:
+        los_sigma_m: Line-of-sight noise σ.
+        nlos_fraction: Long-run fraction of samples in NLOS.
+        nlos_bias_median_m: Median of the per-episode NLOS bias.
+        dropout_probability: Chance that the anchor is missing from an update.
+    """
+
+    los_sigma_m: float | None = None
+    nlos_fraction: float | None = None
+    nlos_bias_median_m: float | None = None
+    dropout_probability: float | None = None
+
+
 class RadioConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """UWB two-way-ranging error model (one tag, all anchors in radio range).
 
@@ -197,6 +219,7 @@ class RadioConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         device_ids: Id the tag prints per site anchor (default: the site's
             ``device_id`` or ``id``). DWM1001 ids are 1-16 hex digits.
         outages: Anchor outage windows.
+        anchors: Per-anchor parameters by site anchor id (``AnchorRadio``).
     """
 
     update_rate_hz: float = 10.0
@@ -217,6 +240,17 @@ class RadioConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     latency_s: float = 0.0
     device_ids: dict[str, str] = msgspec.field(default_factory=dict)
     outages: list[Outage] = msgspec.field(default_factory=list)
+    anchors: dict[str, AnchorRadio] = msgspec.field(default_factory=dict)
+
+    def for_anchor(self, anchor_id: str) -> RadioConfig:
+        """This model with ``anchor_id``'s own parameters (``anchors``) applied."""
+        own = self.anchors.get(anchor_id)
+        if own is None:
+            return self
+        changes = {
+            f: getattr(own, f) for f in own.__struct_fields__ if getattr(own, f) is not None
+        }
+        return msgspec.structs.replace(self, **changes) if changes else self
 
 
 class CartographerConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -427,6 +461,8 @@ def _check(s: Scenario, site: SiteConfig) -> None:
         raise ConfigError("motion.far_x_m must be > motion.start_x_m")
     if m.laps < 1:
         raise ConfigError("motion.laps must be >= 1")
+    if m.one_way and m.laps != 1:
+        raise ConfigError("motion.one_way needs motion.laps = 1")
     if c.optimize_every_n_nodes < 1:
         raise ConfigError("cartographer.optimize_every_n_nodes must be >= 1")
     if r.spike_max_m < r.spike_min_m:
@@ -436,6 +472,18 @@ def _check(s: Scenario, site: SiteConfig) -> None:
             raise ConfigError(f"motion.stops[{i}].x_m must lie between start_x_m and far_x_m")
         if st.duration_s < 0:
             raise ConfigError(f"motion.stops[{i}].duration_s must be >= 0")
+    for aid in r.anchors:
+        if aid not in ids:
+            raise ConfigError(f"radio.anchors names unknown anchor {aid!r}")
+        ra = r.for_anchor(aid)
+        for name, value in (("los_sigma_m", ra.los_sigma_m),
+                            ("nlos_bias_median_m", ra.nlos_bias_median_m)):
+            if not (math.isfinite(value) and value > 0):
+                raise ConfigError(f"radio.anchors.{aid}.{name} must be > 0, got {value}")
+        for name, value in (("nlos_fraction", ra.nlos_fraction),
+                            ("dropout_probability", ra.dropout_probability)):
+            if not 0.0 <= value < 1.0:
+                raise ConfigError(f"radio.anchors.{aid}.{name} must be in [0, 1), got {value}")
     _check_lidar(s, site)
     for table, keys in (("radio.offsets_m", r.offsets_m), ("radio.device_ids", r.device_ids)):
         for k in keys:
@@ -538,6 +586,17 @@ def parse_scenario(text: str | bytes, source: str = "<scenario>", base: Path | N
         raise ConfigError(f"{source}: {err}") from err
     except msgspec.DecodeError as err:
         raise ConfigError(f"{source}: not valid TOML: {err}") from err
+    return check_scenario(s, source, base)
+
+
+def check_scenario(s: Scenario, source: str = "<scenario>", base: Path | None = None) -> (
+    LoadedScenario
+):
+    """Resolve the site of a decoded (or generated) scenario and validate both.
+
+    Raises:
+        ConfigError: naming the source and the offending field.
+    """
     site, declared = _resolve_site(s, base, source)
     try:
         _check(s, site)

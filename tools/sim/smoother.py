@@ -123,7 +123,7 @@ def smooth(
             if slant <= 0.0 or h2 <= 0.01:
                 continue  # inside the height difference: no horizontal information
             h = math.sqrt(h2)
-            sigma = rc.los_sigma_m * slant / h
+            sigma = rc.for_anchor(a.id).los_sigma_m * slant / h
             noise = gtsam.noiseModel.Robust.Create(
                 kernel, gtsam.noiseModel.Isotropic.Sigma(1, sigma)
             )

@@ -197,7 +197,7 @@ def _plan(m: MotionConfig) -> list[_Piece]:
                     x = wx
                 if pause > 0:
                     pieces.append(_Piece(pause, PHASE_STOP, s0=s, x0=x, direction=direction))
-            last = lap == m.laps - 1 and leg == "back"
+            last = lap == m.laps - 1 and (leg == "back" or m.one_way)
             if last:
                 break
             # In-place CCW rotation from the current heading to the opposite one.
@@ -215,7 +215,8 @@ def _plan(m: MotionConfig) -> list[_Piece]:
             pieces.append(_Piece(tp, PHASE_TURN, s0=s, x0=x, yaw0=y0 + d, turn_index=turns))
             yaw = y0 + d
             turns += 1
-    pieces.append(_Piece(m.end_pause_s, PHASE_PAUSE, s0=s, x0=x, direction=-1))
+    end_dir = 1 if m.one_way else -1
+    pieces.append(_Piece(m.end_pause_s, PHASE_PAUSE, s0=s, x0=x, direction=end_dir))
     return pieces
 
 
