@@ -88,9 +88,14 @@ along the corridor to the fix (``mirrored_observation``: same across coordinate 
 heading), so it says "the anchor is behind me" when the robot is past it. It wins on
 anchor-outage and hard-slip at cadence 90, but once the tracker locks onto the wrong
 side (NLOS, a jump it mis-attributes) the flipped entries and the re-fixes confirm each
-other and the pose runs away (two-laps at cadence 20: 14.8 m mean, 50 m max), so the
-default is ``fusion.side = "pose"``, the paper's bearing, guarded. Either way the
-geometry factor
+other and the pose runs away (two-laps at cadence 20: 14.8 m mean, 50 m max).
+The default, ``fusion.side = "range"``, takes the side from the slope of the range
+against the robot's own travel (``companion.rangeside``: the range shrinks before the
+anchor and grows past it, whatever the pose's absolute error), flips the entry the same
+way when that side is not the pose's, and falls back to the pose's side, guarded, while
+no slope is known. Measured (paper corridor at cadence 90, seed 12): uwb 9.8 m mean
+true error with the pose's side, 2.5 m with the range's; Cartographer alone 6.7 m.
+Either way the geometry factor
 (``companion.weights.geometry_factor``) ramps the weight from 0 to 1 as the predicted
 distance to the anchor exceeds the tracker's uncertainty, and a cycle with factor 0 is
 refused (``ambiguous_geometry``). A fix updates the tracker only when the factor is 1 and
@@ -109,6 +114,7 @@ import msgspec
 from companion.drift import DriftVelocity, SideTracker, compute_drift, horizontal_range
 from companion.features import FeatureBuilder
 from companion.frames import FrameCheck, SiteFrames, drift_tolerant_residual, tag_position
+from companion.rangeside import RangeSide
 from companion.weights import compute_weight, geometry_factor
 from companion.zones import ZoneSelector, ZoneTracker
 from shared.config import AnchorConfig, SiteConfig
@@ -388,6 +394,8 @@ class FusionCycle:
         )
         self._drift_anchor: str | None = None
         self._side = SideTracker(self._cfg.side_u0_m, self._cfg.side_drift_rate)
+        self._rside = RangeSide()
+        self._rside_seen: dict[str, int] = {}
         self._latest: dict[str, tuple[int, AnchorRange]] = {}
         self._unknown: dict[str, int] = {}
         self.reported_ids: set[str] = set()
@@ -569,6 +577,16 @@ class FusionCycle:
         zmap = self._zones.map
         along = zmap.along(pose.x, pose.y)
         pred = self._side.advance(along, max_step)
+        self._rside.advance(along, max_step)
+        for aid, (t_r, r_new) in self._latest.items():
+            if self._rside_seen.get(aid) == t_r:
+                continue
+            self._rside_seen[aid] = t_r
+            a_cfg = self._anchors[aid]
+            if r_new.usable and r_new.filtered_m > 0.0 and abs(pose.stamp_ns - t_r) <= (
+                self._max_age_ns
+            ):
+                self._rside.add(aid, horizontal_range(r_new.filtered_m, a_cfg.z - self._tag_h)[0])
 
         sel = self.select(anchor.id, pose.stamp_ns)
         if anchor.id != self._drift_anchor:
@@ -633,16 +651,27 @@ class FusionCycle:
             across = (anchor.y - pose.y) if zmap.axis == "x" else (anchor.x - pose.x)
             meas_off = math.sqrt(max(r_h * r_h - across * across, 0.0))
             pose_off = along - a_along
-            ref_off = pred.along_m - a_along if cfg.side == "tracked" else pose_off
-            side = math.copysign(1.0, ref_off if ref_off != 0.0 else pose_off)
+            est = self._rside.estimate(anchor.id, meas_off) if cfg.side == "range" else None
+            if est is not None and est.side != 0:
+                # The side from the range's slope against travel (companion.rangeside),
+                # not from the pose: the pose is on the wrong side exactly when it drifted.
+                side = float(est.side)
+                ref_off = side * max(meas_off, abs(pose_off))
+                geometry = 1.0
+            else:
+                # No slope-based side (too little travel yet, standing still, a noisy
+                # window): the side tracker's side in ``range`` mode (its fixes came from
+                # slope-decided sides), else as configured; guarded by its uncertainty.
+                ref_off = pred.along_m - a_along if cfg.side != "pose" else pose_off
+                side = math.copysign(1.0, ref_off if ref_off != 0.0 else pose_off)
+                geometry = geometry_factor(
+                    cfg,
+                    predicted_offset_m=ref_off,
+                    uncertainty_m=pred.uncertainty_m,
+                    measured_offset_m=meas_off,
+                )
             fix_along = a_along + side * meas_off
             inconsistency = fix_along - pred.along_m
-            geometry = geometry_factor(
-                cfg,
-                predicted_offset_m=ref_off,
-                uncertainty_m=pred.uncertainty_m,
-                measured_offset_m=meas_off,
-            )
             w, factors = compute_weight(
                 cfg,
                 turnaround=zs.turnaround,

@@ -112,6 +112,7 @@ def drift_factor(
         else:
             e, bound = inconsistency_m, uncertainty_m + cfg.drift_bound_m
         e = abs(e)
+        bound = max(bound, 0.0)  # a negative uncertainty is a caller bug; never divide by 0
         if not e > bound:
             return 1.0 if e == e else lo  # NaN: cautious
         return clamp(bound / e, lo, 1.0)

@@ -235,11 +235,13 @@ class FusionConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             drift factor (range noise, NLOS residue).
         geometry_guard: Apply the geometry factor (mirror ambiguity of a single
             range-only anchor along the corridor) and refuse ``ambiguous_geometry``.
-        side: Which side of the anchor the landmark's bearing assumes: ``pose`` (the
-            side of the Cartographer pose, the paper's predicted bearing; default) or
-            ``tracked`` (the side predicted from the last well-conditioned fixes; better on
-            some runs, but it can run away when the tracker locks onto the wrong side,
-            see ``companion.fusion``).
+        side: Which side of the anchor the landmark's bearing assumes: ``range``
+            (default: the side from the slope of the range against the robot's travel,
+            ``companion.rangeside``, falling back to ``pose`` while that slope is not
+            known), ``pose`` (the side of the Cartographer pose, the paper's predicted
+            bearing: wrong exactly when the pose has drifted past the anchor) or
+            ``tracked`` (the side predicted from the last well-conditioned fixes; it can
+            run away when the tracker locks onto the wrong side, see ``companion.fusion``).
         side_u0_m: Along-corridor uncertainty of a fresh well-conditioned fix (m).
         side_drift_rate: Along-corridor drift the pose may accumulate per metre
             travelled since the last fix (m/m); grows the side tracker's uncertainty.
@@ -269,7 +271,7 @@ class FusionConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     drift_factor: Literal["paper", "consistency", "none"] = "paper"
     drift_bound_m: _NonNegative = 0.5
     geometry_guard: bool = True
-    side: Literal["pose", "tracked"] = "pose"
+    side: Literal["range", "pose", "tracked"] = "range"
     side_u0_m: _NonNegative = 0.3
     side_drift_rate: _NonNegative = 0.2
     geometry_margin_m: _Positive = 0.5

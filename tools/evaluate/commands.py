@@ -47,11 +47,13 @@ def cmd_evaluate(
     plots: bool = True, progress: bool = True, cartographer: str = "virtual",
     overrides: dict[str, float | int | bool | str] | None = None,
     family: str | None = None, count: int = 20,
+    fusion: Sequence[tuple[str, Any]] = (),
 ) -> int:
     """Run the Table I evaluation (and optionally the sweep); print, plot, write JSON.
 
     ``family``/``count``: also ``count`` generated members of a scenario family
     (``tools.sim.family``), indices ``first_seed ..``; without ``scenarios`` only those.
+    ``fusion``: ``FusionConfig`` fields replaced in every site (``corridor.Settings``).
     """
     from tools.evaluate import corridor
     from tools.evaluate.plots import scenario_figures
@@ -65,7 +67,8 @@ def cmd_evaluate(
     ov = tuple(sorted((overrides or {}).items()))
     settings = corridor.Settings(frozen=True if frozen else None, optimize_every=optimize_every,
                                  weight_scale=weight_scale, model=model,
-                                 cartographer=cartographer, overrides=ov)
+                                 cartographer=cartographer, overrides=ov,
+                                 fusion=tuple(fusion))
     command = "uwb-carto-dev " + " ".join(sys.argv[1:]) if sys.argv else ""
     text_out = sys.stderr if as_json else sys.stdout
     doc, results = corridor.evaluate(scenarios, seeds, settings, out, jobs, progress,

@@ -52,6 +52,9 @@ class Settings:
         cartographer: ``virtual`` (the GTSAM model) or ``real`` (the library with
             simulated LiDAR, ``tools.sim.real_backend``).
         overrides: ``real`` only: Cartographer option overrides as (Lua path, value) pairs.
+        fusion: ``FusionConfig`` fields replaced in every site, as ``(name, value)``
+            pairs (e.g. ``(("side", "pose"),)`` for the paper's bearing side), so a
+            before/after comparison is one flag, not two checkouts.
     """
 
     frozen: bool | None = None
@@ -60,6 +63,7 @@ class Settings:
     model: str | None = None
     cartographer: str = "virtual"
     overrides: tuple[tuple[str, float | int | bool | str], ...] = ()
+    fusion: tuple[tuple[str, Any], ...] = ()
 
     def tag(self) -> str:
         """A short directory-safe name of these settings."""
@@ -67,7 +71,7 @@ class Settings:
             "frozen" if self.frozen else ("free" if self.frozen is False else "scn"),
             f"n{self.optimize_every}" if self.optimize_every else "nscn",
             f"w{self.weight_scale:g}",
-        ]
+        ] + [f"{k}={v}" for k, v in self.fusion]
         if self.cartographer != "virtual":
             parts.append(self.cartographer)
         if self.overrides:
@@ -122,6 +126,29 @@ class JobResult:
     wall_time_s: float = 0.0
 
 
+def with_fusion(loaded: Any, fields: Sequence[tuple[str, Any]]) -> Any:
+    """``loaded`` with these ``FusionConfig`` fields replaced (validated like a site file).
+
+    Raises:
+        ConfigError: an unknown field or a value the fusion cannot work with.
+    """
+    from shared.config import FusionConfig
+    from shared.errors import ConfigError
+
+    if not fields:
+        return loaded
+    names = set(loaded.site.fusion.__struct_fields__)
+    for k, _ in fields:
+        if k not in names:
+            raise ConfigError(f"--fusion: FusionConfig has no field {k!r}")
+    raw = msgspec.to_builtins(loaded.site.fusion) | dict(fields)
+    try:  # through msgspec so the Struct's own bounds and choices apply
+        fu = msgspec.convert(raw, FusionConfig)
+    except msgspec.ValidationError as err:
+        raise ConfigError(f"--fusion: {err}") from err
+    return msgspec.structs.replace(loaded, site=msgspec.structs.replace(loaded.site, fusion=fu))
+
+
 def _scaled(loaded: Any, scale: float) -> Any:
     if scale == 1.0:
         return loaded
@@ -165,7 +192,7 @@ def run_job(job: Job) -> JobResult:
         load_any(job.scenario), seed=job.seed, frozen=st.frozen,
         optimize_every=st.optimize_every,
     )
-    loaded = _scaled(loaded, st.weight_scale)
+    loaded = _scaled(with_fusion(loaded, st.fusion), st.weight_scale)
     world = make_world(loaded)
     site = loaded.site
     res = JobResult(job.scenario, loaded.scenario.name, job.seed, st)
