@@ -110,6 +110,20 @@ def evaluate_cmd(
         typer.Option("--set", help="real only: Cartographer option KEY=VALUE (Lua path), "
                      "repeatable"),
     ] = None,
+    family: Annotated[
+        str | None,
+        typer.Option("--family", help="also COUNT generated scenarios of this family "
+                     "(tools/sim/family.py: corridor)"),
+    ] = None,
+    count: Annotated[int, typer.Option("--count", min=1, help="members of --family")] = 20,
+    first_seed: Annotated[
+        int, typer.Option("--first-seed", min=0, help="first seed (and first family index)")
+    ] = 0,
+    fusion: Annotated[
+        list[str] | None,
+        typer.Option("--fusion", help="FusionConfig field KEY=VALUE in every site, repeatable "
+                     "(e.g. side=pose: the paper's bearing side, for a before/after)"),
+    ] = None,
 ) -> None:
     """Table I on simulated scenarios: baseline, uwb, ai and the reference smoother."""
     from shared.errors import ConfigError
@@ -128,7 +142,8 @@ def evaluate_cmd(
         sweep_seeds=sweep_seeds, sweep_cadences=cadences, sweep_weights=weights,
         sweep_mode=sweep_mode.value, model=None if model is None else str(model),
         plots=not no_plots, cartographer=cartographer.value,
-        overrides=parse_overrides(set_),
+        overrides=parse_overrides(set_), family=family, count=count, first_seed=first_seed,
+        fusion=tuple(parse_overrides(fusion).items()),
     )
     raise typer.Exit(int(rc))
 
