@@ -141,3 +141,42 @@ def test_sweep_rows_sorted_and_formatted() -> None:
     assert "best with free landmarks: optimize_every_n_nodes 10" in text
     grid = corridor.sweep_settings([90, 10], [False, True], [0.5, 1.0], None)
     assert len(grid) == 8 and len({g.tag() for g in grid}) == 8
+
+
+def test_vs_baseline_is_per_seed(evaluated: tuple[Path, dict[str, Any]]) -> None:
+    _, doc = evaluated
+    sc = doc["scenarios"]["short-corridor"]
+    v = sc["variants"]
+    for m in ("uwb", "ai"):
+        nw = sc["vs_baseline"][m]
+        assert nw["n"] == 2
+        ratios = [
+            o["error"]["mean"] / b["error"]["mean"]
+            for b, o in zip(v["baseline"]["per_seed"], v[m]["per_seed"], strict=True)
+        ]
+        assert nw["worst_mean_ratio"] == pytest.approx(max(ratios))
+        worse = [
+            b["seed"] for b, o in zip(v["baseline"]["per_seed"], v[m]["per_seed"], strict=True)
+            if o["error"]["mean"] > b["error"]["mean"] or o["error"]["max"] > b["error"]["max"]
+        ]
+        assert nw["worse_seeds"] == worse
+
+
+def test_family_member_job_and_fusion_overrides() -> None:
+    from shared.errors import ConfigError
+    from tools.sim.family import generate, spec
+
+    # Member 111 is a short one-way drive (30 m): cheap enough for the suite.
+    st = corridor.Settings(fusion=(("side", "pose"),))
+    r = corridor.run_job(corridor.Job(spec("corridor", 111), 111, st, modes=("baseline", "uwb"),
+                                      smoother=False, keep_arrays=False))
+    assert r.scenario_name == "family-corridor" and r.seed == 111
+    assert set(r.runs) == {"baseline", "uwb"}
+    assert r.runs["uwb"].summary["landmarks_sent"] > 0
+    assert "side=pose" in st.tag()
+    loaded = corridor.with_fusion(generate("corridor", 111), (("side", "pose"),))
+    assert loaded.site.fusion.side == "pose"
+    with pytest.raises(ConfigError, match="no field 'sidee'"):
+        corridor.with_fusion(loaded, (("sidee", "pose"),))
+    with pytest.raises(ConfigError, match="side"):
+        corridor.with_fusion(loaded, (("side", "left"),))
