@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 from pathlib import Path
 
 import numpy as np
@@ -31,7 +32,7 @@ def test_members_are_valid_varied_and_reproducible() -> None:
         zs = site.zones
         assert [z.anchor for z in zs] == [a.id for a in site.anchors]
         assert zs[0].start_m is None and zs[-1].end_m is None
-        assert all(a.end_m == b.start_m for a, b in zip(zs, zs[1:], strict=False))
+        assert all(a.end_m == b.start_m for a, b in itertools.pairwise(zs))
         assert 0.0 <= sc.motion.start_x_m < sc.motion.far_x_m <= site.corridor.length_m
         lengths.append(site.corridor.length_m)
         counts.append(len(site.anchors))
@@ -72,7 +73,7 @@ def test_per_anchor_radio_parameters_apply_to_that_anchor_only() -> None:
 def test_per_anchor_radio_checks() -> None:
     with pytest.raises(ConfigError, match="unknown anchor 'Z'"):
         parse_scenario(BASE + "[radio.anchors.Z]\nnlos_fraction = 0.1\n")
-    with pytest.raises(ConfigError, match="radio.anchors.C.nlos_fraction"):
+    with pytest.raises(ConfigError, match=r"radio\.anchors\.C\.nlos_fraction"):
         parse_scenario(BASE + "[radio.anchors.C]\nnlos_fraction = 1.0\n")
 
 
