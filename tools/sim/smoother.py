@@ -13,7 +13,17 @@ noise models of the scenario:
   per-anchor offset, turned into a horizontal range with the known height
   difference, σ = LOS σ scaled by slant/horizontal, in a robust kernel (NLOS and
   spikes are outliers);
-* the known start pose.
+* the known start pose;
+* the across-corridor position the scan matcher sees against the walls: a prior on the
+  local-SLAM pose per node, tight only across the heading (nodes turning in place are
+  left out), σ = the AR(1) lateral σ inflated by the square root of the nodes
+  per correlation time (the errors are correlated, not independent). Without it the
+  lateral position is only a random walk of the relative poses, and on a long corridor
+  with every anchor on one wall the ranges are symmetric about that wall: measured past
+  x ≈ 100 m the solution crossed to the mirror image (y ≈ 3.8 m in a 2.6 m corridor).
+
+``anchors = "zone"`` keeps only the range of the zone's anchor at each update (zone from
+the true position): the information the companion uses, so a second floor for it.
 
 Solved by Levenberg-Marquardt from the local-SLAM trajectory.
 """
@@ -22,10 +32,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Literal
 
 import gtsam
 import numpy as np
 
+from shared.config import SiteConfig
 from tools.sim.radio import RadioTrace
 from tools.sim.scenario import LoadedScenario
 from tools.sim.world import Odometry, Truth
@@ -65,10 +77,30 @@ def _kernel(name: str, k: float) -> gtsam.noiseModel.mEstimator.Base:
     return m.Cauchy.Create(k)
 
 
+def zone_anchor_index(site: SiteConfig, x: np.ndarray) -> np.ndarray:
+    """Index (site anchor order) of the zone's anchor at along positions ``x`` (map x)."""
+    ids = [a.id for a in site.anchors]
+    out = np.full(x.shape, -1, dtype=np.int64)
+    for z in site.zones:
+        lo = -math.inf if z.start_m is None else z.start_m
+        hi = math.inf if z.end_m is None else z.end_m
+        out[(x >= lo) & (x < hi)] = ids.index(z.anchor)
+    return out
+
+
 def smooth(
-    loaded: LoadedScenario, truth: Truth, odo: Odometry, radio: RadioTrace
+    loaded: LoadedScenario, truth: Truth, odo: Odometry, radio: RadioTrace,
+    anchors: Literal["all", "zone"] = "all",
 ) -> SmootherResult:
-    """Run the reference smoother over a whole run."""
+    """Run the reference smoother over a whole run.
+
+    Args:
+        loaded: The scenario.
+        truth: The true trajectory (start pose; zones for ``anchors = "zone"``).
+        odo: Odometry and local SLAM.
+        radio: Every tag update.
+        anchors: ``all`` (every anchor's range) or ``zone`` (only the zone anchor's).
+    """
     sc, site = loaded.scenario, loaded.site
     o, sm, rc, cfg = sc.odometry, sc.scan_matching, sc.radio, sc.smoother
     t = radio.t
@@ -105,11 +137,21 @@ def smooth(
             huber, gtsam.noiseModel.Diagonal.Sigmas(np.array([along, across, yaw_s]))
         )
         graph.add(gtsam.BetweenFactorPose2(X[i], X[i + 1], rel, noise))
+    lateral = gtsam.noiseModel.Diagonal.Sigmas(np.array([
+        1e3, max(1e-3, sm.across_sigma_m * math.sqrt(max(1.0, 2.0 * sm.correlation_s / dt))), 1e3,
+    ]))
+    for i in range(1, n):
+        # A prior on the local-SLAM pose, tight only across the heading: along and in yaw
+        # it says nothing. Across the heading is across the corridor except while turning
+        # in place, where those nodes are skipped.
+        if abs(math.sin(lth[i])) < 0.3:
+            graph.add(gtsam.PriorFactorPose2(X[i], poses[i], lateral))
+    zone_j = zone_anchor_index(site, np.interp(t, truth.t, truth.x)) if anchors == "zone" else None
     kernel = _kernel(cfg.range_kernel, cfg.kernel_k)
-    anchors = list(site.anchors)
+    site_anchors = list(site.anchors)
     n_range = 0
     tag_h = site.robot.tag_height_m
-    for j, a in enumerate(anchors):
+    for j, a in enumerate(site_anchors):
         key = gtsam.symbol("a", j)
         pt = np.array([a.x, a.y])
         values.insert(key, pt)
@@ -117,7 +159,8 @@ def smooth(
         dz = a.z - tag_h
         off = float(radio.offsets[j]) if cfg.known_offsets else 0.0
         col = radio.measured[:, j]
-        for i in np.flatnonzero(np.isfinite(col)).tolist():
+        usable = np.isfinite(col) if zone_j is None else np.isfinite(col) & (zone_j == j)
+        for i in np.flatnonzero(usable).tolist():
             slant = float(col[i]) - off
             h2 = slant * slant - dz * dz
             if slant <= 0.0 or h2 <= 0.01:
