@@ -120,6 +120,7 @@ class JobResult:
     settings: Settings
     runs: dict[str, RunResult] = field(default_factory=dict)
     smoother_error: dict[str, float] | None = None
+    smoother_zone_error: dict[str, float] | None = None
     smoother_xy: np.ndarray | None = None
     smoother_t: np.ndarray | None = None
     site: dict[str, Any] | None = None
@@ -240,6 +241,10 @@ def run_job(job: Job) -> JobResult:
             sxy = ep.smoother.at(a["t"])
             s = stats(position_errors(sxy, a["true_xy"]))
             res.smoother_error = {"mean": s.mean, "std": s.std, "max": s.max, "rmse": s.rmse}
+            if ep.smoother_zone is not None:
+                sz = stats(position_errors(ep.smoother_zone.at(a["t"]), a["true_xy"]))
+                res.smoother_zone_error = {"mean": sz.mean, "std": sz.std, "max": sz.max,
+                                           "rmse": sz.rmse}
             res.smoother_xy = sxy if job.keep_arrays else None
             res.smoother_t = a["t"]
             if out is not None:
@@ -318,6 +323,15 @@ def aggregate(results: Sequence[JobResult]) -> dict[str, Any]:
             variants[m] = v
         sm = [r.smoother_error for r in rs if r.smoother_error is not None]
         smoother = {k: _ms(s[k] for s in sm) for k in METRICS} if sm else None
+        sz = [r.smoother_zone_error for r in rs if r.smoother_zone_error is not None]
+        smoother_zone = {k: _ms(s[k] for s in sz) for k in METRICS} if sz else None
+        # The references must be floors: per run, below every causal mode's mean error.
+        floor_violations = [
+            {"seed": r.seed, "mode": m, "reference": ref}
+            for r in rs for m in modes
+            for ref, e in (("all", r.smoother_error), ("zone", r.smoother_zone_error))
+            if e is not None and e["mean"] > r.runs[m].summary["error"]["mean"]
+        ]
         reductions: dict[str, Any] = {}
         pairs = [(a, b) for a, b in (("uwb", "baseline"), ("ai", "baseline"), ("ai", "uwb"))
                  if a in variants and b in variants]
@@ -348,7 +362,8 @@ def aggregate(results: Sequence[JobResult]) -> dict[str, Any]:
             "optimize_every_n_nodes": s0.get("optimize_every_n_nodes"),
             "settings": asdict(rs[0].settings), "variants": variants,
             "smoother": smoother, "reductions_pct": reductions, "ratio_to_smoother": ratio,
-            "vs_baseline": never_worse,
+            "vs_baseline": never_worse, "smoother_zone": smoother_zone,
+            "floor_violations": floor_violations,
             "job_wall_time_s": _ms(r.wall_time_s for r in rs),
         }
     return out
@@ -566,6 +581,12 @@ def format_table(doc: dict[str, Any], paper: bool = True) -> str:
                 f"(seed {nw['worst_mean_seed']}), worst max ratio {_f(nw['worst_max_ratio'])} "
                 f"(seed {nw['worst_max_seed']}); worse in mean or max on "
                 f"{len(nw['worse_seeds'])}/{nw['n']} seeds {nw['worse_seeds'][:12]}")
+        if sc.get("smoother_zone"):
+            fv = sc.get("floor_violations", [])
+            lines.append(
+                f"reference smoother, all anchors {_pm(sc['smoother']['mean'], 3)} m, zone anchor "
+                f"only {_pm(sc['smoother_zone']['mean'], 3)} m; runs where a causal mode is below "
+                f"a reference: {len(fv)}")
         if sc["ratio_to_smoother"]:
             lines.append("true error / reference smoother (per seed): " + ", ".join(
                 f"{m} mean {_pm(r['mean'], 1)}x" for m, r in sc["ratio_to_smoother"].items()))

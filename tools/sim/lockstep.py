@@ -174,6 +174,8 @@ class Summary(msgspec.Struct, frozen=True):
         error_across: |across-corridor (y) error|.
         final_error_m: True error at the end of the run.
         smoother: True error of the reference smoother (None when not run).
+        smoother_zone: The same with only the zone anchor's ranges (the information the
+            companion uses; None when not run).
         landmarks_sent: Cycles that sent a landmark.
         reasons: Count of each no-landmark reason.
         optimizations: Global optimizations run.
@@ -218,6 +220,7 @@ class Summary(msgspec.Struct, frozen=True):
     along_gain: float
     cartographer: str = "virtual"
     upstream_commit: str | None = None
+    smoother_zone: Stats | None = None
     overrides: dict[str, float | int | bool | str] = msgspec.field(default_factory=dict)
     warnings: list[str] = msgspec.field(default_factory=list)
 
@@ -286,6 +289,7 @@ class Episode:
         smoother: The reference smoother, None when not run.
         wall_time_s: Wall time of the lockstep loop.
         smoother_wall_time_s: Wall time of the smoother.
+        smoother_zone: The single-anchor reference smoother (``anchors = "zone"``).
     """
 
     world: World
@@ -295,6 +299,7 @@ class Episode:
     smoother: SmootherResult | None
     wall_time_s: float
     smoother_wall_time_s: float
+    smoother_zone: SmootherResult | None = None
 
     @property
     def anchors(self) -> tuple[str, ...]:
@@ -375,6 +380,9 @@ class Episode:
         sm_stats = None
         if self.smoother is not None:
             sm_stats = stats(position_errors(self.smoother.at(a["t"]), a["true_xy"]))
+        sz_stats = None
+        if self.smoother_zone is not None:
+            sz_stats = stats(position_errors(self.smoother_zone.at(a["t"]), a["true_xy"]))
         sim = float(a["t"][-1] - a["t"][0]) if len(a["t"]) else 0.0
         bs = self.backend.stats()
         real = self.backend.kind == "real"
@@ -393,6 +401,7 @@ class Episode:
             error_across=stats(np.abs(a["est_xy"][:, 1] - a["true_xy"][:, 1])),
             final_error_m=float(err[-1]) if err.size else math.nan,
             smoother=sm_stats,
+            smoother_zone=sz_stats,
             landmarks_sent=int(a["landmark"].sum()),
             reasons=reasons,
             optimizations=bs.optimizations,
@@ -568,13 +577,15 @@ def run_episode(
     wall = time.perf_counter() - wall0
 
     sm: SmootherResult | None = None
+    sz: SmootherResult | None = None
     sm_wall = 0.0
     run_sm = sc.smoother.enabled if with_smoother is None else with_smoother
     if run_sm:
         w0 = time.perf_counter()
         sm = smooth(loaded, truth, odo, radio)
         sm_wall = time.perf_counter() - w0
-    return Episode(world, mode, records, backend, sm, wall, sm_wall)
+        sz = smooth(loaded, truth, odo, radio, anchors="zone")
+    return Episode(world, mode, records, backend, sm, wall, sm_wall, sz)
 
 
 def make_backend(kind: Kind, loaded: LoadedScenario, truth: Truth, odometry: Odometry,

@@ -180,3 +180,11 @@ def test_family_member_job_and_fusion_overrides() -> None:
         corridor.with_fusion(loaded, (("sidee", "pose"),))
     with pytest.raises(ConfigError, match="side"):
         corridor.with_fusion(loaded, (("side", "left"),))
+
+
+def test_both_reference_smoothers_are_floors(evaluated: tuple[Path, dict[str, Any]]) -> None:
+    _, doc = evaluated
+    sc = doc["scenarios"]["short-corridor"]
+    assert sc["smoother_zone"]["mean"]["n"] == 2
+    # Every run: the all-anchor and the zone-anchor smoother below every causal mode.
+    assert sc["floor_violations"] == []

@@ -38,3 +38,16 @@ def test_smoother_survives_heavy_nlos_and_spikes() -> None:
     err = position_errors(sm.at(world.truth.t), np.stack([world.truth.x, world.truth.y], axis=1))
     assert err.mean() < 0.4
     assert sm.range_factors > 0.8 * np.isfinite(world.radio.measured).sum()
+
+
+def test_long_one_wall_corridor_stays_on_the_right_side_of_the_anchors() -> None:
+    # Generated member 5: 195 m, two anchors 180 m apart on one wall. Without the lateral
+    # prior the solution crossed the wall line to the mirror image (|Δy| 6 m).
+    from tools.sim.family import generate
+
+    loaded = generate("corridor", 5)
+    w = make_world(loaded)
+    r = smooth(loaded, w.truth, w.odometry, w.radio)
+    y = np.interp(w.truth.t, r.t, r.y)
+    assert np.abs(y - w.truth.y).max() < 1.5
+    assert (y < loaded.site.corridor.width_m).all()
