@@ -79,6 +79,9 @@ TICK_S = 0.25
 LINK_CHECK_S = 1.0
 """Period of the network link check."""
 
+LINK_GRACE_S = 3.0
+"""How long the link may be down before it is logged (it takes a moment after opening)."""
+
 EXTEND_EVERY_S = 5.0
 """Period of ``EXTEND_TIMEOUT_USEC`` while not READY (each extends by 3x this)."""
 
@@ -513,20 +516,25 @@ class EdgeDaemon:
             # collection costs microseconds instead of tens of ms of latency.
             gc.collect()
             gc.freeze()
+        down_since: float | None = None
         while True:
             up = self.publisher is not None and self._link_up(self.publisher)
             if up:
-                if self.network != "up":
-                    self._link_log.cleared("a router/peer is linked")
-                    self.network_error = ""
+                self._link_log.cleared("a router/peer is linked")  # no-op unless it was down
+                self.network_error = ""
                 self.network = "up"
                 self._maybe_ready()
             else:
                 self.network = "down"
                 self.network_error = "no router or peer linked (check the connect endpoints)"
-                self._link_log.failed(
-                    f"{self.network_error}; {self.unsent} records unsent so far"
-                )
+                now = time.monotonic()
+                down_since = now if down_since is None else down_since
+                # A link takes a moment after the session opens: warn only when it
+                # stays down (then every log_every_s, with the endpoints to check).
+                if now - down_since >= LINK_GRACE_S:
+                    self._link_log.failed(self.network_error)
+            if up:
+                down_since = None
             self._set_status(self._status_text())
             await asyncio.sleep(LINK_CHECK_S)
 

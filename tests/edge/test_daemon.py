@@ -230,3 +230,40 @@ def test_unreachable_network_is_waited_out_and_counted(tmp_path: Path) -> None:
     gaps = [b - a for a, b in itertools.pairwise(attempts)]
     assert len(attempts) == 4 and gaps[-1] >= 0.19  # 0.05, 0.1, 0.2 (capped)
     assert daemon.unsent == 1 and daemon.network == "up" and pub.closed
+
+
+def test_a_dead_peer_link_warns_and_counts_unsent(
+    tmp_path: Path, caplog: object, monkeypatch: object
+) -> None:
+    import logging
+
+    import pytest
+
+    import edge.daemon as daemon_mod
+
+    assert isinstance(caplog, pytest.LogCaptureFixture)
+    assert isinstance(monkeypatch, pytest.MonkeyPatch)
+    monkeypatch.setattr(daemon_mod, "LINK_GRACE_S", 0.2)
+    monkeypatch.setattr(daemon_mod, "LINK_CHECK_S", 0.1)
+    caplog.set_level(logging.WARNING, logger="uwb-edge")
+
+    class DeadLink(ListPublisher):
+        def connected(self) -> bool:
+            return False  # the session opened, but no peer ever linked
+
+    pub = DeadLink()
+    src = create_source(f"serial://{tmp_path / 'none'}")
+    daemon = EdgeDaemon(SITE, src, lambda: pub)
+    frames = [Frame("dwm1001-lec", (RawRange("022E", 5.0),))]
+
+    async def main() -> int:
+        task = asyncio.create_task(daemon.run())
+        await asyncio.sleep(0.6)
+        daemon._handle(1_000_000_000, frames)
+        daemon.request_stop("test")
+        return await task
+
+    assert asyncio.run(main()) == 0
+    assert daemon.network == "down" and not daemon.ready
+    assert daemon.unsent == 1 and daemon.published == 0
+    assert any("no router or peer linked" in r.getMessage() for r in caplog.records)
