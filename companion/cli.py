@@ -498,6 +498,8 @@ def replay_cmd(
         f"{summary.bad_records} bad, {summary.pose_errors} pose errors; the bag holds "
         f"{summary.recorded_lists} lists ({summary.recorded_nonempty} non-empty)"
     )
+    for w in summary.warnings:
+        typer.echo(f"replay: warning: {w}", err=True)
     typer.echo(msgspec.json.encode(summary).decode())
 
 

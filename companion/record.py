@@ -288,6 +288,8 @@ class ReplaySummary(msgspec.Struct, frozen=True):
         mean_weight: Mean translation weight of the landmarks produced (0 if none).
         recorded_lists: LandmarkLists in the bag (what the live run published).
         recorded_nonempty: Of those, the non-empty ones.
+        warnings: What went wrong for the whole replay (a landmark mode that produced no
+            landmark, site warnings the status records carried).
     """
 
     cycles: int
@@ -300,6 +302,7 @@ class ReplaySummary(msgspec.Struct, frozen=True):
     mean_weight: float
     recorded_lists: int
     recorded_nonempty: int
+    warnings: list[str] = msgspec.field(default_factory=list)
 
 
 def replay_outputs(
@@ -383,7 +386,18 @@ def replay_bag(
                 weights.append(lm.translation_weight)
         else:
             reasons[p.status.reason or "none"] += 1
+    warnings: list[str] = []
+    nonempty = sum(1 for p in published if p.landmarks)
+    mode = site.companion.mode
+    if mode != "baseline" and published and nonempty == 0:
+        top = ", ".join(f"{k} {n}" for k, n in reasons.most_common(4))
+        warnings.append(f"mode {mode} published no landmark in {len(published)} cycles "
+                        f"(reasons: {top})")
+    for p in published:
+        if p.status.site_warning and p.status.site_warning not in warnings:
+            warnings.append(p.status.site_warning)
     return ReplaySummary(
+        warnings=warnings,
         cycles=len(published),
         nonempty=sum(1 for p in published if p.landmarks),
         reasons=dict(reasons),

@@ -6,6 +6,7 @@ import math
 import threading
 from pathlib import Path
 
+import msgspec
 import pytest
 
 from companion.app import AppConfig, CompanionApp
@@ -124,6 +125,14 @@ def test_replay_runs_the_fusion_over_a_bag(tmp_path: Path) -> None:
         assert s.mean_weight > 0
     base = replay_bag(bag, with_companion(site, mode="baseline"), CODEC)
     assert base.nonempty == 0 and base.reasons == {"baseline": 40}
+    assert s.warnings == [] and base.warnings == []  # baseline sends none on purpose
+    # The same bag on a site whose anchor ids the recorded ranges never use.
+    other = msgspec.structs.replace(site, anchors=[
+        msgspec.structs.replace(a, id=f"S{i}") for i, a in enumerate(site.anchors)],
+        zones=[msgspec.structs.replace(z, anchor=f"S{i}") for i, z in enumerate(site.zones)])
+    bad = replay_bag(bag, other, CODEC)
+    assert bad.nonempty == 0
+    assert bad.warnings and bad.warnings[0].startswith("mode uwb published no landmark")
 
 
 def test_live_record_next_to_the_running_app_and_app_record_option(tmp_path: Path) -> None:
