@@ -1,0 +1,18 @@
+"""Paired before/after runs: same worlds, per-seed never-worse figures."""
+
+from __future__ import annotations
+
+from tools.evaluate.paired import run
+
+
+def test_paired_family_member_before_after() -> None:
+    # Member 111 of the corridor family is a 30 m one-way drive: cheap for the suite.
+    doc = run("family:corridor", [111], [("before", "uwb", {"side": "pose"}),
+                                         ("after", "uwb", {})], recommended=False)
+    (row,) = doc["rows"]
+    assert row["seed"] == 111 and set(row) == {"seed", "baseline", "before", "after"}
+    for name in ("before", "after"):
+        v = doc["variants"][name]
+        assert v["worst_mean_ratio"] == row[name][0] / row["baseline"][0]
+        assert v["worse_seeds"] == ([111] if row[name][0] > row["baseline"][0]
+                                    or row[name][1] > row["baseline"][1] else [])

@@ -1,0 +1,119 @@
+r"""Before/after on the same worlds: baseline and fusion variants, per seed, never-worse check.
+
+Each seed generates one world; Cartographer alone (``baseline``) and every variant (a
+fusion mode plus ``FusionConfig`` fields replaced) run on it, so a difference is the
+variant's and not the world's. A variant is ``NAME=MODE`` or ``NAME=MODE:key=value,...``
+(e.g. ``before=uwb:side=pose after=uwb``). ``--scenario family:corridor`` runs members
+``first-seed ..`` of that family, each with its index as the seed. Rows flagged ``!``
+are worse than baseline in mean or max true error.
+
+Usage::
+
+    python -m tools.evaluate.paired --scenario paper-corridor --first-seed 10 --seeds 20 \\
+        before=uwb:side=pose after=uwb [--recommended] [--cartographer real --set K=V ...]
+
+The last line printed is one JSON object: per variant the worst per-seed ratio to
+baseline (mean and max) and how many seeds were worse.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from typing import Any
+
+
+def _variant(text: str) -> tuple[str, str, dict[str, Any]]:
+    from tools.sim.cli import parse_overrides
+
+    name, sep, rest = text.partition("=")
+    if not sep or not name:
+        raise SystemExit(f"variant {text!r}: expected NAME=MODE[:key=value,...]")
+    mode, _, fields = rest.partition(":")
+    if mode not in ("uwb", "ai"):
+        raise SystemExit(f"variant {text!r}: mode must be uwb or ai")
+    return name, mode, parse_overrides([f for f in fields.split(",") if f])
+
+
+def run(scenario: str, seeds: list[int], variants: list[tuple[str, str, dict[str, Any]]],
+        recommended: bool, cartographer: str = "virtual",
+        overrides: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Run baseline and every variant on each seed's world; per-seed errors and worst ratios."""
+    from tools.evaluate.corridor import _predictor, with_fusion
+    from tools.sim.family import load_any
+    from tools.sim.lockstep import make_world, run_episode
+    from tools.sim.scenario import with_overrides
+
+    rows: list[dict[str, Any]] = []
+    for seed in seeds:
+        member = scenario.startswith("family:") and scenario.count(":") == 1
+        ls = with_overrides(load_any(f"{scenario}:{seed}" if member else scenario), seed=seed,
+                            frozen=True if recommended else None,
+                            optimize_every=10 if recommended else None)
+        world = make_world(ls)
+        kw: dict[str, Any] = {"world": world, "with_smoother": False,
+                              "cartographer": cartographer, "overrides": dict(overrides or {})}
+        b = run_episode(ls, "baseline", **kw).summary().error
+        row: dict[str, Any] = {"seed": seed, "baseline": [b.mean, b.max]}
+        line = f"{scenario[:24]:24} {seed:5d} baseline {b.mean:6.2f} {b.max:6.2f} |"
+        for name, mode, fields in variants:
+            lv = with_fusion(ls, tuple(fields.items()))
+            pred = _predictor(lv.site, None) if mode == "ai" else None
+            e = run_episode(lv, mode, predictor=pred, **kw).summary().error  # type: ignore[arg-type]
+            row[name] = [e.mean, e.max]
+            flag = "!" if e.mean > b.mean or e.max > b.max else " "
+            line += f" {name} {e.mean:6.2f} {e.max:6.2f}{flag}"
+        print(line, flush=True)
+        rows.append(row)
+    summary: dict[str, Any] = {}
+    for name, _, _ in variants:
+        rm = [(r[name][0] / r["baseline"][0], r["seed"]) for r in rows if r["baseline"][0] > 0]
+        rx = [(r[name][1] / r["baseline"][1], r["seed"]) for r in rows if r["baseline"][1] > 0]
+        worse = [r["seed"] for r in rows
+                 if r[name][0] > r["baseline"][0] or r[name][1] > r["baseline"][1]]
+        summary[name] = {
+            "worst_mean_ratio": max(rm)[0] if rm else math.nan,
+            "worst_mean_seed": max(rm)[1] if rm else None,
+            "worst_max_ratio": max(rx)[0] if rx else math.nan,
+            "worst_max_seed": max(rx)[1] if rx else None,
+            "mean_error_m": sum(r[name][0] for r in rows) / len(rows),
+            "worse_seeds": worse,
+        }
+    return {"scenario": scenario, "seeds": seeds, "recommended": recommended,
+            "cartographer": cartographer,
+            "baseline_mean_error_m": sum(r["baseline"][0] for r in rows) / len(rows),
+            "variants": summary, "rows": rows}
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Command line (see the module docstring)."""
+    from tools.sim.cli import parse_overrides
+
+    p = argparse.ArgumentParser(prog="python -m tools.evaluate.paired", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("variants", nargs="+", help="NAME=MODE[:key=value,...]")
+    p.add_argument("--scenario", default="paper-corridor",
+                   help="scenario name/file or family:NAME:INDEX")
+    p.add_argument("--seeds", type=int, default=10)
+    p.add_argument("--first-seed", type=int, default=0)
+    p.add_argument("--recommended", action="store_true",
+                   help="frozen anchors, optimize_every_n_nodes 10")
+    p.add_argument("--cartographer", choices=("virtual", "real"), default="virtual")
+    p.add_argument("--set", action="append", default=[], help="real: Lua option KEY=VALUE")
+    a = p.parse_args(argv)
+    doc = run(a.scenario, list(range(a.first_seed, a.first_seed + a.seeds)),
+              [_variant(v) for v in a.variants], a.recommended, a.cartographer,
+              parse_overrides(a.set))
+    for name, s in doc["variants"].items():
+        print(f"{name}: mean {s['mean_error_m']:.2f} m (baseline "
+              f"{doc['baseline_mean_error_m']:.2f}); worst per-seed ratio to baseline: mean "
+              f"{s['worst_mean_ratio']:.2f} (seed {s['worst_mean_seed']}), max "
+              f"{s['worst_max_ratio']:.2f} (seed {s['worst_max_seed']}); worse in "
+              f"{len(s['worse_seeds'])}/{len(doc['seeds'])} {s['worse_seeds']}")
+    print(json.dumps({k: v for k, v in doc.items() if k != "rows"}))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
