@@ -1,4 +1,4 @@
-"""The companion's Zenoh/thread shell around ``companion.loop.CompanionLoop``.
+"""The companion's Zenoh/thread shell around ``companion.core.loop.CompanionLoop``.
 
 ``CompanionApp(session, site, config)`` subscribes to the edge's range records
 (``shared.keys.ranges``) and liveliness token (``shared.keys.edge_alive``, with history),
@@ -8,7 +8,7 @@ and publishes what the loop returns: the LandmarkList (CDR, every cycle) and the
 ``CompanionStatus`` (``shared.keys.status``), and at ``site.companion.markers_hz`` the
 RViz/Foxglove MarkerArray (``companion.ros.markers.MarkerStream``) on the bridge's
 ``uwb_carto/markers`` topic. Every rule (rate gate, degraded mode, gap
-and clock accounting, the status record) is the loop's; see ``companion.loop``.
+and clock accounting, the status record) is the loop's; see ``companion.core.loop``.
 
 Threading: Zenoh callbacks only enqueue (bytes, arrival time); one worker thread decodes,
 runs the loop and publishes, so the loop needs no lock. A full queue drops the newest
@@ -32,8 +32,8 @@ from typing import TYPE_CHECKING, Any, Final
 
 import msgspec
 
+from companion.core.loop import CompanionLoop, Notice, Output, Published
 from companion.errors import CompanionError
-from companion.loop import CompanionLoop, Notice, Output, Published
 from companion.ros.bridge import BridgeConfig, ZenohBridge
 from companion.ros.markers import MarkerStream
 from companion.ros.messages import RosCodec, get_codec
@@ -46,8 +46,8 @@ from shared.records import encode as encode_record
 if TYPE_CHECKING:
     import zenoh
 
-    from companion.predictor import DriftPredictor
-    from companion.record import BagRecorder
+    from companion.core.predictor import DriftPredictor
+    from companion.recording.record import BagRecorder
 
 log = logging.getLogger(__name__)
 
@@ -313,20 +313,20 @@ def run_companion(
     """Run the app until ``stop`` is set (or ``duration_s`` passes); return its counters.
 
     ``warnings``, when given, receives the run's summary warnings
-    (``companion.loop.CompanionLoop.summary_warnings``: no landmark in the whole run, site
+    (``companion.core.loop.CompanionLoop.summary_warnings``: no landmark in the whole run, site
     mistakes), which are also logged at the end.
 
     Raises:
         ModelError: ``model`` names a file that does not exist, or an unusable model.
     """
-    from companion.predictor import load_predictor
+    from companion.core.predictor import load_predictor
 
     # Everything that can refuse the configuration comes before the bag is created, so
     # a bad option leaves no half-written bag behind.
     predictor = load_predictor(site.fusion, model) if site.companion.mode == "ai" else None
     app = CompanionApp(session, site, config, predictor=predictor)
     if record:
-        from companion.record import BagRecorder
+        from companion.recording.record import BagRecorder
 
         app.recorder = BagRecorder(record, get_codec(config.bridge.distro))
     try:

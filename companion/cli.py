@@ -109,7 +109,7 @@ def anchors_pbstream(
     ] = None,
 ) -> None:
     """Write the site's anchors as frozen Cartographer landmarks (load_state_filename)."""
-    from companion.pbstream import describe, read_pbstream, write_site_pbstream
+    from companion.ros.pbstream import describe, read_pbstream, write_site_pbstream
     from shared.config import load_site
     from shared.errors import ConfigError
 
@@ -438,11 +438,11 @@ def record_cmd(
     ] = False,
 ) -> None:
     """Record ranges, poses, landmarks and status to a rosbag2 MCAP (Foxglove/RViz)."""
-    from companion.record import record_live
+    from companion.recording.record import record_live
     from companion.ros.messages import get_codec
 
     if recover:
-        from companion.bagsafe import recover_bag
+        from companion.recording.bagsafe import recover_bag
 
         rep = recover_bag(out)
         what = "recovered" if rep.recovered else "already complete"
@@ -481,8 +481,8 @@ def replay_cmd(
     """Feed a recorded bag back through the companion loop offline and print a summary."""
     import msgspec
 
-    from companion.predictor import load_predictor
-    from companion.record import replay_bag
+    from companion.core.predictor import load_predictor
+    from companion.recording.record import replay_bag
     from companion.ros.messages import get_codec
 
     s = _site(site, mode=mode, map_frame=map_frame, odom_frame=odom_frame)

@@ -110,7 +110,7 @@ class RobotConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             horizontal part moves the point the range is measured from; z only says how
             high the tracking frame is: it sits ``tag_height_m - z`` above the floor,
             so the anchors' z in the tracking (and map) frame is
-            ``anchor.z - tag_height_m + z`` (``companion.frames.landmark_z``).
+            ``anchor.z - tag_height_m + z`` (``companion.core.frames.landmark_z``).
     """
 
     max_speed_mps: _Positive = 1.5
@@ -122,7 +122,7 @@ class DockConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """The robot's start pose (its tracking frame) in the site frame: a dock.
 
     Cartographer holds its first submap at identity, so its ``map`` frame is this pose;
-    ``companion.frames`` converts between the two with it.
+    ``companion.core.frames`` converts between the two with it.
 
     Attributes:
         x_m: Site-frame x of the start pose (m).
@@ -230,7 +230,7 @@ class FusionConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         drift_factor: ``paper`` (default: ``1 - drift / drift_scale_m``, eq. 4), ``consistency``
             (1 while the UWB fix agrees with the side tracker's prediction within its
             uncertainty plus ``drift_bound_m``, then ``bound / inconsistency``, Huber-like)
-            or ``none`` (always 1). See ``companion.weights``.
+            or ``none`` (always 1). See ``companion.core.weights``.
         drift_bound_m: Slack added to the tracker's uncertainty in the ``consistency``
             drift factor (range noise, NLOS residue).
         geometry_guard: Apply the geometry factor (mirror ambiguity of a single
@@ -241,7 +241,7 @@ class FusionConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             known), ``pose`` (the side of the Cartographer pose, the paper's predicted
             bearing: wrong exactly when the pose has drifted past the anchor) or
             ``tracked`` (the side predicted from the last well-conditioned fixes; it can
-            run away when the tracker locks onto the wrong side, see ``companion.fusion``).
+            run away when the tracker locks onto the wrong side, see ``companion.core.fusion``).
         side_u0_m: Along-corridor uncertainty of a fresh well-conditioned fix (m).
         side_drift_rate: Along-corridor drift the pose may accumulate per metre
             travelled since the last fix (m/m); grows the side tracker's uncertainty.

@@ -193,7 +193,7 @@ class EdgeHealth(msgspec.Struct, array_like=True, frozen=True, tag="h", tag_fiel
 class WeightFactors(msgspec.Struct, array_like=True, frozen=True):
     """Every factor of the landmark weight (eq. 4), for the status record.
 
-    ``geometry`` (appended) is the mirror-ambiguity guard of ``companion.weights``.
+    ``geometry`` (appended) is the mirror-ambiguity guard of ``companion.core.weights``.
     """
 
     base: float
@@ -208,7 +208,7 @@ class WeightFactors(msgspec.Struct, array_like=True, frozen=True):
 class Reason(StrEnum):
     """Why a cycle published no landmark (``CompanionStatus.reason``; a str on the wire).
 
-    From the fusion cycle (``companion.fusion``): ``baseline`` (the mode publishes none),
+    From the fusion cycle (``companion.core.fusion``): ``baseline`` (the mode publishes none),
     ``pose_glitch`` (a non-adjacent zone jump is being rejected), ``no_range`` (the zone's
     anchor never reported), ``unknown_anchor`` (flagged unknown by the edge, or only ids
     the site does not know reported: an edge/companion site mismatch), ``stale`` (range
@@ -217,7 +217,7 @@ class Reason(StrEnum):
     ``degenerate_geometry`` (pose on the anchor, bearing undefined),
     ``ambiguous_geometry`` (the mirror ambiguity along the corridor, weight 0),
     ``bad_pose`` (non-finite pose), ``pose_out_of_order`` (stamp not after the last).
-    From the loop (``companion.loop``): ``edge_lost`` (the edge's liveliness token went),
+    From the loop (``companion.core.loop``): ``edge_lost`` (the edge's liveliness token went),
     ``edge_stale`` (no range record for ``companion.edge_timeout_s``), ``pose_stale`` (no
     pose for ``companion.pose_timeout_s``), ``no_pose`` (the pose could not be looked up).
     """
@@ -285,7 +285,7 @@ class CompanionStatus(msgspec.Struct, array_like=True, frozen=True, tag="s", tag
             reordered or duplicated on the way), not an edge restart.
         map_x: Pose x in Cartographer's map frame (m); ``x``/``y`` are the site frame.
         map_y: Pose y in Cartographer's map frame (m).
-        frame_check: The start-pose consistency check (``companion.frames.FrameCheck``):
+        frame_check: The start-pose consistency check (``companion.core.frames.FrameCheck``):
             ``pending``, ``ok`` or ``mismatch`` (the site's ``[frame.dock]`` disagrees
             with the ranges), "" when not run.
         frame_residual_m: The check's median |measured − predicted| horizontal range (m).

@@ -3,7 +3,7 @@
 Pure: ``MarkerStream(site, codec, rate_hz)`` decides which cycles get an array and
 returns its bytes (the companion's shell publishes them); ``site_markers(layout, ...)``
 and ``cycle_markers(layout, view, ...)`` build
-``Marker`` values from ``companion.scene`` (the same picture ``uwb-carto view`` draws);
+``Marker`` values from ``companion.view.scene`` (the same picture ``uwb-carto view`` draws);
 ``MarkerCodec(codec)`` turns a list of them into the CDR bytes of a MarkerArray with
 rosbags' typestore (the message definitions of the codec's distro) and back.
 
@@ -21,7 +21,7 @@ What the array shows (namespaces, ids):
 ============== ===================================================================
 
 Frames: markers are in the map frame (``frame_id``, default ``map``): the site
-coordinates of the layout go through ``companion.frames.SiteFrames.point_to_map``, so
+coordinates of the layout go through ``companion.core.frames.SiteFrames.point_to_map``, so
 they line up with Cartographer's map in RViz. The dynamic markers carry a lifetime of a few
 publishing periods, so they vanish when the companion stops.
 """
@@ -34,10 +34,10 @@ from typing import Any, Final
 
 import msgspec
 
+from companion.core.frames import Rigid2, SiteFrames
 from companion.errors import RosMessageError
-from companion.frames import Rigid2, SiteFrames
 from companion.ros.messages import MARKER_ARRAY, RosCodec, stamp_from_ros
-from companion.scene import (
+from companion.view.scene import (
     ACTIVE_COLOR,
     ANCHOR_COLOR,
     OUTLINE_COLOR,
@@ -289,7 +289,7 @@ class MarkerStream:
 
     def __init__(self, site: Any, codec: RosCodec, rate_hz: float = 2.0,
                  frame_id: str = "map") -> None:
-        from companion.scene import site_layout
+        from companion.view.scene import site_layout
 
         if rate_hz <= 0:
             raise RosMessageError(f"marker rate must be > 0 Hz, got {rate_hz}")
@@ -322,7 +322,7 @@ class MarkerStream:
             yaw_map: The heading in the map frame at the cycle's stamp, if known (makes the
                 observation arrow the published entry exactly).
         """
-        from companion.scene import Entry, cycle_view
+        from companion.view.scene import Entry, cycle_view
 
         if not self.due(status.stamp_ns):
             return None

@@ -18,7 +18,7 @@ Public API (the virtual Cartographer of the simulator uses the same names):
 * ``legacy_landmark_list_hash()`` – the RIHS01 hash of the pre-2018 definition (array
   named ``landmark``): same bytes, different hash.
 * Value types: ``Transform``, ``PoseStamped``, ``LandmarkEntry``, ``LandmarkList`` and the
-  ``Observation`` protocol that ``companion.fusion.LandmarkObservation`` satisfies.
+  ``Observation`` protocol that ``companion.core.fusion.LandmarkObservation`` satisfies.
 * Converters between the value types and rosbags message objects: ``transform_to_ros``,
   ``transform_from_ros``, ``pose_stamped_to_ros``, ``pose_stamped_from_ros``,
   ``landmark_list_from_ros``; ``stamp_to_ros`` / ``stamp_from_ros`` for times.
@@ -155,7 +155,7 @@ class LandmarkList(msgspec.Struct, frozen=True):
 class Observation(Protocol):
     """What ``encode_landmark_list`` needs of an observation.
 
-    ``companion.fusion.LandmarkObservation`` has exactly these attributes: an anchor
+    ``companion.core.fusion.LandmarkObservation`` has exactly these attributes: an anchor
     position in the tracking frame with identity rotation, and the two weights.
     """
 
@@ -386,7 +386,7 @@ class RosCodec:
         Args:
             stamp_ns: Header stamp: the pose stamp the observations refer to.
             frame_id: Header frame (the tracking frame; no leading slash).
-            observations: ``companion.fusion.LandmarkObservation`` or compatible.
+            observations: ``companion.core.fusion.LandmarkObservation`` or compatible.
 
         Raises:
             RosMessageError: leading slash in ``frame_id``, bad stamp, non-finite value.

@@ -25,8 +25,8 @@ import math
 from collections.abc import Iterable
 from typing import Final
 
+from companion.core.fusion import Pose2D
 from companion.errors import TransformError
-from companion.fusion import Pose2D
 from companion.ros.messages import PoseStamped, Transform
 
 _NS: Final = 1e9

@@ -45,11 +45,11 @@ from typing import Final
 
 import msgspec
 
+from companion.core.frames import SiteFrames
 from companion.errors import CompanionError
-from companion.frames import SiteFrames
 from companion.ros.messages import LandmarkList, Transform
 from companion.ros.tf import TfBuffer
-from companion.scene import (
+from companion.view.scene import (
     ACTIVE_COLOR,
     ANCHOR_COLOR,
     OUTLINE_COLOR,

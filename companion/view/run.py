@@ -73,7 +73,7 @@ class _Lazy:
 
 def _dispatch(kind: str, robot: str, data: bytes, model: ViewModel, sink: RerunSink,
               codec: RosCodec, json_records: bool, lazy: _Lazy) -> None:
-    from companion.record import range_update_from_json, status_from_json
+    from companion.recording.record import range_update_from_json, status_from_json
     from shared.records import decode_range_update, decode_status
 
     if kind == "status":
@@ -101,8 +101,14 @@ def view_recording(path: Path | str, model: ViewModel, sink: RerunSink, codec: R
     Raises:
         RecordingError: the bag cannot be opened.
     """
-    from companion.bag import TOPIC_LANDMARK, TOPIC_RANGES, TOPIC_STATUS, TOPIC_TF, TOPIC_TRUTH
-    from companion.record import iter_bag
+    from companion.recording.bag import (
+        TOPIC_LANDMARK,
+        TOPIC_RANGES,
+        TOPIC_STATUS,
+        TOPIC_TF,
+        TOPIC_TRUTH,
+    )
+    from companion.recording.record import iter_bag
 
     kinds = {TOPIC_STATUS: "status", TOPIC_RANGES: "ranges", TOPIC_TF: "tf",
              TOPIC_LANDMARK: "landmark", TOPIC_TRUTH: "truth"}

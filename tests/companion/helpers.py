@@ -6,7 +6,7 @@ import math
 
 import msgspec
 
-from companion.fusion import Pose2D
+from companion.core.fusion import Pose2D
 from shared.config import SiteConfig, load_site
 from shared.records import SCHEMA_VERSION, AnchorRange, RangeUpdate
 from tests.conftest import SITE_EXAMPLE

@@ -11,7 +11,7 @@ from typing import Any
 import pytest
 
 from companion.app import AppConfig, CompanionApp
-from companion.loop import ClockOffset
+from companion.core.loop import ClockOffset
 from companion.ros.bridge import BridgeConfig, decode_attachment
 from companion.ros.messages import LandmarkList, PoseStamped, Transform, get_codec
 from shared import keys
@@ -335,8 +335,8 @@ def test_clock_offset_estimator() -> None:
 
 
 def test_ai_mode_without_a_model_falls_back_and_says_so(world: World, tmp_path: Any) -> None:
+    from companion.core.predictor import DriftPredictor, load_predictor
     from companion.errors import ModelError
-    from companion.predictor import DriftPredictor, load_predictor
 
     site = with_companion(load_site(SITE_EXAMPLE), mode="ai", discover_timeout_s=0.2)
     with pytest.raises(ModelError, match="no such file"):  # an explicit model must exist

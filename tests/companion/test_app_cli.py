@@ -8,8 +8,8 @@ from pathlib import Path
 from typer.testing import CliRunner
 
 from companion.cli import app
+from tests.companion.recording.test_app_record import _synthetic_bag
 from tests.companion.ros.loopback import free_port
-from tests.companion.test_app_record import _synthetic_bag
 from tests.conftest import SITE_EXAMPLE
 
 runner = CliRunner()
@@ -66,7 +66,7 @@ def test_record_command_writes_a_bag(tmp_path: Path) -> None:
     assert f"recorded {tmp_path / 'live'}" in res.output
     from rosbags.highlevel import AnyReader
 
-    from companion.bag import TOPICS
+    from companion.recording.bag import TOPICS
 
     with AnyReader([tmp_path / "live"]) as reader:
         assert {c.topic for c in reader.connections} == set(TOPICS)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from companion.fusion import FusionCycle
+from companion.core.fusion import FusionCycle
 from companion.rangeside import RangeSide
 
 from .helpers import pose, site, stamp, true_range, update

@@ -14,7 +14,7 @@ from pathlib import Path
 import msgspec
 import numpy as np
 
-from companion.fusion import FusionCycle, FusionOutput, Pose2D
+from companion.core.fusion import FusionCycle, FusionOutput, Pose2D
 from edge.pipeline import RangePipeline
 from shared.config import SiteConfig, parse_site
 from shared.records import SCHEMA_VERSION, RangeUpdate

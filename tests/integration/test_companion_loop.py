@@ -169,7 +169,7 @@ def test_edge_to_companion_to_cartographer_and_degrade_when_edge_stops(
     # The companion's --record bag opens with rosbags and holds every topic.
     from rosbags.highlevel import AnyReader
 
-    from companion.bag import TOPICS
+    from companion.recording.bag import TOPICS
 
     with AnyReader([tmp_path / "run"]) as reader:
         counts = {c.topic: c.msgcount for c in reader.connections}

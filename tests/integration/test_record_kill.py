@@ -70,8 +70,8 @@ class Publisher:
 
 
 def _recorded_seqs(bag: Path) -> list[int]:
-    from companion.bag import TOPIC_RANGES
-    from companion.record import iter_bag, range_update_from_json
+    from companion.recording.bag import TOPIC_RANGES
+    from companion.recording.record import iter_bag, range_update_from_json
     from companion.ros.messages import get_codec
 
     codec = get_codec("jazzy")

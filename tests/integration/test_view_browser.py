@@ -25,8 +25,8 @@ from tools.headless import Browser, find_chromium
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 REPO = Path(__file__).resolve().parents[2]
-ANCHOR = np.array([255, 127, 14])   # companion.scene.ANCHOR_COLOR
-POSE = np.array([44, 160, 44])      # companion.scene.POSE_COLOR
+ANCHOR = np.array([255, 127, 14])   # companion.view.scene.ANCHOR_COLOR
+POSE = np.array([44, 160, 44])      # companion.view.scene.POSE_COLOR
 
 
 def _count(img: np.ndarray, rgb: np.ndarray, tol: int = 40) -> int:

@@ -12,7 +12,7 @@ Measures (one core, after warm-up):
 
 Uses ``companion/models/drift_predictor.onnx`` when it exists, otherwise builds a
 two-layer LSTM (32 and 16 units, Gemm + sigmoid scaled to [0.3, 2]) that follows the
-runtime's contract (``companion.predictor``). The builders here are also used by the
+runtime's contract (``companion.core.predictor``). The builders here are also used by the
 tests to make models in-test.
 
 Wall-clock percentiles are the headline figures; on a shared machine the p99 is set by
@@ -42,8 +42,8 @@ import numpy as np
 if __package__ in (None, ""):  # run as a script: make the repo importable
     sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
-from companion.features import FEATURE_NAMES, FEATURE_SCHEMA
-from companion.predictor import (
+from companion.core.features import FEATURE_NAMES, FEATURE_SCHEMA
+from companion.core.predictor import (
     INPUT_NAME,
     META_MEAN,
     META_NAMES,
@@ -265,7 +265,7 @@ def _percentile(xs: Sequence[float], q: float) -> float:
 
 def _drive_inputs(site: Any, n: int) -> list[tuple[Any, Any]]:
     """Poses and range updates of an out-and-back drive at 20 Hz (deterministic)."""
-    from companion.fusion import Pose2D
+    from companion.core.fusion import Pose2D
     from shared.records import SCHEMA_VERSION, AnchorRange, RangeUpdate
 
     rng = np.random.default_rng(1)
@@ -295,8 +295,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     import onnxruntime as ort
 
-    from companion.fusion import FusionCycle
-    from companion.predictor import load_predictor
+    from companion.core.fusion import FusionCycle
+    from companion.core.predictor import load_predictor
     from shared.config import load_site
 
     site = load_site(Path(__file__).resolve().parents[2] / "deploy" / "site.example.toml")

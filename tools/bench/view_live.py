@@ -77,7 +77,7 @@ def marker_figures() -> dict[str, int]:
 
     from companion.ros.markers import MarkerCodec, cycle_markers, site_markers
     from companion.ros.messages import get_codec
-    from companion.scene import cycle_view, site_layout
+    from companion.view.scene import cycle_view, site_layout
     from shared.config import load_site
     from shared.records import SCHEMA_VERSION, CompanionStatus
 

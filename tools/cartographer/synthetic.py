@@ -175,8 +175,8 @@ def published_error(run: CorridorRun, published: Published) -> float:
 
 
 def write_anchor_pbstream(anchors: Mapping[str, tuple[float, float, float]], path: Path) -> Path:
-    """A landmark-only pbstream holding the anchors (``companion.pbstream``)."""
-    from companion.pbstream import LandmarkPose, encode_pbstream
+    """A landmark-only pbstream holding the anchors (``companion.ros.pbstream``)."""
+    from companion.ros.pbstream import LandmarkPose, encode_pbstream
 
     path.write_bytes(encode_pbstream([LandmarkPose(id=k, x=v[0], y=v[1], z=v[2])
                                       for k, v in anchors.items()]))

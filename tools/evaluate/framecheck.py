@@ -1,4 +1,4 @@
-"""Start-pose check figures: how soon ``companion.frames.FrameCheck`` flags a wrong dock.
+"""Start-pose check figures: how soon ``companion.core.frames.FrameCheck`` flags a wrong dock.
 
 ``python -m tools.evaluate.framecheck [--seeds 10,11,...] [--scenarios a,b] [--seconds S]``
 runs each shipped scenario (uwb mode, lockstep) with the right dock and with wrong ones

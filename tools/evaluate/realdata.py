@@ -4,7 +4,7 @@
 wheel odometry and real ranges to surveyed beacons. The odometry path is the local-SLAM
 pose fed to ``tools.sim.cartographer.VirtualCartographer``; every range goes through
 ``edge.pipeline.RangePipeline.process_range`` (with the per-anchor calibration in
-``AnchorConfig.scale``/``offset_m``) into ``companion.fusion.FusionCycle``, which picks
+``AnchorConfig.scale``/``offset_m``) into ``companion.core.fusion.FusionCycle``, which picks
 **one** anchor at a time. These sites are not corridors, so the zone tracker is replaced
 by ``NearestAnchorTracker`` (the nearest anchor to the Cartographer pose, switching only
 when another one is ``hysteresis_m`` nearer and the fusion's cooldown has passed). The
@@ -30,8 +30,8 @@ from typing import Any
 import msgspec
 import numpy as np
 
-from companion.fusion import FusionCycle, Pose2D
-from companion.zones import Zone, ZoneState
+from companion.core.fusion import FusionCycle, Pose2D
+from companion.core.zones import Zone, ZoneState
 from edge.pipeline import RangePipeline
 from shared.config import (
     AnchorConfig,
@@ -86,7 +86,7 @@ def fusion_config(**kw: Any) -> FusionConfig:
 class NearestAnchorTracker:
     """Zone = the nearest anchor, with spatial hysteresis and the fusion's cooldown.
 
-    Drop-in for ``companion.zones.ZoneTracker`` inside ``FusionCycle`` on sites that are
+    Drop-in for ``companion.core.zones.ZoneTracker`` inside ``FusionCycle`` on sites that are
     not corridors (the zone state fields keep their meaning; no turnarounds, no glitches).
     """
 
@@ -243,7 +243,7 @@ def replay(rec: Recording, tune: SiteTuning, mode: str = "uwb",
     if mode == "ai":
         # The shipped model was trained on corridor runs; on an open site its features
         # (distances to four anchors in zone order, etc.) are out of its training range.
-        from companion.predictor import load_predictor
+        from companion.core.predictor import load_predictor
 
         predictor = load_predictor(site.fusion)
     fusion = NearestAnchorFusion(site, mode, tune.hysteresis_m, predictor)

@@ -40,7 +40,7 @@ from dataclasses import dataclass, field
 import gtsam
 import numpy as np
 
-from companion.pbstream import site_landmarks
+from companion.ros.pbstream import site_landmarks
 from shared.config import SiteConfig
 from tools.sim.scenario import CartographerConfig
 
@@ -49,9 +49,9 @@ def frozen_anchor_positions(site: SiteConfig) -> dict[str, tuple[float, float, f
     """Surveyed anchor positions as frozen landmark poses in Cartographer's map frame.
 
     Exactly what ``uwb-carto anchors-pbstream`` writes for the site
-    (``companion.pbstream.site_landmarks``): the surveyed position moved into the map
+    (``companion.ros.pbstream.site_landmarks``): the surveyed position moved into the map
     frame with the site's ``[frame.dock]``, z as the observations use it
-    (``companion.frames.landmark_z``). A wrong dock in the site file therefore puts the
+    (``companion.core.frames.landmark_z``). A wrong dock in the site file therefore puts the
     frozen landmarks where a real deployment with that file would have them.
     """
     return {lm.id: (lm.x, lm.y, lm.z) for lm in site_landmarks(site)}

@@ -4,7 +4,7 @@ Every 20 Hz cycle on simulated time:
 
 1. the tag lines that have arrived by the cycle's stamp go through the real
    ``dwm1001-lec`` parser and the real ``edge.pipeline.RangePipeline``; each
-   ``RangeUpdate`` goes to the companion's real loop (``companion.loop.CompanionLoop``,
+   ``RangeUpdate`` goes to the companion's real loop (``companion.core.loop.CompanionLoop``,
    the object the live app, replay and the tests drive), arriving at its stamp;
 2. the local-SLAM pose of this cycle goes to the virtual Cartographer (motion
    filter, nodes, global optimization every ``optimize_every_n_nodes`` nodes);
@@ -35,9 +35,9 @@ from typing import TYPE_CHECKING, Literal
 import msgspec
 import numpy as np
 
-from companion.frames import SiteFrames
-from companion.fusion import LandmarkObservation, Pose2D
-from companion.loop import CompanionLoop, first_published
+from companion.core.frames import SiteFrames
+from companion.core.fusion import LandmarkObservation, Pose2D
+from companion.core.loop import CompanionLoop, first_published
 from edge.pipeline import RangePipeline
 from edge.protocols import get_parser
 from edge.protocols.base import Frame
@@ -59,7 +59,7 @@ from tools.sim.world import (
 )
 
 if TYPE_CHECKING:
-    from companion.predictor import DriftPredictor
+    from companion.core.predictor import DriftPredictor
 
 Mode = Literal["baseline", "uwb", "ai"]
 
@@ -121,7 +121,7 @@ class CycleRecord(msgspec.Struct, frozen=True):
     Attributes:
         truth: The cycle's ground truth (also given to a boost policy).
         status: The fusion cycle's status record.
-        features: The fusion's feature vector (``companion.features.FEATURE_NAMES``).
+        features: The fusion's feature vector (``companion.core.features.FEATURE_NAMES``).
         landmarks: Landmark entries sent to the virtual Cartographer.
         boost_override: ai_boost injected by the boost policy, None if none.
         map_to_odom: The virtual Cartographer's map→odom when the pose was published.

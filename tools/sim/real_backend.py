@@ -13,7 +13,7 @@
   scenario's ``[cartographer]`` table mapped onto the pose graph and the motion filter
   (``optimize_every_n_nodes``, ``huber_scale``, node distance/angle/time), plus the
   caller's overrides (dotted Lua paths); frozen landmarks load a landmark-only
-  pbstream (``companion.pbstream``) of the surveyed anchors before the trajectory starts;
+  pbstream (``companion.ros.pbstream``) of the surveyed anchors before the trajectory starts;
 * the pose a ROS user reads: ``map→odom = local_to_global ∘ L(t_s) ∘ O(t_s)⁻¹`` from the
   newest local-SLAM result ``L`` at its scan time ``t_s`` and the odometry ``O`` at that
   time (cartographer_ros with ``provide_odom_frame = false`` and ``published_frame =
@@ -24,7 +24,7 @@
   that is the frame of ``published_pose``/``map_to_odom`` (the ``Backend`` contract); the
   fusion converts to the site frame with the site's ``[frame.dock]`` as the companion
   does. ``site_from_map`` is the run's true start pose (for the map's quality figures);
-  the frozen landmarks are written with the site's dock (``companion.pbstream``), as a
+  the frozen landmarks are written with the site's dock (``companion.ros.pbstream``), as a
   deployment's ``uwb-carto anchors-pbstream`` would, right or wrong.
 
 Runs are reproducible: the driver waits until Cartographer's background work for each
@@ -137,7 +137,7 @@ def write_frozen_pbstream(loaded: LoadedScenario, path: Path) -> Path:
     ``[frame.dock]`` (the simulator writes the true start pose there unless the scenario's
     ``site_dock`` makes it wrong on purpose).
     """
-    from companion.pbstream import write_site_pbstream
+    from companion.ros.pbstream import write_site_pbstream
 
     write_site_pbstream(loaded.site, path)
     return path

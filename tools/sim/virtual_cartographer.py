@@ -41,7 +41,7 @@ from typing import Any
 
 import numpy as np
 
-from companion.frames import Rigid2
+from companion.core.frames import Rigid2
 from tools.sim.backend import VirtualBackend
 from tools.sim.cartographer import Observation
 from tools.sim.lockstep import make_backend, make_world

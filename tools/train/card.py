@@ -11,7 +11,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from companion.features import FEATURE_NAMES, FEATURE_SCHEMA
+from companion.core.features import FEATURE_NAMES, FEATURE_SCHEMA
 
 _FEATURE_TEXT = {
     "dist_0_m": "horizontal distance to the 1st anchor of the 4-zone window (m)",
@@ -59,13 +59,13 @@ def render(rep: dict[str, Any]) -> str:
     a("Gives the landmark gain `ai_boost` in [0.3, 2.0] (paper §III-G, eq. 4) each fusion")
     a("cycle from the last 10 feature vectors. Architecture: LSTM(32) → LSTM(16) →")
     a(f"Linear(1) → `0.3 + 1.7·sigmoid`; {tr['parameters']} parameters,")
-    a(f"{rep['model']['bytes']} bytes. Loaded by `companion.predictor.DriftPredictor`")
+    a(f"{rep['model']['bytes']} bytes. Loaded by `companion.core.predictor.DriftPredictor`")
     a("(onnxruntime, one thread); `ai` mode only.")
     a("")
     a("## Inputs")
     a("")
     a(f"Input `features`, float32 `[batch, 10, {len(FEATURE_NAMES)}]`, row 9 the newest cycle,")
-    a(f"computed by `companion/features.py` (schema `{FEATURE_SCHEMA}`); the runtime")
+    a(f"computed by `companion/core/features.py` (schema `{FEATURE_SCHEMA}`); the runtime")
     a("normalises with the mean/std stored in the model metadata (training-set statistics):")
     a("")
     a("| # | feature | meaning | mean | std |")
@@ -209,7 +209,8 @@ def render(rep: dict[str, Any]) -> str:
     a("- The site geometry enters through the anchor distances: a site with very different")
     a("  zone lengths or anchor spacing is outside the training distribution.")
     a("- Feature schema, window and normalisation are pinned in the metadata; a change of")
-    a("  `companion/features.py` requires retraining (the runtime refuses a mismatched model).")
+    a("  `companion/core/features.py` requires retraining (the runtime refuses a mismatched")
+    a("  model).")
     a("")
     a("## Regenerate")
     a("")

@@ -2,7 +2,7 @@
 
 An *episode* is one lockstep run of a scenario (``tools.sim``) in one mode and seed. Per
 cycle it keeps the feature vector the real ``FusionCycle`` computed
-(``FusionOutput.features``, i.e. ``companion.features``: the same code as the runtime,
+(``FusionOutput.features``, i.e. ``companion.core.features``: the same code as the runtime,
 not a copy), whether a landmark was produced, and the privileged truth the expert
 needs (pose error along the corridor and in total, the active range's true error).
 Labels are not stored: they are computed from that truth by an ``Expert``, so one
@@ -28,7 +28,7 @@ from typing import Literal
 import numpy as np
 import numpy.typing as npt
 
-from companion.features import N_FEATURES
+from companion.core.features import N_FEATURES
 from tools.train.episode import F32, F64, Episode, Job
 from tools.train.expert import Expert
 

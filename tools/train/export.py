@@ -1,6 +1,6 @@
 """ONNX export of the drift predictor with the metadata the runtime checks, and equivalence checks.
 
-The export follows the contract in ``companion.predictor``: one float32 input named
+The export follows the contract in ``companion.core.predictor``: one float32 input named
 ``features`` of shape ``[batch, window, n_features]`` (batch symbolic), one output
 ``ai_boost`` of shape ``[batch, 1]``, and ``metadata_props`` with the feature schema, the
 feature names in input order, the window and the normalisation mean/std, plus
@@ -9,7 +9,7 @@ but a reader of the model wants.
 
 Two checks: ``onnx_vs_torch`` runs the exported graph with onnxruntime against the
 PyTorch model on the same (normalised) windows; ``runtime_vs_torch`` goes through the
-real ``companion.predictor.DriftPredictor`` from *raw* features, so the metadata, the
+real ``companion.core.predictor.DriftPredictor`` from *raw* features, so the metadata, the
 normalisation and the clip are exercised exactly as in the fusion cycle.
 """
 
@@ -26,8 +26,8 @@ import numpy.typing as npt
 import onnx
 import torch
 
-from companion.features import FEATURE_NAMES, FEATURE_SCHEMA
-from companion.predictor import (
+from companion.core.features import FEATURE_NAMES, FEATURE_SCHEMA
+from companion.core.predictor import (
     INPUT_NAME,
     META_MEAN,
     META_NAMES,
@@ -47,7 +47,7 @@ F32 = npt.NDArray[np.float32]
 def normalise(x: npt.ArrayLike, mean: Sequence[float], std: Sequence[float]) -> F32:
     """Normalise raw features exactly as the runtime does (float32 ``(x − mean)·(1/std)``).
 
-    ``companion.predictor`` computes ``1/std`` in float64, casts it to float32 and
+    ``companion.core.predictor`` computes ``1/std`` in float64, casts it to float32 and
     multiplies in float32; doing the same here keeps training, the equivalence check and
     the runtime bit-compatible.
     """

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from companion.features import N_FEATURES
+from companion.core.features import N_FEATURES
 from tools.train.dataset import Windows
 from tools.train.export import normalise
 from tools.train.model import DriftLSTM, set_deterministic

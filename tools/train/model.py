@@ -3,7 +3,7 @@
 Paper §III-G: a two-layer LSTM over 10-step windows of the per-cycle features gives the
 landmark gain ``ai_boost``. The head maps the last hidden state through
 ``lo + (hi − lo) · sigmoid(·)`` so the output is in ``[lo, hi]`` (0.3..2.0) by construction,
-inside the graph, as ``companion.predictor`` expects (it still clips). The input is the
+inside the graph, as ``companion.core.predictor`` expects (it still clips). The input is the
 *normalised* feature window; the runtime applies the metadata mean/std before the model.
 
 Only ``tools.train`` imports torch; the runtime never does.

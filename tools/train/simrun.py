@@ -4,7 +4,7 @@ The expert runs in the loop as the lockstep runner's ``boost_policy``: it is cal
 cycle with the cycle's ground truth (``CycleTruth``) *before* the fusion step. To judge
 the range the fusion is about to use it needs the active anchor, which the fusion
 decides inside ``step``; ``ExpertPolicy`` therefore runs its own
-``companion.zones.ZoneTracker`` on the same published poses. The tracker is pure and
+``companion.core.zones.ZoneTracker`` on the same published poses. The tracker is pure and
 deterministic, so it reproduces the fusion's zone, turnaround flag and
 ``cycles_since_switch`` exactly (checked by the tests: the policy's labels equal
 ``Episode.labels`` recomputed from the records).
@@ -17,7 +17,7 @@ import time
 
 import numpy as np
 
-from companion.zones import ZoneMap, ZoneTracker
+from companion.core.zones import ZoneMap, ZoneTracker
 from shared.config import SiteConfig
 from tools.train.episode import Episode, Job
 from tools.train.expert import Expert, ExpertInput
@@ -66,7 +66,7 @@ def to_episode(sim_ep: object, scenario: str, seed: int, mode: str, expert: Expe
     zone_anchor = {z.name: z.anchor for z in site.zones}
     zmap = ZoneMap(site)
     n = len(recs)
-    from companion.features import N_FEATURES
+    from companion.core.features import N_FEATURES
 
     feats = np.full((n, N_FEATURES), np.nan, np.float32)
     valid = np.zeros(n, bool)
@@ -125,7 +125,7 @@ def simulate(job: Job) -> Episode:
         policy = ExpertPolicy(job.expert, site, world.radio.anchors)
         ep = run_episode(loaded, "ai", boost_policy=policy, with_smoother=False, world=world)
     elif job.mode == "ai":
-        from companion.predictor import load_predictor
+        from companion.core.predictor import load_predictor
 
         pred = load_predictor(site.fusion, job.model)
         if not pred.available:

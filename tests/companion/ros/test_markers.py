@@ -7,8 +7,8 @@ import struct
 
 import pytest
 
+from companion.core.frames import Rigid2, SiteFrames
 from companion.errors import RosMessageError
-from companion.frames import Rigid2, SiteFrames
 from companion.ros.markers import (
     ARROW,
     DELETE,
@@ -20,9 +20,9 @@ from companion.ros.markers import (
     site_markers,
 )
 from companion.ros.messages import get_codec
-from companion.scene import cycle_view, site_layout
+from companion.view.scene import cycle_view, site_layout
 from tests.companion.helpers import site
-from tests.companion.test_scene import status
+from tests.companion.view.test_scene import status
 
 
 class _Cdr:
@@ -226,8 +226,8 @@ def test_running_companion_publishes_and_records_markers(tmp_path) -> None:  # t
     import threading
 
     from companion.app import AppConfig, CompanionApp
-    from companion.bag import TOPIC_MARKERS
-    from companion.record import BagRecorder, iter_bag
+    from companion.recording.bag import TOPIC_MARKERS
+    from companion.recording.record import BagRecorder, iter_bag
     from shared.config import load_site, with_companion
     from tests.companion.ros.loopback import wait_for
     from tests.companion.test_app import ROBOT, World

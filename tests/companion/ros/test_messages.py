@@ -8,8 +8,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from companion.core.fusion import LandmarkObservation as Obs
 from companion.errors import RosMessageError
-from companion.fusion import LandmarkObservation as Obs
 from companion.ros.messages import (
     LANDMARK_LIST,
     POSE_STAMPED,

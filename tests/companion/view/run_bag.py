@@ -5,8 +5,8 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from companion.fusion import FusionCycle
-from companion.record import BagRecorder
+from companion.core.fusion import FusionCycle
+from companion.recording.record import BagRecorder
 from companion.ros.messages import Transform, get_codec
 from tests.companion.helpers import DT, pose, site, stamp, true_range, update
 

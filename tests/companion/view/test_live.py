@@ -14,8 +14,8 @@ from shared import keys
 from shared.records import encode
 from tests.companion.helpers import site
 from tests.companion.ros.loopback import pair
-from tests.companion.test_scene import status
 from tests.companion.view.run_bag import CODEC, make_bag
+from tests.companion.view.test_scene import status
 
 
 def test_live_view_follows_status_ranges_and_truth_and_survives_bad_bytes(tmp_path: Path) -> None:

@@ -7,7 +7,7 @@ from pathlib import Path
 import msgspec
 import pytest
 
-from companion.record import iter_bag, range_update_from_json, status_from_json
+from companion.recording.record import iter_bag, range_update_from_json, status_from_json
 from companion.view.model import (
     FACTOR_NAMES,
     Arrows,
@@ -99,7 +99,7 @@ def test_ray_endpoint_lies_on_the_range_circle(recorded) -> None:
 
 
 def test_empty_list_clears_the_ray_and_says_why() -> None:
-    from tests.companion.test_scene import status
+    from tests.companion.view.test_scene import status
 
     m = ViewModel(site())
     f = m.on_status("r", status(landmarks=0, anchor=None, reason="stale", weight=0.0))
@@ -113,7 +113,7 @@ def test_empty_list_clears_the_ray_and_says_why() -> None:
 
 
 def test_factors_and_truth_error() -> None:
-    from tests.companion.test_scene import status
+    from tests.companion.view.test_scene import status
 
     m = ViewModel(site())
     m.on_truth("r", 1, 20.5, 1.27)
@@ -132,9 +132,9 @@ def test_tum_reader_and_its_errors() -> None:
         read_tum("a b c d e f g h\n")
 
 
-@pytest.mark.parametrize("mod", ["scene", "view/model"])
+@pytest.mark.parametrize("mod", ["view/scene", "view/model"])
 def test_scene_and_view_model_are_pure(mod: str) -> None:
-    from tests.companion.test_purity import FORBIDDEN, imported
+    from tests.companion.core.test_purity import FORBIDDEN, imported
 
     assert not imported(mod, top_level_only=False) & (FORBIDDEN | {"rerun"})
 

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion.pbstream import LandmarkPose, encode_pbstream
+from companion.ros.pbstream import LandmarkPose, encode_pbstream
 from tools.cartographer import (
     CartographerInputError,
     RealCartographer,

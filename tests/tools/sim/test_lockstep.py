@@ -180,7 +180,7 @@ def test_a_site_without_device_ids_says_so_in_the_summary() -> None:
 
 def test_tag_lever_arm_is_simulated_and_used() -> None:
     """A tag 0.3 m ahead, 0.15 m left, 0.1 m above the tracking frame: drift stays ~0."""
-    from companion.frames import landmark_z
+    from companion.core.frames import landmark_z
 
     base = _first("paper-corridor", 15.0)
     robot = msgspec.structs.replace(base.site.robot, tag_offset_m=(0.3, 0.15, 0.1))

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion.features import N_FEATURES
+from companion.core.features import N_FEATURES
 from tools.train.dataset import (
     build_windows,
     episode_windows,

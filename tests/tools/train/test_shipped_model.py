@@ -9,8 +9,8 @@ import numpy as np
 import onnx
 import pytest
 
-from companion.features import FEATURE_NAMES, FEATURE_SCHEMA, N_FEATURES
-from companion.predictor import MODEL_PATH, DriftPredictor, check_metadata
+from companion.core.features import FEATURE_NAMES, FEATURE_SCHEMA, N_FEATURES
+from companion.core.predictor import MODEL_PATH, DriftPredictor, check_metadata
 from shared.config import FusionConfig
 from tests.conftest import REPO
 

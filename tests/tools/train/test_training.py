@@ -9,8 +9,8 @@ import pytest
 
 torch = pytest.importorskip("torch", reason="torch (the 'train' extra) is not installed")
 
-from companion.features import FEATURE_NAMES, FEATURE_SCHEMA  # noqa: E402
-from companion.predictor import DriftPredictor, check_metadata  # noqa: E402
+from companion.core.features import FEATURE_NAMES, FEATURE_SCHEMA  # noqa: E402
+from companion.core.predictor import DriftPredictor, check_metadata  # noqa: E402
 from tools.train.dataset import Windows, norm_stats  # noqa: E402
 from tools.train.export import (  # noqa: E402
     export_onnx,

@@ -7,9 +7,8 @@ import logging
 
 import pytest
 
-from companion.zones import ZoneMap, ZoneTracker
-
-from .helpers import site, with_corridor
+from companion.core.zones import ZoneMap, ZoneTracker
+from tests.companion.helpers import site, with_corridor
 
 
 def names(tracker: ZoneTracker, xs: list[float]) -> list[str]:
@@ -87,7 +86,7 @@ def test_cooldown_halved_in_turnaround(turnaround_m: float, expected: int) -> No
 def test_jump_b_to_c_rejected_logged_and_counted(caplog: pytest.LogCaptureFixture) -> None:
     t = ZoneTracker(site())
     names(t, [10.0] * 30)
-    with caplog.at_level(logging.WARNING, logger="companion.zones"):
+    with caplog.at_level(logging.WARNING, logger="companion.core.zones"):
         st = t.update(40.0)
     assert st.zone.name == "B" and st.located.name == "C"
     assert st.glitch and st.glitches == 1 and not st.switched

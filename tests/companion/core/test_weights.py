@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from companion.weights import (
+from companion.core.weights import (
     clamp,
     compute_weight,
     drift_factor,

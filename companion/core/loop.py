@@ -2,7 +2,7 @@
 
 ``CompanionLoop`` owns every rule that decides what Cartographer gets; its callers own
 I/O and time (h11's ``Connection`` is the pattern). The Zenoh shell
-(``companion.app.CompanionApp``), ``uwb-carto replay`` (``companion.record.replay_bag``),
+(``companion.app.CompanionApp``), ``uwb-carto replay`` (``companion.recording.record.replay_bag``),
 the simulator's lockstep runner and the tests all drive this one object, so a replay of
 a recording reproduces what the live run published.
 
@@ -36,7 +36,7 @@ record while they keep coming, naming the ids the tag reports and the ids the si
 expects. ``summary_warnings`` says at the end of a run what went wrong for all of it (a
 landmark mode that published no landmark at all, the unknown ids).
 
-Status. Every status record is built by ``companion.fusion.make_status``; the fusion
+Status. Every status record is built by ``companion.core.fusion.make_status``; the fusion
 cycle fills the cycle's fields and this loop adds its own once, in ``_publish``
 (``seq``, the edge and clock health, the rates, the bridge). The fields are documented
 once, on ``shared.records.CompanionStatus``; the reasons on ``shared.records.Reason``.
@@ -49,17 +49,17 @@ from typing import TYPE_CHECKING, Final, Literal
 
 import msgspec
 
+from companion.core.fusion import FusionCycle, LandmarkObservation, Pose2D, make_status
 from companion.errors import CompanionError
-from companion.fusion import FusionCycle, LandmarkObservation, Pose2D, make_status
 from companion.ros.messages import RosCodec, get_codec
 from companion.ros.tf import TfBuffer, pose_from_tracked_pose
 from shared.config import SiteConfig
 from shared.records import CompanionStatus, RangeUpdate, Reason
 
 if TYPE_CHECKING:
-    from companion.fusion import Mode
-    from companion.predictor import DriftPredictor
-    from companion.zones import ZoneSelector
+    from companion.core.fusion import Mode
+    from companion.core.predictor import DriftPredictor
+    from companion.core.zones import ZoneSelector
 
 COUNTERS: Final = (
     "ranges", "decode_errors", "out_of_order", "seq_gaps", "edge_restarts", "tf_errors",
@@ -162,7 +162,7 @@ class CompanionLoop:
         predictor: The drift predictor for ``ai`` mode (None: ai_boost 1.0, said in status).
         mode: Overrides ``site.companion.mode``.
         codec: CDR codec for ``on_tf``/``on_tracked_pose`` (default: ``jazzy``'s).
-        zones: The zone selector (see ``companion.fusion.FusionCycle``).
+        zones: The zone selector (see ``companion.core.fusion.FusionCycle``).
     """
 
     def __init__(

@@ -5,7 +5,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from companion.frames import Rigid2, SiteFrames, landmark_z, site_from_map, tag_position
+from companion.core.frames import Rigid2, SiteFrames, landmark_z, site_from_map, tag_position
 from shared.config import (
     AnchorConfig,
     DockConfig,
@@ -85,7 +85,7 @@ def test_frame_table_is_validated() -> None:
 
 
 def test_frame_check_flags_short_ranges_at_once_and_tolerates_one_nlos_anchor() -> None:
-    from companion.frames import FrameCheck, drift_tolerant_residual
+    from companion.core.frames import FrameCheck, drift_tolerant_residual
 
     assert drift_tolerant_residual(5.0, 5.0, 0.0, 0.5) == 0.0
     assert drift_tolerant_residual(4.0, 5.0, 0.0, 0.5) == pytest.approx(-0.5)
@@ -112,7 +112,7 @@ def test_frame_check_flags_short_ranges_at_once_and_tolerates_one_nlos_anchor() 
 
 def test_landmark_entries_do_not_depend_on_the_frame() -> None:
     """The same robot seen through a rotated dock gives the same tracking-frame entries."""
-    from companion.fusion import FusionCycle, Pose2D
+    from companion.core.fusion import FusionCycle, Pose2D
     from tests.companion.helpers import stamp, true_range, update
 
     plain = load_site(SITE_EXAMPLE)

@@ -6,21 +6,21 @@ simulator's lockstep runner, replays and training all run this code unchanged. R
 stamps (edge clock) are compared with pose stamps, so both must be on one clock: the
 caller corrects a known edge-to-companion offset before ``on_ranges``. The status fields
 this cycle cannot know (``seq``, ``edge_alive``, ``seq_gaps``, clock and rate figures)
-keep their defaults for ``companion.loop.CompanionLoop`` to fill in; every status record
+keep their defaults for ``companion.core.loop.CompanionLoop`` to fill in; every status record
 is built by ``make_status``.
 
 Frames. ``step`` takes Cartographer's pose in its ``map`` frame, which is the robot's
 start pose, and converts it first into the site (survey) frame with the site's
-``[frame.dock]`` (``companion.frames``): zones, anchor selection, drift, features and the
+``[frame.dock]`` (``companion.core.frames``): zones, anchor selection, drift, features and the
 status ``x``/``y`` are all site-frame (``map_x``/``map_y`` keep the map-frame pose). The
 LandmarkList entries are tracking-frame vectors and so the same in either frame. During
-the first metres ``companion.frames.FrameCheck`` compares every anchor's range with the
+the first metres ``companion.core.frames.FrameCheck`` compares every anchor's range with the
 site-frame geometry and sets ``frame_check = "mismatch"`` (and logs a warning) when the
 dock is wrong.
 
 One cycle (``step``):
 
-1. zone from the pose's along-corridor coordinate (``companion.zones``);
+1. zone from the pose's along-corridor coordinate (``companion.core.zones``);
 2. the zone's anchor, if its latest range is fresh (``|pose stamp − range stamp|`` within
    ``max_range_age_s``; a range far *ahead* of the pose is as unusable as an old one),
    not flagged unknown by the edge, usable (no rejecting flag, a positive filtered
@@ -36,11 +36,11 @@ One cycle (``step``):
    factors, with ``geometry = 0``, and weight 0),
    ``bad_pose`` (non-finite pose) and ``pose_out_of_order`` (stamp not after the previous
    pose; the cycle's state is left untouched and ``features`` is None);
-3. drift (eq. 2) and drift velocity (eq. 3) with the horizontal range (``companion.drift``),
+3. drift (eq. 2) and drift velocity (eq. 3) with the horizontal range (``companion.core.drift``),
    computed whenever the range is fresh and usable, even if not confident enough;
-4. the feature vector (``companion.features``) and, in ``ai`` mode, the drift predictor
+4. the feature vector (``companion.core.features``) and, in ``ai`` mode, the drift predictor
    (run every cycle so its trace is continuous);
-5. the weight (``companion.weights``) and the landmark entry.
+5. the weight (``companion.core.weights``) and the landmark entry.
 
 The landmark entry. The anchor's surveyed position ``a`` seen from the tracking frame,
 ``p̂ = R(yaw)ᵀ (a_xy − t_xy)`` (site-frame anchor and pose) with ``z = a_z − tag_height``,
@@ -49,7 +49,7 @@ rescaled so its horizontal part has the measured horizontal range ``r_h`` (z kep
 identity rotation, ``translation_weight = w``, ``rotation_weight = 0``. With a tag lever
 arm (``robot.tag_offset_m`` = ``o``) the bearing and the range start at the tag: the entry
 is ``o + (p̂ − o)·k`` with ``k`` scaling the horizontal part of ``p̂ − o`` to ``r_h``, and
-``z = a_z − tag_height + o_z`` (``companion.frames.landmark_z``, also the pbstream's z).
+``z = a_z − tag_height + o_z`` (``companion.core.frames.landmark_z``, also the pbstream's z).
 
 What the weight means in Cartographer. ``LandmarkCostFunction2D`` multiplies the
 tracking-frame translation residual ``e`` (m) by ``translation_weight``, and the residual
@@ -79,7 +79,7 @@ pose picks the pose's side, which is wrong exactly when the pose has drifted pas
 anchor (or not yet reached it while the robot has): the observation then pulls the pose
 to the right range on the wrong side, and each optimization pushes it further
 (measured: in the simulator's ``anchor-outage`` and ``two-laps`` the paper's rule ends
-worse than no landmarks at all). The side comes from ``companion.drift.SideTracker``
+worse than no landmarks at all). The side comes from ``companion.core.drift.SideTracker``
 instead: the along offset between the pose and the last well-conditioned fix, carried
 forward with an uncertainty that grows with the travel since (``side_drift_rate``) and
 with every pose jump. ``fusion.side = "tracked"`` picks the side the tracker predicts;
@@ -96,7 +96,7 @@ way when that side is not the pose's, and falls back to the pose's side, guarded
 no slope is known. Measured (paper corridor at cadence 90, seed 12): uwb 9.8 m mean
 true error with the pose's side, 2.5 m with the range's; Cartographer alone 6.7 m.
 Either way the geometry factor
-(``companion.weights.geometry_factor``) ramps the weight from 0 to 1 as the predicted
+(``companion.core.weights.geometry_factor``) ramps the weight from 0 to 1 as the predicted
 distance to the anchor exceeds the tracker's uncertainty, and a cycle with factor 0 is
 refused (``ambiguous_geometry``). A fix updates the tracker only when the factor is 1 and
 it agrees with the prediction within the uncertainty plus ``drift_bound_m``.
@@ -111,12 +111,12 @@ from typing import TYPE_CHECKING, Final, Literal, TypedDict, get_args
 
 import msgspec
 
-from companion.drift import DriftVelocity, SideTracker, compute_drift, horizontal_range
-from companion.features import FeatureBuilder
-from companion.frames import FrameCheck, SiteFrames, drift_tolerant_residual, tag_position
+from companion.core.drift import DriftVelocity, SideTracker, compute_drift, horizontal_range
+from companion.core.features import FeatureBuilder
+from companion.core.frames import FrameCheck, SiteFrames, drift_tolerant_residual, tag_position
+from companion.core.weights import compute_weight, geometry_factor
+from companion.core.zones import ZoneSelector, ZoneTracker
 from companion.rangeside import RangeSide
-from companion.weights import compute_weight, geometry_factor
-from companion.zones import ZoneSelector, ZoneTracker
 from shared.config import AnchorConfig, SiteConfig
 from shared.errors import ConfigError
 from shared.records import (
@@ -130,7 +130,7 @@ from shared.records import (
 )
 
 if TYPE_CHECKING:
-    from companion.predictor import DriftPredictor
+    from companion.core.predictor import DriftPredictor
 
 _log = logging.getLogger(__name__)
 
@@ -184,7 +184,7 @@ class FusionOutput(msgspec.Struct, frozen=True):
     Attributes:
         landmarks: Entries to publish (empty: Cartographer still expects the list).
         status: The status record of the cycle.
-        features: The feature vector (``companion.features.FEATURE_NAMES`` order), None
+        features: The feature vector (``companion.core.features.FEATURE_NAMES`` order), None
             when the pose was rejected (``bad_pose``, ``pose_out_of_order``).
     """
 
@@ -246,7 +246,7 @@ def make_status(
     """The one builder of status records (fields: ``shared.records.CompanionStatus``).
 
     The fusion cycle fills the cycle's fields; ``seq`` is 0 and the loop's fields (edge
-    and clock health, rates, bridge) keep their defaults until ``companion.loop`` sets them.
+    and clock health, rates, bridge) keep their defaults until ``companion.core.loop`` sets them.
     """
     return CompanionStatus(
         v=SCHEMA_VERSION, stamp_ns=stamp_ns, seq=0, mode=mode, zone=zone, anchor=anchor,
@@ -413,7 +413,7 @@ class FusionCycle:
         Device ids are mapped to site ids (``SiteConfig.anchor``); ids the site does not
         know are remembered only to explain a missing range. An update older than the
         one held for an anchor does not replace it. (Sequence gaps are the loop's
-        business: ``companion.loop.CompanionLoop`` counts them.)
+        business: ``companion.core.loop.CompanionLoop`` counts them.)
         """
         for r in update.ranges:
             cfg = self.site.anchor(r.anchor)

@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 from typer.testing import CliRunner
 
 from companion.cli import app
-from companion.pbstream import (
+from companion.ros.pbstream import (
     MAGIC,
     LandmarkPose,
     PbstreamError,
@@ -29,7 +29,7 @@ from tests.conftest import SITE_EXAMPLE
 
 TWO = [LandmarkPose("B", 9.0, 1.13, 1.7), LandmarkPose("A", 27.0, -0.5, 0.0)]
 
-# Hand-checked against the .proto field numbers (see companion/pbstream.py) and against
+# Hand-checked against the .proto field numbers (see companion/ros/pbstream.py) and against
 # protobuf's own serializer below: PoseGraph{landmark_poses(5): {landmark_id(1) "B",
 # global_pose(2): Rigid3d{translation(1): {x(1), y(2), z(3)}, rotation(2): {w(4) = 1}}}}.
 GOLDEN_POSE_GRAPH = bytes.fromhex(

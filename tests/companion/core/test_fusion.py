@@ -10,12 +10,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from companion.features import FEATURE_NAMES
-from companion.fusion import FusionCycle, FusionOutput, Pose2D
+from companion.core.features import FEATURE_NAMES
+from companion.core.fusion import FusionCycle, FusionOutput, Pose2D
 from shared.config import AnchorConfig
 from shared.records import RangeFlag, RangeUpdate
-
-from .helpers import pose, site, stamp, true_range, update
+from tests.companion.helpers import pose, site, stamp, true_range, update
 
 
 def run_one(
@@ -177,7 +176,7 @@ def test_bad_and_out_of_order_poses_rejected_without_state_change() -> None:
     assert old.status.reason == "pose_out_of_order" and old.features is None
     nxt = fc.step(pose(6, 10.0))
     assert nxt.status.cycles_since_switch == first.status.cycles_since_switch + 1
-    assert nxt.status.seq == 0  # numbered by the loop that publishes it (companion.loop)
+    assert nxt.status.seq == 0  # numbered by the loop that publishes it (companion.core.loop)
 
 
 def test_pose_glitch_suppresses_landmark() -> None:
@@ -251,7 +250,7 @@ def _replay(rec: list[bytes], mode: str, predictor: object = None) -> list[bytes
 
 
 def test_replay_twice_identical(tmp_path: object) -> None:
-    from companion.predictor import DriftPredictor
+    from companion.core.predictor import DriftPredictor
     from tools.bench.companion_cycle import lstm_onnx
 
     rec = _recorded_sequence()
@@ -400,7 +399,7 @@ def test_mirror_case_tracked_side_points_the_bearing_the_right_way() -> None:
 def test_custom_zone_selector_is_used() -> None:
     # A non-corridor site passes its own selector; the cycle must consult it, not a
     # private default (the Plaza evaluation relies on this).
-    from companion.zones import ZoneState, ZoneTracker
+    from companion.core.zones import ZoneState, ZoneTracker
 
     s = site()
 

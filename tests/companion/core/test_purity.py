@@ -10,7 +10,8 @@ import pytest
 
 from tests.conftest import REPO
 
-PURE = ["zones", "drift", "weights", "features", "fusion"]
+PURE = ["core/zones", "core/drift", "core/weights", "core/features", "core/fusion", "core/frames",
+        "core/loop"]
 FORBIDDEN = {"zenoh", "asyncio", "onnxruntime", "serial", "socket", "time", "random"}
 
 
@@ -32,13 +33,13 @@ def test_pure_modules_import_no_io(mod: str) -> None:
 
 
 def test_predictor_imports_onnxruntime_lazily() -> None:
-    assert "onnxruntime" not in imported("predictor", top_level_only=True)
-    assert "onnxruntime" in imported("predictor", top_level_only=False)
+    assert "onnxruntime" not in imported("core/predictor", top_level_only=True)
+    assert "onnxruntime" in imported("core/predictor", top_level_only=False)
 
 
 def test_importing_fusion_does_not_load_onnxruntime() -> None:
     code = (
-        "import sys, companion.fusion, companion.predictor;"
+        "import sys, companion.core.fusion, companion.core.predictor;"
         "print('onnxruntime' in sys.modules, 'zenoh' in sys.modules)"
     )
     out = subprocess.run(

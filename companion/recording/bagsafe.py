@@ -171,7 +171,7 @@ def recover_bag(path: Path | str) -> RecoveryReport:
     from rosbags.rosbag2 import Reader, StoragePlugin, Writer
     from rosbags.rosbag2.storage_mcap import McapReader
 
-    from companion.bag import bag_dir_for
+    from companion.recording.bag import bag_dir_for
 
     p = Path(path)
     bag = p if p.is_dir() else bag_dir_for(p)
@@ -223,7 +223,7 @@ def recover_bag(path: Path | str) -> RecoveryReport:
         if not conns:
             # Killed before the first flush (schemas and channels): nothing was
             # recorded; an empty bag with the recorder's topics says exactly that.
-            from companion.bag import TOPICS
+            from companion.recording.bag import TOPICS
             from companion.ros.messages import get_codec
 
             typestore = get_codec("jazzy").typestore

@@ -4,7 +4,7 @@ Model I/O contract (what the training export must produce):
 
 * **one input** named ``features``, element type float32, shape
   ``[batch, window, n_features]`` (``batch`` may be symbolic; the runtime always feeds
-  1), where ``n_features == len(companion.features.FEATURE_NAMES)`` and ``window`` is the
+  1), where ``n_features == len(companion.core.features.FEATURE_NAMES)`` and ``window`` is the
   metadata window (``fusion.ai_window``, 10). Static dims must match these values.
   Row ``window − 1`` is the newest cycle. Values are **normalised by the runtime** with
   the metadata mean/std: ``(x − mean) / std`` per feature;
@@ -14,7 +14,7 @@ Model I/O contract (what the training export must produce):
 * **metadata** (``ModelProto.metadata_props``, string values):
 
   ======================== ==============================================================
-  ``uwbcarto.feature_schema``  ``companion.features.FEATURE_SCHEMA``
+  ``uwbcarto.feature_schema``  ``companion.core.features.FEATURE_SCHEMA``
   ``uwbcarto.feature_names``   JSON list of the feature names in input order; must equal
                                ``FEATURE_NAMES`` exactly
   ``uwbcarto.window``          window length as a decimal integer
@@ -48,13 +48,13 @@ from typing import Any, Final
 import numpy as np
 import numpy.typing as npt
 
+from companion.core.features import FEATURE_NAMES, FEATURE_SCHEMA
 from companion.errors import ModelError
-from companion.features import FEATURE_NAMES, FEATURE_SCHEMA
 from shared.config import FusionConfig
 
 _log = logging.getLogger(__name__)
 
-MODEL_PATH: Final = Path(__file__).resolve().parent / "models" / "drift_predictor.onnx"
+MODEL_PATH: Final = Path(__file__).resolve().parents[1] / "models" / "drift_predictor.onnx"
 """Where the shipped model lives."""
 
 INPUT_NAME: Final = "features"
@@ -132,7 +132,7 @@ def check_metadata(meta: dict[str, str], window: int, where: str = "<model>") ->
     if missing:
         raise ModelError(
             f"{where}: metadata lacks {missing}; a drift predictor model must carry "
-            f"{list(META_KEYS)} (see companion.predictor)"
+            f"{list(META_KEYS)} (see companion.core.predictor)"
         )
     schema = meta[META_SCHEMA]
     if schema != FEATURE_SCHEMA:

@@ -20,7 +20,7 @@ One vector per fusion cycle, in the order of ``FEATURE_NAMES``:
 ========================  ==================================================================
 
 Values are raw physical units; normalisation (mean/std) belongs to the model and travels
-in its metadata (see ``companion.predictor``). Changing the meaning or order of any entry
+in its metadata (see ``companion.core.predictor``). Changing the meaning or order of any entry
 requires a new ``FEATURE_SCHEMA``, which makes every model trained on the old one fail to
 load instead of receiving garbage.
 """

@@ -40,8 +40,8 @@ from typing import Final
 
 import msgspec
 
+from companion.core.frames import anchor_in_map
 from companion.errors import CompanionError
-from companion.frames import anchor_in_map
 from shared.config import SiteConfig
 
 MAGIC: Final = 0x7B1D1F7B5BF501DB
@@ -424,8 +424,8 @@ def site_landmarks(site: SiteConfig) -> list[LandmarkPose]:
 
     Ids are the anchors' site ids (``AnchorConfig.id``, what ``LandmarkObservation.id``
     carries, not the tag's ``device_id``); x, y are the surveyed position moved into
-    Cartographer's map frame with the site's dock (``companion.frames``); z is
-    ``companion.frames.landmark_z``, the height the observations use; identity rotation.
+    Cartographer's map frame with the site's dock (``companion.core.frames``); z is
+    ``companion.core.frames.landmark_z``, the height the observations use; identity rotation.
     """
     out = []
     for a in site.anchors:

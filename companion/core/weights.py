@@ -24,7 +24,7 @@ The drift factor has three forms (``FusionConfig.drift_factor``):
   100–101) found neither alternative better overall, so it stays the default;
 * ``consistency``: Huber-like on the *inconsistency*, the along-corridor
   distance between the UWB fix and where the side tracker predicts the robot
-  (``companion.drift.SideTracker``). Up to ``bound = uncertainty + drift_bound_m`` (what
+  (``companion.core.drift.SideTracker``). Up to ``bound = uncertainty + drift_bound_m`` (what
   the robot could have accumulated since the last fix, plus range noise) the factor is 1;
   beyond it ``bound / inconsistency``: a fix that disagrees with everything the robot
   could have done is down-weighted (an NLOS or spike the anomaly detector missed), a
@@ -37,7 +37,7 @@ Every factor is finite and non-negative after clamping (a NaN factor input becom
 most cautious value: the floor, or 1 for ``ai_boost``, its fallback), so the product is
 in ``[0, max_weight]`` for any input. How the number acts in Cartographer (a 1/σ on the
 tracking-frame translation residual, under a Huber loss of scale 10) is explained in
-``companion.fusion``.
+``companion.core.fusion``.
 """
 
 from __future__ import annotations

@@ -7,11 +7,10 @@ import math
 import msgspec
 import pytest
 
-from companion.features import FEATURE_NAMES, FEATURE_SCHEMA, N_FEATURES, FeatureBuilder
-from companion.fusion import FusionCycle
+from companion.core.features import FEATURE_NAMES, FEATURE_SCHEMA, N_FEATURES, FeatureBuilder
+from companion.core.fusion import FusionCycle
 from shared.config import ZoneConfig
-
-from .helpers import pose, site, stamp, true_range, update
+from tests.companion.helpers import pose, site, stamp, true_range, update
 
 
 def test_names_and_schema() -> None:

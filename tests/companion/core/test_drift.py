@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from companion.drift import DriftVelocity, SideTracker, compute_drift, horizontal_range
+from companion.core.drift import DriftVelocity, SideTracker, compute_drift, horizontal_range
 
 
 def test_horizontal_range_removes_height_difference() -> None:

@@ -4,13 +4,12 @@ from __future__ import annotations
 
 import pytest
 
-from companion.fusion import Pose2D
-from companion.loop import CompanionLoop, Notice, Published, first_published
+from companion.core.fusion import Pose2D
+from companion.core.loop import CompanionLoop, Notice, Published, first_published
 from companion.ros.messages import Transform, get_codec
 from shared.config import with_companion
 from shared.records import Reason
-
-from .helpers import DT, T0, pose, site, stamp, true_range, update
+from tests.companion.helpers import DT, T0, pose, site, stamp, true_range, update
 
 MS = 1_000_000
 

@@ -1,4 +1,4 @@
-"""``companion.bagsafe``: a recording cut at any byte is rebuilt into a readable bag."""
+"""``companion.recording.bagsafe``: a recording cut at any byte is rebuilt into a readable bag."""
 
 from __future__ import annotations
 
@@ -11,8 +11,8 @@ import pytest
 
 pytest.importorskip("rosbags")
 
-from companion.bagsafe import BagRecoveryError, complete_prefix, recover_bag
-from companion.record import BagRecorder, iter_bag
+from companion.recording.bagsafe import BagRecoveryError, complete_prefix, recover_bag
+from companion.recording.record import BagRecorder, iter_bag
 from companion.ros.messages import get_codec
 
 CODEC = get_codec("jazzy")

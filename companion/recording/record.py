@@ -34,8 +34,8 @@ Public API: ``BagRecorder(path, codec)`` (``write_ranges``, ``write_status``, ``
 ``write_tracked_pose``, ``write_landmarks``, ``write_markers``, ``write_truth``, ``close``;
 a context manager), ``record_to_json``, ``range_update_from_json``, ``status_from_json``,
 ``replay_outputs``/``replay_bag(path, site, codec, ...)`` (the bag through
-``companion.loop.CompanionLoop``). The topics and the bag directory naming are
-``companion.bag``'s.
+``companion.core.loop.CompanionLoop``). The topics and the bag directory naming are
+``companion.recording.bag``'s.
 """
 
 from __future__ import annotations
@@ -49,7 +49,8 @@ from typing import TYPE_CHECKING, Any, Final, Literal
 
 import msgspec
 
-from companion.bag import (
+from companion.errors import CompanionError
+from companion.recording.bag import (
     TOPIC_LANDMARK,
     TOPIC_MARKERS,
     TOPIC_RANGES,
@@ -60,7 +61,6 @@ from companion.bag import (
     TOPICS,
     bag_dir_for,
 )
-from companion.errors import CompanionError
 from companion.ros.messages import (
     RosCodec,
 )
@@ -77,8 +77,8 @@ from shared.records import (
 from shared.records import encode as encode_record
 
 if TYPE_CHECKING:
-    from companion.loop import Output, Published
-    from companion.predictor import DriftPredictor
+    from companion.core.loop import Output, Published
+    from companion.core.predictor import DriftPredictor
     from companion.ros.messages import LandmarkList
 
 _JSON_ENC: Final = msgspec.json.Encoder()
@@ -153,7 +153,7 @@ def status_from_json(text: str) -> CompanionStatus:
 class BagRecorder:
     """Writes a rosbag2 (version 9, MCAP storage) with the topics in ``TOPICS``.
 
-    Crash-safe: a ``companion.bagsafe.ChunkFlusher`` writes and fsyncs the pending
+    Crash-safe: a ``companion.recording.bagsafe.ChunkFlusher`` writes and fsyncs the pending
     chunk every ``flush_s`` (the first one, with the schemas and channels, at
     once), so a killed recording loses at most that much and
     ``uwb-carto record --recover`` makes it a complete bag again.
@@ -175,7 +175,7 @@ class BagRecorder:
 
         from rosbags.rosbag2 import StoragePlugin, Writer
 
-        from companion.bagsafe import ChunkFlusher
+        from companion.recording.bagsafe import ChunkFlusher
 
         self.path = bag_dir_for(path)
         self._codec = codec
@@ -333,7 +333,7 @@ def replay_outputs(
     Raises:
         RecordingError: the bag cannot be opened.
     """
-    from companion.loop import CompanionLoop, Published
+    from companion.core.loop import CompanionLoop, Published
 
     msgs = list(iter_bag(path, codec))
     if pose_source == "auto":

@@ -2,7 +2,7 @@ import math
 
 import msgspec
 
-from companion.scene import Entry, circle, cycle_view, site_layout
+from companion.view.scene import Entry, circle, cycle_view, site_layout
 from shared.records import SCHEMA_VERSION, CompanionStatus
 from tests.companion.helpers import site, with_corridor
 

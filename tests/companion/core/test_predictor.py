@@ -9,14 +9,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from companion.core.features import FEATURE_NAMES, N_FEATURES
+from companion.core.fusion import FusionCycle
+from companion.core.predictor import META_NAMES, DriftPredictor
 from companion.errors import ModelError
-from companion.features import FEATURE_NAMES, N_FEATURES
-from companion.fusion import FusionCycle
-from companion.predictor import META_NAMES, DriftPredictor
 from shared.config import FusionConfig
+from tests.companion.helpers import pose, site, stamp, true_range, update
 from tools.bench.companion_cycle import contract_metadata, linear_onnx, lstm_onnx
-
-from .helpers import pose, site, stamp, true_range, update
 
 W = 10
 

@@ -10,8 +10,8 @@ import msgspec
 import pytest
 
 from companion.app import AppConfig, CompanionApp
-from companion.bag import TOPIC_TRUTH, TOPICS, bag_dir_for
-from companion.record import (
+from companion.recording.bag import TOPIC_TRUTH, TOPICS, bag_dir_for
+from companion.recording.record import (
     BagRecorder,
     range_update_from_json,
     record_live,
@@ -175,7 +175,7 @@ def test_replay_of_a_live_recording_publishes_the_same_landmark_lists(
     tmp_path: Path, mode: str
 ) -> None:
     """A live loopback session recorded by the app, replayed: the same lists, to 1e-9."""
-    from companion.predictor import load_predictor
+    from companion.core.predictor import load_predictor
 
     site = with_companion(load_site(SITE_EXAMPLE), mode=mode, discover_timeout_s=0.2)
     w = World()
