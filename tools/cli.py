@@ -9,6 +9,7 @@ from typing import Annotated
 
 import typer
 
+from companion.cli import check_config
 from shared.errors import UwbCartoError
 from tools.sim.cli import CartographerKind, parse_overrides
 from tools.sim.cli import app as sim_app
@@ -35,15 +36,8 @@ def _root() -> None:
     """Development tools of uwb-carto: simulator, evaluation, training."""
 
 
-@app.command("check-config")
-def check_config(
-    site: Annotated[Path, typer.Argument(help="site TOML file")],
-) -> None:
-    """Validate a site config (every table) and print its anchors and zones."""
-    from shared.config import load_site
-
-    s = load_site(site)
-    typer.echo(f"site {s.name!r}: {len(s.anchors)} anchors, {len(s.zones)} zones: ok")
+# The product's own check (one implementation for both CLIs).
+app.command("check-config")(check_config)
 
 
 @app.command(

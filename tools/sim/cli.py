@@ -9,6 +9,8 @@ from typing import Annotated
 
 import typer
 
+from companion.cli import Mode
+
 app = typer.Typer(
     name="sim",
     help="Simulated corridor: lockstep runs of the real pipeline and fusion on a virtual robot.",
@@ -54,20 +56,12 @@ def parse_overrides(items: list[str] | None) -> dict[str, float | int | bool | s
     return out
 
 
-class SimMode(StrEnum):
-    """Fusion modes."""
-
-    baseline = "baseline"
-    uwb = "uwb"
-    ai = "ai"
-
-
 @app.command("run")
 def run(
     scenario: Annotated[
         Path, typer.Option("--scenario", help="scenario TOML file, or a shipped scenario's name")
     ] = Path("paper-corridor"),
-    mode: Annotated[SimMode, typer.Option("--mode", help="fusion mode")] = SimMode.uwb,
+    mode: Annotated[Mode, typer.Option("--mode", help="fusion mode")] = Mode.uwb,
     seed: Annotated[int | None, typer.Option("--seed", help="override the scenario's seed")] = None,
     out: Annotated[Path, typer.Option("--out", help="output directory")] = Path("sim-out"),
     frozen: Annotated[
@@ -111,7 +105,7 @@ def run(
         raise typer.Exit(2)
 
     predictor = None
-    if mode is SimMode.ai:
+    if mode is Mode.ai:
         from companion.core.predictor import load_predictor
         from tools.sim.scenario import load_scenario
 
