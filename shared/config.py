@@ -237,7 +237,7 @@ class FusionConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             range-only anchor along the corridor) and refuse ``ambiguous_geometry``.
         side: Which side of the anchor the landmark's bearing assumes: ``range``
             (default: the side from the slope of the range against the robot's travel,
-            ``companion.rangeside``, falling back to ``pose`` while that slope is not
+            ``companion.core.rangeside``, falling back to ``pose`` while that slope is not
             known), ``pose`` (the side of the Cartographer pose, the paper's predicted
             bearing: wrong exactly when the pose has drifted past the anchor) or
             ``tracked`` (the side predicted from the last well-conditioned fixes; it can

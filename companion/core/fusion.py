@@ -90,7 +90,7 @@ anchor-outage and hard-slip at cadence 90, but once the tracker locks onto the w
 side (NLOS, a jump it mis-attributes) the flipped entries and the re-fixes confirm each
 other and the pose runs away (two-laps at cadence 20: 14.8 m mean, 50 m max).
 The default, ``fusion.side = "range"``, takes the side from the slope of the range
-against the robot's own travel (``companion.rangeside``: the range shrinks before the
+against the robot's own travel (``companion.core.rangeside``: the range shrinks before the
 anchor and grows past it, whatever the pose's absolute error), flips the entry the same
 way when that side is not the pose's, and falls back to the pose's side, guarded, while
 no slope is known. Measured (paper corridor at cadence 90, seed 12): uwb 9.8 m mean
@@ -114,9 +114,9 @@ import msgspec
 from companion.core.drift import DriftVelocity, SideTracker, compute_drift, horizontal_range
 from companion.core.features import FeatureBuilder
 from companion.core.frames import FrameCheck, SiteFrames, drift_tolerant_residual, tag_position
+from companion.core.rangeside import RangeSide
 from companion.core.weights import compute_weight, geometry_factor
 from companion.core.zones import ZoneSelector, ZoneTracker
-from companion.rangeside import RangeSide
 from shared.config import AnchorConfig, SiteConfig
 from shared.errors import ConfigError
 from shared.records import (
@@ -653,7 +653,7 @@ class FusionCycle:
             pose_off = along - a_along
             est = self._rside.estimate(anchor.id, meas_off) if cfg.side == "range" else None
             if est is not None and est.side != 0:
-                # The side from the range's slope against travel (companion.rangeside),
+                # The side from the range's slope against travel (companion.core.rangeside),
                 # not from the pose: the pose is on the wrong side exactly when it drifted.
                 side = float(est.side)
                 ref_off = side * max(meas_off, abs(pose_off))

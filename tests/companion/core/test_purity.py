@@ -11,6 +11,7 @@ import pytest
 from tests.conftest import REPO
 
 PURE = ["core/zones", "core/drift", "core/weights", "core/features", "core/fusion", "core/frames",
+        "core/rangeside",
         "core/loop"]
 FORBIDDEN = {"zenoh", "asyncio", "onnxruntime", "serial", "socket", "time", "random"}
 

@@ -1,13 +1,12 @@
-"""The side of an anchor from the range-versus-travel slope (companion.rangeside)."""
+"""The side of an anchor from the range-versus-travel slope (companion.core.rangeside)."""
 
 from __future__ import annotations
 
 import math
 
 from companion.core.fusion import FusionCycle
-from companion.rangeside import RangeSide
-
-from .helpers import pose, site, stamp, true_range, update
+from companion.core.rangeside import RangeSide
+from tests.companion.helpers import pose, site, stamp, true_range, update
 
 
 def _range(x: float, anchor_x: float = 9.0, across: float = 1.5) -> float:
