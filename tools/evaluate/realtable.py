@@ -9,7 +9,9 @@ optimization, for the map-quality figures and the paper's Fig. 5.
 Settings are named ``NAME=free|frozen,N[,KEY=VALUE...]``: landmarks free or frozen (the
 surveyed anchors loaded from a pbstream), ``optimize_every_n_nodes`` N, and optional
 Cartographer overrides for the real runs only (the virtual model has no counterpart of,
-e.g., the pose graph's chain weights).
+e.g., the pose graph's Huber scale); the key ``weight_scale`` instead multiplies the
+fusion's landmark weights in both, and ``chain`` sets ``cartographer.chain_translation_weight``
+in both (the real pose graph's chain weights; the virtual chain derived from them).
 
 Usage::
 
@@ -32,6 +34,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import msgspec
 import numpy as np
 
 MODES = ("baseline", "uwb", "ai")
@@ -50,12 +53,19 @@ class Setting:
         frozen: Frozen landmarks (pbstream) instead of free ones.
         optimize_every: ``optimize_every_n_nodes``.
         overrides: Real-only Cartographer overrides.
+        weight_scale: Multiplies the fusion's landmark weights (``w_base``,
+            ``w_base_turnaround``, ``max_weight``), both backends.
+        chain: ``cartographer.chain_translation_weight`` (both backends: the real
+            pose graph's local-SLAM and odometry translation weights, and the virtual
+            chain derived from them).
     """
 
     name: str
     frozen: bool
     optimize_every: int
     overrides: tuple[tuple[str, float | int | bool | str], ...] = ()
+    weight_scale: float = 1.0
+    chain: float | None = None
 
 
 def parse_setting(text: str) -> Setting:
@@ -75,7 +85,10 @@ def parse_setting(text: str) -> Setting:
     except ValueError as err:
         raise ValueError(f"--setting {text!r}: N must be an integer") from err
     ov = parse_overrides(parts[2:])
-    return Setting(name.strip(), parts[0] == "frozen", n, tuple(sorted(ov.items())))
+    scale = float(ov.pop("weight_scale", 1.0))
+    chain = ov.pop("chain", None)
+    return Setting(name.strip(), parts[0] == "frozen", n, tuple(sorted(ov.items())), scale,
+                   None if chain is None else float(chain))
 
 
 @dataclass
@@ -102,6 +115,7 @@ class SeedResult:
 
 def run_seed(job: SeedJob) -> SeedResult:
     """Run one seed (see the module docstring)."""
+    from tools.evaluate.corridor import _scaled
     from tools.evaluate.mapquality import map_quality
     from tools.sim.lockstep import make_world, run_episode
     from tools.sim.real_backend import RealBackend
@@ -111,7 +125,13 @@ def run_seed(job: SeedJob) -> SeedResult:
     world = make_world(base)
     out = SeedResult(job.seed)
     for st in job.settings:
-        loaded = with_overrides(base, frozen=st.frozen, optimize_every=st.optimize_every)
+        loaded = _scaled(with_overrides(base, frozen=st.frozen,
+                                        optimize_every=st.optimize_every), st.weight_scale)
+        if st.chain is not None:
+            sc = loaded.scenario
+            loaded = msgspec.structs.replace(loaded, scenario=msgspec.structs.replace(
+                sc, cartographer=msgspec.structs.replace(
+                    sc.cartographer, chain_translation_weight=st.chain)))
         for mode in job.modes:
             pred = None
             if mode == "ai":
@@ -292,7 +312,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         "git_commit": _git(), "upstream_commit": upstream_commit() if "real" in backends
         else None, "scenario": args.scenario, "seeds": seeds,
         "settings": [{"name": s.name, "frozen": s.frozen, "optimize_every_n_nodes":
-                      s.optimize_every, "overrides": dict(s.overrides)} for s in settings],
+                      s.optimize_every, "overrides": dict(s.overrides),
+                      "weight_scale": s.weight_scale, "chain": s.chain} for s in settings],
         "wall_time_s": time.perf_counter() - w0, "rows": rows, "runs": runs, "figures": figs,
     }
     (args.out / "realtable.json").write_text(json.dumps(doc, indent=1, default=str) + "\n")

@@ -220,9 +220,16 @@ class VirtualCartographer:
         params.relinearizeSkip = 1
         self._isam = gtsam.ISAM2(params)
         c = self.config
-        self._between_noise = gtsam.noiseModel.Diagonal.Sigmas(
-            np.array([c.between_sigma_along_m, c.between_sigma_across_m, c.between_sigma_yaw_rad])
-        )
+        if c.chain_translation_weight is not None:
+            # Cartographer's local-SLAM and odometry constraints between consecutive nodes,
+            # both on the same relative pose: information w² each, so σ = 1/(√2·w).
+            wr = c.chain_rotation_weight if c.chain_rotation_weight is not None else 1e5
+            st = 1.0 / (math.sqrt(2.0) * c.chain_translation_weight)
+            self._between_noise = gtsam.noiseModel.Diagonal.Sigmas(
+                np.array([st, st, 1.0 / (math.sqrt(2.0) * wr)]))
+        else:
+            self._between_noise = gtsam.noiseModel.Diagonal.Sigmas(np.array(
+                [c.between_sigma_along_m, c.between_sigma_across_m, c.between_sigma_yaw_rad]))
         self._huber = gtsam.noiseModel.mEstimator.Huber.Create(c.huber_scale)
 
     def __getstate__(self) -> dict[str, object]:

@@ -121,7 +121,16 @@ def scenario_options(loaded: LoadedScenario) -> dict[str, OptionValue]:
     """The scenario's ``[cartographer]`` table as Cartographer option overrides."""
     c = loaded.scenario.cartographer
     mf = "TRAJECTORY_BUILDER_2D.motion_filter"
+    chain: dict[str, OptionValue] = {}
+    op = "POSE_GRAPH.optimization_problem"
+    if c.chain_translation_weight is not None:
+        chain[f"{op}.local_slam_pose_translation_weight"] = float(c.chain_translation_weight)
+        chain[f"{op}.odometry_translation_weight"] = float(c.chain_translation_weight)
+    if c.chain_rotation_weight is not None:
+        chain[f"{op}.local_slam_pose_rotation_weight"] = float(c.chain_rotation_weight)
+        chain[f"{op}.odometry_rotation_weight"] = float(c.chain_rotation_weight)
     return {
+        **chain,
         "POSE_GRAPH.optimize_every_n_nodes": int(c.optimize_every_n_nodes),
         "POSE_GRAPH.optimization_problem.huber_scale": float(c.huber_scale),
         f"{mf}.max_distance_meters": float(c.node_distance_m),

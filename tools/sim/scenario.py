@@ -271,6 +271,13 @@ class CartographerConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True
         extra_iterations: Additional ISAM2 iterations after each optimization's update.
         optimization_delay_s: Sim time between the node that triggers an
             optimization and the moment its map→odom is published.
+        chain_translation_weight: When set, Cartographer's
+            ``POSE_GRAPH.optimization_problem.local_slam_pose_translation_weight`` and
+            ``odometry_translation_weight`` (both this value; the real backend passes them
+            on): the virtual chain becomes the two isotropic constraints they make,
+            σ = 1/(√2·w) per node, instead of the ``between_sigma_*`` model.
+        chain_rotation_weight: The same for the two rotation weights (with
+            ``chain_translation_weight``; None = Cartographer's 1e5).
     """
 
     node_distance_m: float = 0.2
@@ -284,6 +291,8 @@ class CartographerConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True
     between_sigma_yaw_rad: float = 0.0003
     extra_iterations: int = 2
     optimization_delay_s: float = 0.0
+    chain_translation_weight: float | None = None
+    chain_rotation_weight: float | None = None
 
 
 class LidarFeature(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -433,6 +442,8 @@ def _check(s: Scenario, site: SiteConfig) -> None:
         "cartographer.between_sigma_along_m": c.between_sigma_along_m,
         "cartographer.between_sigma_across_m": c.between_sigma_across_m,
         "cartographer.between_sigma_yaw_rad": c.between_sigma_yaw_rad,
+        "cartographer.chain_translation_weight": c.chain_translation_weight or 1.0,
+        "cartographer.chain_rotation_weight": c.chain_rotation_weight or 1.0,
         "lidar.rate_hz": s.lidar.rate_hz,
         "lidar.angular_resolution_deg": s.lidar.angular_resolution_deg,
         "lidar.fov_deg": s.lidar.fov_deg,
