@@ -124,7 +124,10 @@ def run_seed(job: SeedJob) -> SeedResult:
     base = with_overrides(load_scenario(job.scenario), seed=job.seed)
     world = make_world(base)
     out = SeedResult(job.seed)
-    for st in job.settings:
+    # Real runs first: in a forked worker, Cartographer started after GTSAM has run hung
+    # (thread pools of both libraries in one forked process); the other order works.
+    order = sorted(job.backends, key=lambda b: b != "real")
+    for kind, st in ((k, s) for k in order for s in job.settings):
         loaded = _scaled(with_overrides(base, frozen=st.frozen,
                                         optimize_every=st.optimize_every), st.weight_scale)
         if st.chain is not None:
@@ -138,33 +141,32 @@ def run_seed(job: SeedJob) -> SeedResult:
                 from companion.core.predictor import load_predictor
 
                 pred = load_predictor(loaded.site.fusion, job.model)
-            for kind in job.backends:
-                w0 = time.perf_counter()
-                ep = run_episode(loaded, mode, world=world, predictor=pred,  # type: ignore[arg-type]
-                                 with_smoother=False, cartographer=kind,  # type: ignore[arg-type]
-                                 overrides=dict(st.overrides) or None if kind == "real" else None,
-                                 want_map=kind == "real")
-                wall = time.perf_counter() - w0
-                s = ep.summary()
-                row: dict[str, Any] = {
-                    "seed": job.seed, "setting": st.name, "mode": mode, "cartographer": kind,
-                    "drift": {"mean": s.drift.mean, "max": s.drift.max, "rmse": s.drift.rmse},
-                    "error": {"mean": s.error.mean, "max": s.error.max, "rmse": s.error.rmse},
-                    "error_along_mean": s.error_along.mean,
-                    "error_across_mean": s.error_across.mean,
-                    "final_error_m": s.final_error_m, "optimizations": s.optimizations,
-                    "nodes": s.nodes, "landmark_factors": s.landmark_factors,
-                    "landmarks_sent": s.landmarks_sent, "wall_time_s": wall,
-                    "lockstep_wall_time_s": s.wall_time_s, "sim_duration_s": s.sim_duration_s,
-                }
-                backend = ep.backend
-                if isinstance(backend, RealBackend) and backend.grid is not None:
-                    row["map"] = map_quality(backend.grid, backend.site_from_map,
-                                             loaded.site.corridor, loaded.scenario.lidar)
-                    if job.keep_grids:
-                        out.grids[(st.name, mode)] = (backend.grid, backend.site_from_map)
-                    row["upstream_commit"] = backend.upstream_commit
-                out.runs.append(row)
+            w0 = time.perf_counter()
+            ep = run_episode(loaded, mode, world=world, predictor=pred,  # type: ignore[arg-type]
+                             with_smoother=False, cartographer=kind,  # type: ignore[arg-type]
+                             overrides=dict(st.overrides) or None if kind == "real" else None,
+                             want_map=kind == "real")
+            wall = time.perf_counter() - w0
+            s = ep.summary()
+            row: dict[str, Any] = {
+                "seed": job.seed, "setting": st.name, "mode": mode, "cartographer": kind,
+                "drift": {"mean": s.drift.mean, "max": s.drift.max, "rmse": s.drift.rmse},
+                "error": {"mean": s.error.mean, "max": s.error.max, "rmse": s.error.rmse},
+                "error_along_mean": s.error_along.mean,
+                "error_across_mean": s.error_across.mean,
+                "final_error_m": s.final_error_m, "optimizations": s.optimizations,
+                "nodes": s.nodes, "landmark_factors": s.landmark_factors,
+                "landmarks_sent": s.landmarks_sent, "wall_time_s": wall,
+                "lockstep_wall_time_s": s.wall_time_s, "sim_duration_s": s.sim_duration_s,
+            }
+            backend = ep.backend
+            if isinstance(backend, RealBackend) and backend.grid is not None:
+                row["map"] = map_quality(backend.grid, backend.site_from_map,
+                                         loaded.site.corridor, loaded.scenario.lidar)
+                if job.keep_grids:
+                    out.grids[(st.name, mode)] = (backend.grid, backend.site_from_map)
+                row["upstream_commit"] = backend.upstream_commit
+            out.runs.append(row)
     return out
 
 
@@ -280,8 +282,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.jobs > 1 and len(jobs) > 1:
         import multiprocessing as mp
 
+        # By its module path, so the workers find it also when this runs as __main__.
+        from tools.evaluate.realtable import run_seed as worker
+
         with mp.get_context("fork").Pool(min(args.jobs, len(jobs)), maxtasksperchild=1) as pool:
-            results = list(pool.imap_unordered(run_seed, jobs))
+            results = list(pool.imap_unordered(worker, jobs))
     else:
         results = [run_seed(j) for j in jobs]
     results.sort(key=lambda r: r.seed)
