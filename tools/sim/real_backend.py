@@ -67,6 +67,27 @@ DEPLOYMENT_OPTIONS: dict[str, OptionValue] = {
 """What a deployment must change from Cartographer's 2D defaults (and nothing else)."""
 
 
+CORRIDOR_OVERRIDES: dict[str, OptionValue] = {
+    # Measured on paper-corridor (tools/evaluate/realtable.py, see tools/sim/README.md):
+    # at Cartographer's defaults the fusion's landmarks change nothing. What the pose
+    # graph needs before landmark observations can move it in a featureless corridor:
+    # a Huber scale above the landmark residuals (w·e of hundreds), no loop-closure
+    # search (in a degenerate corridor it finds matches at wrong along-corridor offsets,
+    # which a large Huber scale no longer discounts), and soft node-to-submap constraints.
+    "POSE_GRAPH.optimization_problem.huber_scale": 1000.0,
+    "POSE_GRAPH.constraint_builder.sampling_ratio": 0.0,
+    "POSE_GRAPH.matcher_translation_weight": 50.0,
+}
+"""Pose-graph overrides of the tuned corridor setting (with ``CORRIDOR_CHAIN_WEIGHT``,
+``CORRIDOR_WEIGHT_SCALE``, frozen landmarks and ``optimize_every_n_nodes = 10``)."""
+
+CORRIDOR_CHAIN_WEIGHT = 1000.0
+"""``cartographer.chain_translation_weight`` of the tuned setting (Cartographer: 1e5)."""
+
+CORRIDOR_WEIGHT_SCALE = 100.0
+"""Landmark-weight scale of the tuned setting (fusion ``w_base`` 10 → 1000)."""
+
+
 class NotBuiltError(UwbCartoError):
     """The real Cartographer library or its driver is not built."""
 

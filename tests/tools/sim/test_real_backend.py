@@ -42,15 +42,15 @@ needs_real = pytest.mark.skipif(not BUILT, reason="the real Cartographer is not 
                                 "(run `make cartographer`)")
 
 SITE = REPO / "deploy" / "site.example.toml"
-# A short corridor leg (24 m out and back) with a clearly biased odometry, so pure
-# Cartographer drifts measurably within a test's time budget.
+# A shorter run (36 m out and back, anchors B and A) with the paper corridor's biased
+# odometry, so pure Cartographer drifts measurably within a test's time budget.
 SHORT = f'''name = "short"
-description = "24 m out and back, biased odometry"
+description = "36 m out and back, biased odometry"
 site_file = "{SITE.as_posix()}"
 [motion]
-far_x_m = 24.0
+far_x_m = 36.0
 [odometry]
-scale_error = -0.06
+scale_error = -0.13
 scale_error_sd = 0.0
 [[lidar.features]]
 kind = "recess"
@@ -65,19 +65,32 @@ def _short() -> object:
 
 
 @needs_real
-@pytest.mark.xfail(strict=False, reason=(
-    "measured against the built library: at Cartographer's default pose-graph weights the "
-    "fusion's landmarks leave the published pose unchanged (0.518 vs 0.518 m): map->odom only "
-    "moves with optimized submap poses (the first submap is fixed) and Huber caps the "
-    "landmark terms; see tools/cartographer/README.md. Open for the sim/evaluation side"))
 def test_frozen_anchor_landmarks_lower_the_real_error_below_baseline() -> None:
+    # With the tuned corridor setting (tools.sim.real_backend.CORRIDOR_*); at
+    # Cartographer's default pose-graph weights the landmarks change nothing (measured,
+    # tools/sim/README.md), which the second half checks.
+    import msgspec
+
+    from tools.evaluate.corridor import _scaled
     from tools.sim.lockstep import make_world, run_episode
+    from tools.sim.real_backend import (
+        CORRIDOR_CHAIN_WEIGHT,
+        CORRIDOR_OVERRIDES,
+        CORRIDOR_WEIGHT_SCALE,
+    )
     from tools.sim.scenario import with_overrides
 
-    loaded = with_overrides(_short(), seed=2, frozen=True, optimize_every=10)  # type: ignore[arg-type]
-    world = make_world(loaded)
-    base = run_episode(loaded, "baseline", world=world, with_smoother=False, cartographer="real")
-    uwb = run_episode(loaded, "uwb", world=world, with_smoother=False, cartographer="real")
+    plain = with_overrides(_short(), seed=2, frozen=True, optimize_every=10)  # type: ignore[arg-type]
+    sc = plain.scenario
+    tuned = _scaled(msgspec.structs.replace(plain, scenario=msgspec.structs.replace(
+        sc, cartographer=msgspec.structs.replace(
+            sc.cartographer, chain_translation_weight=CORRIDOR_CHAIN_WEIGHT))),
+        CORRIDOR_WEIGHT_SCALE)
+    world = make_world(plain)
+    base = run_episode(tuned, "baseline", world=world, with_smoother=False, cartographer="real",
+                       overrides=dict(CORRIDOR_OVERRIDES))
+    uwb = run_episode(tuned, "uwb", world=world, with_smoother=False, cartographer="real",
+                      overrides=dict(CORRIDOR_OVERRIDES))
     sb, su = base.summary(), uwb.summary()
     assert sb.cartographer == su.cartographer == "real"
     assert su.upstream_commit and len(su.upstream_commit) == 40
@@ -85,6 +98,10 @@ def test_frozen_anchor_landmarks_lower_the_real_error_below_baseline() -> None:
     assert sb.landmark_factors == 0
     assert sb.error.mean > 0.3, "the biased odometry must make pure Cartographer drift"
     assert su.error.mean < 0.7 * sb.error.mean, (su.error.mean, sb.error.mean)
+    # Cartographer's defaults: the same landmarks leave the published pose where it was.
+    b0 = run_episode(plain, "baseline", world=world, with_smoother=False, cartographer="real")
+    u0 = run_episode(plain, "uwb", world=world, with_smoother=False, cartographer="real")
+    assert abs(u0.summary().error.mean - b0.summary().error.mean) < 0.1 * b0.summary().error.mean
 
 
 @needs_real
