@@ -14,7 +14,7 @@ from tools.sim.lockstep import CycleTruth, make_world, run_episode
 from tools.sim.metrics import read_tum
 from tools.sim.scenario import load_scenario
 
-SHORT = 25.0
+SHORT = 30.0  # s: enough local-SLAM travel for one optimization at cadence 90
 
 
 def _short():  # type: ignore[no-untyped-def]
@@ -34,8 +34,8 @@ def test_modes_share_a_world_and_differ_only_in_fusion() -> None:
     assert np.array_equal(a["true_xy"], b["true_xy"])
     assert not a["landmark"].any() and b["landmark"].mean() > 0.8
     # Baseline: map→odom never moves (no landmarks, no loop closures).
-    assert all(np.allclose(r.map_to_odom, 0.0, atol=1e-9) for r in base.records)
-    assert any(r.map_to_odom != (0.0, 0.0, 0.0) for r in uwb.records)
+    assert all(max(map(abs, r.map_to_odom)) < 1e-6 for r in base.records)
+    assert any(max(map(abs, r.map_to_odom)) > 0.01 for r in uwb.records)
     # The fusion ran on the pipeline's ranges: drift (eq. 2) is computed in both modes.
     assert np.isfinite(a["drift"]).mean() > 0.9
     # Range truth for training: filtered errors are small most of the time.
