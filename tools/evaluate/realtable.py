@@ -11,7 +11,8 @@ surveyed anchors loaded from a pbstream), ``optimize_every_n_nodes`` N, and opti
 Cartographer overrides for the real runs only (the virtual model has no counterpart of,
 e.g., the pose graph's Huber scale); the key ``weight_scale`` instead multiplies the
 fusion's landmark weights in both, and ``chain`` sets ``cartographer.chain_translation_weight``
-in both (the real pose graph's chain weights; the virtual chain derived from them).
+in both (the real pose graph's chain weights; the virtual chain derived from them), and
+``huber`` sets ``cartographer.huber_scale`` in both.
 
 Usage::
 
@@ -58,6 +59,7 @@ class Setting:
         chain: ``cartographer.chain_translation_weight`` (both backends: the real
             pose graph's local-SLAM and odometry translation weights, and the virtual
             chain derived from them).
+        huber: ``cartographer.huber_scale`` (both backends).
     """
 
     name: str
@@ -66,6 +68,7 @@ class Setting:
     overrides: tuple[tuple[str, float | int | bool | str], ...] = ()
     weight_scale: float = 1.0
     chain: float | None = None
+    huber: float | None = None
 
 
 def parse_setting(text: str) -> Setting:
@@ -87,8 +90,10 @@ def parse_setting(text: str) -> Setting:
     ov = parse_overrides(parts[2:])
     scale = float(ov.pop("weight_scale", 1.0))
     chain = ov.pop("chain", None)
+    huber = ov.pop("huber", None)
     return Setting(name.strip(), parts[0] == "frozen", n, tuple(sorted(ov.items())), scale,
-                   None if chain is None else float(chain))
+                   None if chain is None else float(chain),
+                   None if huber is None else float(huber))
 
 
 @dataclass
@@ -130,11 +135,13 @@ def run_seed(job: SeedJob) -> SeedResult:
     for kind, st in ((k, s) for k in order for s in job.settings):
         loaded = _scaled(with_overrides(base, frozen=st.frozen,
                                         optimize_every=st.optimize_every), st.weight_scale)
+        carto = loaded.scenario.cartographer
         if st.chain is not None:
-            sc = loaded.scenario
-            loaded = msgspec.structs.replace(loaded, scenario=msgspec.structs.replace(
-                sc, cartographer=msgspec.structs.replace(
-                    sc.cartographer, chain_translation_weight=st.chain)))
+            carto = msgspec.structs.replace(carto, chain_translation_weight=st.chain)
+        if st.huber is not None:
+            carto = msgspec.structs.replace(carto, huber_scale=st.huber)
+        loaded = msgspec.structs.replace(loaded, scenario=msgspec.structs.replace(
+            loaded.scenario, cartographer=carto))
         for mode in job.modes:
             pred = None
             if mode == "ai":
@@ -318,7 +325,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         else None, "scenario": args.scenario, "seeds": seeds,
         "settings": [{"name": s.name, "frozen": s.frozen, "optimize_every_n_nodes":
                       s.optimize_every, "overrides": dict(s.overrides),
-                      "weight_scale": s.weight_scale, "chain": s.chain} for s in settings],
+                      "weight_scale": s.weight_scale, "chain": s.chain, "huber": s.huber}
+                     for s in settings],
         "wall_time_s": time.perf_counter() - w0, "rows": rows, "runs": runs, "figures": figs,
     }
     (args.out / "realtable.json").write_text(json.dumps(doc, indent=1, default=str) + "\n")
