@@ -373,6 +373,7 @@ class EdgeDaemon:
             log.info("source open: %s (%s)", src.url.text, src.detail)
             self._maybe_ready()
             self._set_status(self._status_text())
+            self._publish_health()
             parser = get_parser(src.protocol)
             try:
                 while not self._stop.is_set():
@@ -404,8 +405,13 @@ class EdgeDaemon:
     def _source_failed(self, why: str) -> None:
         self._source_log.failed(why)
         self.last_error = why
+        changed = self.source_state != "reopening"
         self.source_state = "reopening"
         self._set_status(self._status_text())
+        if changed:
+            # A state change is published at once, not at the next 1 Hz tick: a
+            # reopen often takes less than a second and would go unseen.
+            self._publish_health()
 
     def _handle(self, stamp_ns: int, events: list[Any]) -> None:
         from edge.protocols import Frame
