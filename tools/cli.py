@@ -11,7 +11,7 @@ import typer
 
 from companion.cli import check_config
 from shared.errors import UwbCartoError
-from tools.sim.cli import CartographerKind, parse_overrides
+from tools.sim.cli import CartographerKind, CartographerOption, SetOption, parse_overrides
 from tools.sim.cli import app as sim_app
 
 app = typer.Typer(
@@ -94,16 +94,8 @@ def evaluate_cmd(
         Path | None, typer.Option("--model", help="drift predictor ONNX for ai (default: shipped)")
     ] = None,
     no_plots: Annotated[bool, typer.Option("--no-plots", help="skip the figures")] = False,
-    cartographer: Annotated[
-        CartographerKind,
-        typer.Option("--cartographer", help="virtual (fast model) or real (the library with "
-                     "simulated LiDAR; needs `make cartographer`)"),
-    ] = CartographerKind.virtual,
-    set_: Annotated[
-        list[str] | None,
-        typer.Option("--set", help="real only: Cartographer option KEY=VALUE (Lua path), "
-                     "repeatable"),
-    ] = None,
+    cartographer: CartographerOption = CartographerKind.virtual,
+    set_: SetOption = None,
     family: Annotated[
         str | None,
         typer.Option("--family", help="also COUNT generated scenarios of this family "

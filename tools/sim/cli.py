@@ -26,6 +26,20 @@ class CartographerKind(StrEnum):
     real = "real"
 
 
+# The two options every command that can run the real Cartographer shares (sim run,
+# evaluate): one declaration, so their names and help cannot drift apart.
+CartographerOption = Annotated[
+    CartographerKind,
+    typer.Option("--cartographer", help="virtual (fast model) or real (the library, "
+                 "driven with simulated LiDAR; needs `make cartographer`)"),
+]
+SetOption = Annotated[
+    list[str] | None,
+    typer.Option("--set", help="real only: Cartographer option KEY=VALUE (Lua path), "
+                 "repeatable"),
+]
+
+
 def parse_overrides(items: list[str] | None) -> dict[str, float | int | bool | str]:
     """``KEY=VALUE`` Cartographer option overrides (Lua paths), values typed as Lua would.
 
@@ -77,16 +91,8 @@ def run(
     smoother: Annotated[
         bool, typer.Option("--smoother/--no-smoother", help="run the reference smoother")
     ] = True,
-    cartographer: Annotated[
-        CartographerKind,
-        typer.Option("--cartographer", help="virtual (fast model) or real (the library, "
-                     "driven with simulated LiDAR; needs `make cartographer`)"),
-    ] = CartographerKind.virtual,
-    set_: Annotated[
-        list[str] | None,
-        typer.Option("--set", help="real only: Cartographer option KEY=VALUE (Lua path), "
-                     "repeatable"),
-    ] = None,
+    cartographer: CartographerOption = CartographerKind.virtual,
+    set_: SetOption = None,
     map_: Annotated[
         bool, typer.Option("--map", help="real only: final optimization, then write the "
                            "occupancy grid (map.png) and its map quality (map.json)")

@@ -100,9 +100,16 @@ def source_revision() -> str:
     return out.stdout.strip() or "unknown"
 
 
+# Scenarios whose site file is wrong on purpose: they exist to show that the companion
+# flags a configuration mistake (here: no start pose), not as worlds to learn a gain from.
+MISCONFIGURED_SCENARIOS = frozenset({"dock-start-no-dock"})
+
+
 def default_scenarios() -> list[str]:
-    """Every shipped scenario file, sorted."""
-    return sorted(str(p) for p in SCENARIO_DIR.glob("*.toml"))
+    """Every shipped scenario file that is configured correctly, sorted."""
+    return sorted(
+        str(p) for p in SCENARIO_DIR.glob("*.toml") if p.stem not in MISCONFIGURED_SCENARIOS
+    )
 
 
 def _name(path: str) -> str:
