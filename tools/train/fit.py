@@ -135,7 +135,7 @@ def fit(
             wb = torch.from_numpy(train.w[b])
             opt.zero_grad()
             loss = weighted_mse(model(xb).reshape(-1), yb, wb)
-            loss.backward()
+            loss.backward()  # type: ignore[no-untyped-call]  # torch leaves backward untyped
             torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
             opt.step()
             res.steps += 1
