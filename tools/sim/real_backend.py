@@ -36,7 +36,6 @@ entry point (it lives above ``tools.sim.lockstep``, which this module sits under
 
 from __future__ import annotations
 
-import math
 import tempfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -45,6 +44,10 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from shared.errors import UwbCartoError
+
+# Pure pose algebra of the driver's package: importing it needs no built library.
+from tools.cartographer.conversion import compose as _compose
+from tools.cartographer.conversion import inverse as _inverse
 from tools.sim.backend import BackendStats, Kind
 from tools.sim.cartographer import Observation
 from tools.sim.lidar import LidarTrace, simulate_lidar
@@ -121,16 +124,6 @@ def upstream_commit() -> str | None:
         return None
 
 
-def _compose(a: Pose2, b: Pose2) -> Pose2:
-    c, s = math.cos(a[2]), math.sin(a[2])
-    yaw = a[2] + b[2]
-    return (a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1],
-            math.atan2(math.sin(yaw), math.cos(yaw)))
-
-
-def _inverse(a: Pose2) -> Pose2:
-    c, s = math.cos(a[2]), math.sin(a[2])
-    return (-c * a[0] - s * a[1], s * a[0] - c * a[1], -a[2])
 
 
 def site_from_map(truth: Truth) -> Pose2:
