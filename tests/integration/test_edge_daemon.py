@@ -9,7 +9,6 @@ instead of the virtual one.
 from __future__ import annotations
 
 import contextlib
-import json
 import os
 import signal
 import socket
@@ -23,6 +22,7 @@ import pytest
 
 from shared import keys
 from shared.records import EdgeHealth, RangeUpdate, decode
+from shared.zenoh_session import ZenohOptions, open_session
 from tools.faults.procs import Proc, edge_cmd
 from tools.virtual_tag import VirtualTag, site_toml
 
@@ -48,12 +48,9 @@ class Received:
     """
 
     def __init__(self, port: int) -> None:
-        conf = zenoh.Config()
-        conf.insert_json5("mode", '"peer"')
-        conf.insert_json5("listen/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
-        conf.insert_json5("scouting/multicast/enabled", "false")
-        conf.insert_json5("scouting/gossip/enabled", "false")
-        self.session = zenoh.open(conf)
+        self.session = open_session(
+            ZenohOptions(mode="peer", listen=(f"tcp/127.0.0.1:{port}",), scouting=False)
+        )
         self.lock = threading.Lock()
         self.ranges: list[tuple[float, RangeUpdate]] = []
         self.health: list[EdgeHealth] = []

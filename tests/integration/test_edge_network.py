@@ -22,6 +22,7 @@ import pytest
 
 from shared import keys
 from shared.records import EdgeHealth, RangeUpdate, decode
+from shared.zenoh_session import ZenohOptions, open_session
 from tools.faults.procs import Proc, free_port
 from tools.virtual_tag import VirtualTag, site_toml
 
@@ -36,12 +37,9 @@ class Router:
     """A Zenoh router on a loopback port, subscribed to the robot's edge keys."""
 
     def __init__(self, port: int) -> None:
-        conf = zenoh.Config()
-        conf.insert_json5("mode", '"router"')
-        conf.insert_json5("listen/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
-        conf.insert_json5("scouting/multicast/enabled", "false")
-        conf.insert_json5("scouting/gossip/enabled", "false")
-        self.session = zenoh.open(conf)
+        self.session = open_session(
+            ZenohOptions(mode="router", listen=(f"tcp/127.0.0.1:{port}",), scouting=False)
+        )
         self.lock = threading.Lock()
         self.ranges: list[tuple[float, RangeUpdate]] = []
         self.health: list[EdgeHealth] = []
