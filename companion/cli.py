@@ -86,7 +86,8 @@ def check_config(
     from shared.config import load_site
 
     s = load_site(site)
-    typer.echo(f"site {s.name!r}: {len(s.anchors)} anchors, {len(s.zones)} zones: ok")
+    typer.echo(f"site {s.name!r}: {len(s.anchors)} anchors, {len(s.zones)} zones "
+               f"(layout {s.layout}, fusion.anchors {s.fusion.anchors}): ok")
     d = s.frame.dock
     if d is None:
         typer.echo(f"frame {s.frame.name!r}: no [frame.dock]: the robot must start at the "

@@ -242,10 +242,16 @@ class FusionConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             bearing: wrong exactly when the pose has drifted past the anchor) or
             ``tracked`` (the side predicted from the last well-conditioned fixes; it can
             run away when the tracker locks onto the wrong side, see ``companion.core.fusion``).
+            Corridor sites only: on an ``open`` site (``SiteConfig.layout``) the bearing is
+            always the pose's (``range`` is ignored there, ``tracked`` is an error).
         side_u0_m: Along-corridor uncertainty of a fresh well-conditioned fix (m).
         side_drift_rate: Along-corridor drift the pose may accumulate per metre
             travelled since the last fix (m/m); grows the side tracker's uncertainty.
         geometry_margin_m: Width of the geometry factor's 0→1 ramp (m).
+        anchors: Which anchors become landmark observations: ``zone`` (default, the
+            paper: only the anchor owning the robot's zone) or ``all`` (every anchor with a
+            fresh, usable, confident range, each its own entry with its own weight; see
+            ``companion.core.fusion``).
     """
 
     max_range_age_s: _Positive = 0.5
@@ -275,6 +281,7 @@ class FusionConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     side_u0_m: _NonNegative = 0.3
     side_drift_rate: _NonNegative = 0.2
     geometry_margin_m: _Positive = 0.5
+    anchors: Literal["zone", "all"] = "zone"
 
 
 class CompanionConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -327,6 +334,14 @@ class SiteConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         fusion: Companion fusion tuning.
         frame: The survey frame and the robot's start pose in it.
         companion: How the companion runs (mode, frames, rates, timeouts).
+        layout: How zones are found (``companion.core.zones``): ``corridor`` (default:
+            zones are intervals along ``corridor.axis``, turnaround areas at both ends,
+            the anchor's side from the range's slope) or ``open`` (an open site, not a
+            corridor: the anchor nearest to the pose in 2D owns the zone, switching only
+            when another anchor is ``fusion.zone_hysteresis_m`` nearer and
+            ``fusion.cooldown_cycles`` have passed; no turnarounds; the bearing is the
+            pose's). On an ``open`` site each zone names an anchor and has no
+            ``start_m``/``end_m``; ``corridor`` only bounds the picture.
     """
 
     name: str
@@ -338,6 +353,7 @@ class SiteConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     fusion: FusionConfig = msgspec.field(default_factory=FusionConfig)
     frame: FrameConfig = msgspec.field(default_factory=FrameConfig)
     companion: CompanionConfig = msgspec.field(default_factory=CompanionConfig)
+    layout: Literal["corridor", "open"] = "corridor"
 
     def __post_init__(self) -> None:
         cross_check(self)
@@ -376,10 +392,56 @@ def cross_check(site: SiteConfig) -> None:
             )
     if not site.zones:
         raise SiteRuleError("no zones defined")
-    prev_end: float | None = None
     for i, z in enumerate(site.zones):
         if z.anchor not in ids:
             raise SiteRuleError(f"zones[{i}] ({z.name}) names unknown anchor {z.anchor!r}")
+    e, f = site.edge, site.fusion
+    if site.layout == "open":
+        _check_open(site)
+    else:
+        _check_corridor_zones(site)
+    if not e.consistency_sigma < e.inconsistent_sigma:
+        raise SiteRuleError("edge: need consistency_sigma < inconsistent_sigma")
+    if not e.stable_std_x < e.unstable_std_x:
+        raise SiteRuleError("edge: need stable_std_x < unstable_std_x")
+    if not f.ai_boost_min <= f.ai_boost_max:
+        raise SiteRuleError("fusion: need ai_boost_min <= ai_boost_max")
+
+
+def _check_open(site: SiteConfig) -> None:
+    """``layout = "open"``: zones are anchors (no bounds), no corridor-only fusion option."""
+    seen: set[str] = set()
+    for i, z in enumerate(site.zones):
+        if z.start_m is not None or z.end_m is not None:
+            raise SiteRuleError(
+                f"zones[{i}] ({z.name}): layout = \"open\" zones have no start_m/end_m "
+                "(the nearest anchor owns the zone)"
+            )
+        if z.anchor in seen:
+            raise SiteRuleError(
+                f"zones[{i}] ({z.name}): anchor {z.anchor!r} owns two zones; with layout = "
+                "\"open\" each anchor owns at most one"
+            )
+        seen.add(z.anchor)
+    f = site.fusion
+    # These two rely on the along-corridor axis (the mirror image of a range along it):
+    # asked for explicitly on an open site they would be silently meaningless.
+    if f.side == "tracked":
+        raise SiteRuleError(
+            "fusion.side: \"tracked\" needs layout = \"corridor\" (an open site takes the "
+            "bearing from the pose)"
+        )
+    if f.drift_factor == "consistency":
+        raise SiteRuleError(
+            "fusion.drift_factor: \"consistency\" needs layout = \"corridor\" (it compares "
+            "along-corridor fixes)"
+        )
+
+
+def _check_corridor_zones(site: SiteConfig) -> None:
+    """``layout = "corridor"``: zones contiguous and in order along the axis."""
+    prev_end: float | None = None
+    for i, z in enumerate(site.zones):
         start = -math.inf if z.start_m is None else z.start_m
         end = math.inf if z.end_m is None else z.end_m
         if not start < end:
@@ -390,13 +452,6 @@ def cross_check(site: SiteConfig) -> None:
                 f"{prev_end}: zones must be contiguous and in order"
             )
         prev_end = end
-    e, f = site.edge, site.fusion
-    if not e.consistency_sigma < e.inconsistent_sigma:
-        raise SiteRuleError("edge: need consistency_sigma < inconsistent_sigma")
-    if not e.stable_std_x < e.unstable_std_x:
-        raise SiteRuleError("edge: need stable_std_x < unstable_std_x")
-    if not f.ai_boost_min <= f.ai_boost_max:
-        raise SiteRuleError("fusion: need ai_boost_min <= ai_boost_max")
 
 
 def with_companion(site: SiteConfig, source: str = "options", **changes: object) -> SiteConfig:

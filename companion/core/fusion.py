@@ -20,7 +20,8 @@ dock is wrong.
 
 One cycle (``step``):
 
-1. zone from the pose's along-corridor coordinate (``companion.core.zones``);
+1. zone from the pose (``companion.core.zones``): its along-corridor coordinate on a
+   corridor, the nearest anchor with hysteresis on an open site (``layout = "open"``);
 2. the zone's anchor, if its latest range is fresh (``|pose stamp − range stamp|`` within
    ``max_range_age_s``; a range far *ahead* of the pose is as unusable as an old one),
    not flagged unknown by the edge, usable (no rejecting flag, a positive filtered
@@ -41,6 +42,29 @@ One cycle (``step``):
 4. the feature vector (``companion.core.features``) and, in ``ai`` mode, the drift predictor
    (run every cycle so its trace is continuous);
 5. the weight (``companion.core.weights``) and the landmark entry.
+
+Which anchors (``fusion.anchors``). ``zone`` (default) is the paper's rule: only the zone's
+anchor, at most one entry per list. ``all`` adds an entry for every other anchor whose
+latest range passes the same selection (fresh, known, not rejecting, confident), each
+with its own weight from the same rules: its confidence, its drift (eq. 2 against its own
+range), its measured distance, its own side and geometry guard, and its own transition
+ramp, counted from its *first sighting* (the first cycle its range was usable after more
+than ``cooldown_cycles`` cycles without), since with every anchor in use a zone switch
+introduces no new landmark but an anchor coming into range does. The zone's anchor comes
+first in the list, the others in site order. What stays per zone: the zone itself (status,
+cooldown, features), the drift velocity and the predictor's features (the zone anchor's:
+the LSTM was trained on them), and the side tracker's re-fixes (the zone anchor's, as with
+one anchor). In ``ai`` mode the predictor's ai_boost multiplies only the zone anchor's
+weight; the other entries take ai_boost = 1 (their ``uwb`` weight): the model never saw
+another anchor's features. The status record describes one entry (``anchor``, ``weight``,
+``factors``, ``drift_m``, ``horizontal_range_m``, ``range_age_ms``): the zone anchor's
+when it is in the list, else the heaviest; ``landmarks`` counts every entry. With no entry
+at all the status is the zone anchor's, exactly as in ``zone`` mode.
+
+Open sites (``layout = "open"``). There is no corridor axis, so there is no along-axis
+mirror image to resolve: the bearing is predicted from the pose (the paper's rule), the
+geometry guard, the side from the range and the side tracker are off, and the start-pose
+check allows the drift in every direction.
 
 The landmark entry. The anchor's surveyed position ``a`` seen from the tracking frame,
 ``p̂ = R(yaw)ᵀ (a_xy − t_xy)`` (site-frame anchor and pose) with ``z = a_z − tag_height``,
@@ -111,12 +135,18 @@ from typing import TYPE_CHECKING, Final, Literal, TypedDict, get_args
 
 import msgspec
 
-from companion.core.drift import DriftVelocity, SideTracker, compute_drift, horizontal_range
+from companion.core.drift import (
+    DriftVelocity,
+    SidePrediction,
+    SideTracker,
+    compute_drift,
+    horizontal_range,
+)
 from companion.core.features import FeatureBuilder
 from companion.core.frames import FrameCheck, SiteFrames, drift_tolerant_residual, tag_position
 from companion.core.rangeside import RangeSide
 from companion.core.weights import compute_weight, geometry_factor
-from companion.core.zones import ZoneSelector, ZoneTracker
+from companion.core.zones import ZoneMap, ZoneSelector, ZoneState, make_zone_selector
 from shared.config import AnchorConfig, SiteConfig
 from shared.errors import ConfigError
 from shared.records import (
@@ -140,6 +170,11 @@ MODES: Final[tuple[str, ...]] = get_args(Mode)
 _MAX_UNKNOWN_IDS: Final = 32
 # Slack on the top-speed step limit of the side tracker (pose noise, stamp jitter).
 _STEP_SLACK: Final = 1.25
+# Reasons that concern only the zone anchor's own range: with fusion.anchors = "all" the
+# other anchors are still looked at (unlike baseline mode or a rejected pose glitch).
+_PER_ANCHOR_REASONS: Final = (
+    Reason.STALE, Reason.UNKNOWN_ANCHOR, Reason.INVALID, Reason.LOW_CONFIDENCE, Reason.NO_RANGE,
+)
 
 
 class Pose2D(msgspec.Struct, frozen=True):
@@ -215,6 +250,17 @@ class _Common(TypedDict):
     drift_velocity_mps: float
     range_age_ms: int
     horizontal_range_m: float
+
+
+@dataclass(frozen=True)
+class _Entry:
+    """One anchor's observation this cycle, or why it gave none (``FusionCycle._entry``)."""
+
+    anchor: str
+    landmark: LandmarkObservation | None
+    weight: float
+    factors: WeightFactors
+    reason: Reason | None
 
 
 def make_status(
@@ -358,8 +404,8 @@ class FusionCycle:
             predictor: The drift predictor for ``ai`` mode; None makes ``ai`` fall back
                 to ai_boost = 1 with ``ai_source = "fallback:no_model"`` unless
                 ``step`` gets a ``boost_override``. Ignored in the other modes.
-            zones: The zone selector; None = ``ZoneTracker(site)`` (the corridor zones).
-                A site that is not a corridor passes its own (see ``ZoneSelector``).
+            zones: The zone selector; None = the site's (``make_zone_selector``: the
+                corridor zones, or the nearest anchor on a ``layout = "open"`` site).
 
         Raises:
             ValueError: unknown mode.
@@ -387,7 +433,16 @@ class FusionCycle:
         self._frame_residual = math.nan
         self._map_xy = (math.nan, math.nan)
         self._max_age_ns = self._cfg.max_range_age_s * 1e9
-        self._zones: ZoneSelector = ZoneTracker(site) if zones is None else zones
+        self._zones: ZoneSelector = make_zone_selector(site) if zones is None else zones
+        # The along-corridor axis (side from the range, side tracker, frame check); an
+        # open site has none and takes the bearing from the pose.
+        self._open = site.layout == "open"
+        self._zmap = ZoneMap(site)
+        self._all = self._cfg.anchors == "all"
+        self._cycle = 0
+        # fusion.anchors = "all": per anchor, the cycle its current run of sightings
+        # started and the last cycle it was usable (the transition ramp per anchor).
+        self._runs: dict[str, tuple[int, int]] = {}
         self._features = FeatureBuilder(site)
         self._drift_vel = DriftVelocity(
             self._cfg.drift_velocity_window, self._cfg.drift_velocity_max_span_s
@@ -492,7 +547,7 @@ class FusionCycle:
         if fc.state == "mismatch":
             return
         tx, ty = tag_position(self._robot, pose.x, pose.y, pose.yaw)
-        zmap = self._zones.map
+        zmap = self._zmap
         t_along = zmap.along(tx, ty)
         t_across = ty if zmap.axis == "x" else tx
         bound = fc.along_bound()
@@ -504,7 +559,15 @@ class FusionCycle:
             if sel.reason is not None or sel.range is None:
                 continue
             r_h, clamped = horizontal_range(sel.range.filtered_m, a.z - self._tag_h)
-            if not clamped:
+            if clamped:
+                continue
+            if self._open:
+                # No degenerate direction on an open site: the drift may move the pose
+                # toward or away from the anchor by up to the bound.
+                residuals[a.id] = drift_tolerant_residual(
+                    r_h, math.hypot(tx - a.x, ty - a.y), 0.0, bound
+                )
+            else:
                 a_across = a.y if zmap.axis == "x" else a.x
                 residuals[a.id] = drift_tolerant_residual(
                     r_h, t_along - zmap.along(a.x, a.y), t_across - a_across, bound
@@ -558,15 +621,15 @@ class FusionCycle:
         # drift and status all live in the site frame.
         pose = self._to_site(pose)
         self._prev_pose = pose
-        cfg = self._cfg
         self._check_frame(pose)
 
-        zs = self._zones.update(self._zones.map.along(pose.x, pose.y))
+        zs = self._zones.update_xy(pose.x, pose.y)
         self._glitches = zs.glitches
         self._switches = zs.switches
         self._since = zs.cycles_since_switch
         self._turnaround = zs.turnaround
         anchor = self._anchors[zs.zone.anchor]
+        self._cycle += 1
 
         speed = 0.0
         max_step = math.inf
@@ -574,19 +637,24 @@ class FusionCycle:
             dt = (pose.stamp_ns - prev.stamp_ns) * 1e-9
             speed = math.hypot(pose.x - prev.x, pose.y - prev.y) / dt
             max_step = self.site.robot.max_speed_mps * dt * _STEP_SLACK
-        zmap = self._zones.map
-        along = zmap.along(pose.x, pose.y)
-        pred = self._side.advance(along, max_step)
-        self._rside.advance(along, max_step)
-        for aid, (t_r, r_new) in self._latest.items():
-            if self._rside_seen.get(aid) == t_r:
-                continue
-            self._rside_seen[aid] = t_r
-            a_cfg = self._anchors[aid]
-            if r_new.usable and r_new.filtered_m > 0.0 and abs(pose.stamp_ns - t_r) <= (
-                self._max_age_ns
-            ):
-                self._rside.add(aid, horizontal_range(r_new.filtered_m, a_cfg.z - self._tag_h)[0])
+        along = math.nan
+        pred: SidePrediction | None = None
+        if not self._open:
+            zmap = self._zmap
+            along = zmap.along(pose.x, pose.y)
+            pred = self._side.advance(along, max_step)
+            self._rside.advance(along, max_step)
+            for aid, (t_r, r_new) in self._latest.items():
+                if self._rside_seen.get(aid) == t_r:
+                    continue
+                self._rside_seen[aid] = t_r
+                a_cfg = self._anchors[aid]
+                if r_new.usable and r_new.filtered_m > 0.0 and abs(pose.stamp_ns - t_r) <= (
+                    self._max_age_ns
+                ):
+                    self._rside.add(
+                        aid, horizontal_range(r_new.filtered_m, a_cfg.z - self._tag_h)[0]
+                    )
 
         sel = self.select(anchor.id, pose.stamp_ns)
         if anchor.id != self._drift_anchor:
@@ -605,6 +673,8 @@ class FusionCycle:
             drift_m = d.drift_m
             drift_v = self._drift_vel.value
 
+        # The predictor's features are the zone anchor's in both anchor modes: the model
+        # was trained on them (see the ``all`` notes in ``_other_entries``).
         features = self._features.build(
             zone_index=zs.zone.index,
             x=pose.x,
@@ -644,70 +714,209 @@ class FusionCycle:
             range_age_ms=sel.age_ms,
             horizontal_range_m=r_h,
         )
+        ramp = zs.cycles_since_switch
+        if self._all:
+            self._note_runs(pose.stamp_ns)
+            ramp = self._ramp(anchor.id)
+        zone_entry: _Entry | None = None
         if reason is None:
             assert confidence is not None and drift_m is not None
-            # The two along-corridor positions the range allows, and which one to trust.
-            a_along = zmap.along(anchor.x, anchor.y)
-            across = (anchor.y - pose.y) if zmap.axis == "x" else (anchor.x - pose.x)
-            meas_off = math.sqrt(max(r_h * r_h - across * across, 0.0))
-            pose_off = along - a_along
-            est = self._rside.estimate(anchor.id, meas_off) if cfg.side == "range" else None
-            if est is not None and est.side != 0:
-                # The side from the range's slope against travel (companion.core.rangeside),
-                # not from the pose: the pose is on the wrong side exactly when it drifted.
-                side = float(est.side)
-                ref_off = side * max(meas_off, abs(pose_off))
-                geometry = 1.0
-            else:
-                # No slope-based side (too little travel yet, standing still, a noisy
-                # window): the side tracker's side in ``range`` mode (its fixes came from
-                # slope-decided sides), else as configured; guarded by its uncertainty.
-                ref_off = pred.along_m - a_along if cfg.side != "pose" else pose_off
-                side = math.copysign(1.0, ref_off if ref_off != 0.0 else pose_off)
-                geometry = geometry_factor(
-                    cfg,
-                    predicted_offset_m=ref_off,
-                    uncertainty_m=pred.uncertainty_m,
-                    measured_offset_m=meas_off,
+            zone_entry = self._entry(
+                anchor, pose, zs, along, pred, r_h, confidence, drift_m, ramp, boost,
+                fix_side=True,
+            )
+        others: list[tuple[_Entry, _Common]] = []
+        if self._all and reason in (None, *_PER_ANCHOR_REASONS):
+            others = self._other_entries(pose, zs, along, pred, anchor.id)
+        if zone_entry is not None and zone_entry.landmark is not None:
+            entries = [(zone_entry, common), *others]
+        else:
+            entries = others
+        entries = [(e, c) for e, c in entries if e.landmark is not None]
+        if entries:
+            # The status describes one anchor: the zone's when it is used, else the
+            # heaviest; ``landmarks`` counts every entry of the list.
+            lead, lead_common = entries[0] if entries[0][0] is zone_entry else max(
+                entries, key=lambda ec: ec[0].weight
+            )
+            status = self._status(
+                pose, zs.zone.name, lead.anchor, None, ai_source,
+                weight=lead.weight, factors=lead.factors, landmarks=len(entries),
+                **lead_common,
+            )
+            lms = tuple(e.landmark for e, _ in entries if e.landmark is not None)
+            return FusionOutput(lms, status, features)
+        if zone_entry is not None:
+            if zone_entry.reason == Reason.AMBIGUOUS_GEOMETRY:
+                status = self._status(
+                    pose, zs.zone.name, None, Reason.AMBIGUOUS_GEOMETRY, ai_source,
+                    factors=zone_entry.factors, **common,
                 )
-            fix_along = a_along + side * meas_off
-            inconsistency = fix_along - pred.along_m
+                return FusionOutput((), status, features)
+            reason = zone_entry.reason
+        status = self._status(pose, zs.zone.name, None, reason, ai_source, **common)
+        return FusionOutput((), status, features)
+
+    # ------------------------------------------------------- one anchor's entry
+    def _entry(
+        self,
+        anchor: AnchorConfig,
+        pose: Pose2D,
+        zs: ZoneState,
+        along: float,
+        pred: SidePrediction | None,
+        r_h: float,
+        confidence: float,
+        drift_m: float,
+        ramp_cycles: int,
+        boost: float,
+        *,
+        fix_side: bool,
+    ) -> _Entry:
+        """The weight and landmark entry of one usable anchor range (module docstring).
+
+        ``pred`` is None on an open site: the bearing is then the pose's (no corridor axis,
+        no mirror image along it). ``fix_side``: this range may re-fix the side tracker
+        (the zone anchor's only, as in the paper's one-anchor rule).
+        """
+        cfg = self._cfg
+        if pred is None:
             w, factors = compute_weight(
                 cfg,
                 turnaround=zs.turnaround,
                 confidence=confidence,
                 drift_m=drift_m,
                 distance_m=r_h,
-                cycles_since_switch=zs.cycles_since_switch,
+                cycles_since_switch=ramp_cycles,
                 ai_boost=boost,
-                geometry=geometry,
-                inconsistency_m=inconsistency,
-                uncertainty_m=pred.uncertainty_m,
             )
-            if geometry >= 1.0 and abs(inconsistency) <= pred.uncertainty_m + cfg.drift_bound_m:
-                self._side.fix(along, fix_along)
-            if not w > 0.0 and geometry <= 0.0:
-                status = self._status(
-                    pose, zs.zone.name, None, Reason.AMBIGUOUS_GEOMETRY, ai_source,
-                    factors=factors, **common,
-                )
-                return FusionOutput((), status, features)
-            flipped = side * pose_off < 0.0 and meas_off > 0.0
-            if flipped:
-                lm = mirrored_observation(
-                    anchor, pose, zmap.axis, fix_along, self._tag_h, r_h, w, self._tag_off
-                )
+            lm = landmark_observation(
+                anchor, pose, self._tag_h, r_h, w, cfg.min_bearing_distance_m, self._tag_off
+            )
+            return _Entry(
+                anchor.id, lm, w, factors, None if lm is not None else Reason.DEGENERATE_GEOMETRY
+            )
+        zmap = self._zmap
+        # The two along-corridor positions the range allows, and which one to trust.
+        a_along = zmap.along(anchor.x, anchor.y)
+        across = (anchor.y - pose.y) if zmap.axis == "x" else (anchor.x - pose.x)
+        meas_off = math.sqrt(max(r_h * r_h - across * across, 0.0))
+        pose_off = along - a_along
+        est = self._rside.estimate(anchor.id, meas_off) if cfg.side == "range" else None
+        if est is not None and est.side != 0:
+            # The side from the range's slope against travel (companion.core.rangeside),
+            # not from the pose: the pose is on the wrong side exactly when it drifted.
+            side = float(est.side)
+            ref_off = side * max(meas_off, abs(pose_off))
+            geometry = 1.0
+        else:
+            # No slope-based side (too little travel yet, standing still, a noisy
+            # window): the side tracker's side in ``range`` mode (its fixes came from
+            # slope-decided sides), else as configured; guarded by its uncertainty.
+            ref_off = pred.along_m - a_along if cfg.side != "pose" else pose_off
+            side = math.copysign(1.0, ref_off if ref_off != 0.0 else pose_off)
+            geometry = geometry_factor(
+                cfg,
+                predicted_offset_m=ref_off,
+                uncertainty_m=pred.uncertainty_m,
+                measured_offset_m=meas_off,
+            )
+        fix_along = a_along + side * meas_off
+        inconsistency = fix_along - pred.along_m
+        w, factors = compute_weight(
+            cfg,
+            turnaround=zs.turnaround,
+            confidence=confidence,
+            drift_m=drift_m,
+            distance_m=r_h,
+            cycles_since_switch=ramp_cycles,
+            ai_boost=boost,
+            geometry=geometry,
+            inconsistency_m=inconsistency,
+            uncertainty_m=pred.uncertainty_m,
+        )
+        if (
+            fix_side
+            and geometry >= 1.0
+            and abs(inconsistency) <= pred.uncertainty_m + cfg.drift_bound_m
+        ):
+            self._side.fix(along, fix_along)
+        if not w > 0.0 and geometry <= 0.0:
+            return _Entry(anchor.id, None, w, factors, Reason.AMBIGUOUS_GEOMETRY)
+        flipped = side * pose_off < 0.0 and meas_off > 0.0
+        if flipped:
+            lm = mirrored_observation(
+                anchor, pose, zmap.axis, fix_along, self._tag_h, r_h, w, self._tag_off
+            )
+        else:
+            lm = landmark_observation(
+                anchor, pose, self._tag_h, r_h, w, cfg.min_bearing_distance_m, self._tag_off
+            )
+        return _Entry(
+            anchor.id, lm, w, factors, None if lm is not None else Reason.DEGENERATE_GEOMETRY
+        )
+
+    # ------------------------------------------------------- fusion.anchors = "all"
+    def _note_runs(self, stamp_ns: int) -> None:
+        """Advance every anchor's run of sightings (``all``: the per-anchor ramp).
+
+        A run starts at the first cycle an anchor's range is usable (fresh, valid,
+        confident) and goes on while it stays usable with gaps of at most
+        ``fusion.cooldown_cycles`` cycles: the hold-off that separates two anchor switches
+        also separates two first sightings of one anchor, so a short dropout does not
+        restart its ramp but an anchor that comes back into range enters softly again.
+        """
+        gap = self._cfg.cooldown_cycles
+        k = self._cycle
+        for aid in self._latest:
+            if self.select(aid, stamp_ns).reason is not None:
+                continue
+            run = self._runs.get(aid)
+            if run is None or k - run[1] > gap + 1:
+                self._runs[aid] = (k, k)
             else:
-                lm = landmark_observation(
-                    anchor, pose, self._tag_h, r_h, w, cfg.min_bearing_distance_m,
-                    self._tag_off,
-                )
-            if lm is not None:
-                status = self._status(
-                    pose, zs.zone.name, anchor.id, None, ai_source,
-                    weight=w, factors=factors, landmarks=1, **common,
-                )
-                return FusionOutput((lm,), status, features)
-            reason = Reason.DEGENERATE_GEOMETRY
-        status = self._status(pose, zs.zone.name, None, reason, ai_source, **common)
-        return FusionOutput((), status, features)
+                self._runs[aid] = (run[0], k)
+
+    def _ramp(self, anchor_id: str) -> int:
+        """Cycles since the anchor's run of sightings started (0 on its first, -1: none)."""
+        run = self._runs.get(anchor_id)
+        return -1 if run is None or run[1] != self._cycle else self._cycle - run[0]
+
+    def _other_entries(
+        self,
+        pose: Pose2D,
+        zs: ZoneState,
+        along: float,
+        pred: SidePrediction | None,
+        zone_anchor: str,
+    ) -> list[tuple[_Entry, _Common]]:
+        """``all``: an entry for every other anchor whose range is usable now (site order).
+
+        Each follows the zone anchor's rules (selection, drift, side, geometry guard,
+        weight) with its own range, confidence, drift and ramp. ``ai``: the drift
+        predictor was trained on the zone anchor's features (its confidence, drift and
+        drift velocity) and runs once per cycle on them, so its ai_boost multiplies only
+        the zone anchor's weight; the other entries take ai_boost = 1, their ``uwb``
+        weight (feeding the model another anchor's features would be input it never saw).
+        Only the zone anchor re-fixes the side tracker (the robot's along position), as
+        with one anchor; drift velocity is the zone anchor's (a predictor feature only).
+        """
+        out: list[tuple[_Entry, _Common]] = []
+        tx, ty = tag_position(self._robot, pose.x, pose.y, pose.yaw)
+        for a in self.site.anchors:
+            if a.id == zone_anchor or a.id not in self._latest:
+                continue
+            sel = self.select(a.id, pose.stamp_ns)
+            if sel.reason is not None or sel.range is None:
+                continue
+            r_h, _clamped = horizontal_range(sel.range.filtered_m, a.z - self._tag_h)
+            d = compute_drift(a.x, a.y, tx, ty, r_h)
+            e = self._entry(
+                a, pose, zs, along, pred, r_h, sel.range.confidence, d.drift_m,
+                self._ramp(a.id), 1.0, fix_side=False,
+            )
+            out.append((e, _Common(
+                drift_m=d.drift_m, drift_velocity_mps=math.nan, range_age_ms=sel.age_ms,
+                horizontal_range_m=r_h,
+            )))
+        return out

@@ -1,4 +1,4 @@
-"""Zone tracking along the corridor: which anchor owns the robot's position (paper §III-D).
+"""Zone selection: which anchor owns the robot's position (paper §III-D), corridor or open site.
 
 The corridor is cut into contiguous zones along one map axis (``CorridorConfig.axis``),
 each owned by one anchor (``SiteConfig.zones``). The tracker turns the along-corridor
@@ -20,7 +20,12 @@ coordinate of every pose into the *active* zone with four rules:
 * **turnaround areas**: the first and last ``corridor.turnaround_m`` of the corridor
   (and anything beyond its ends).
 
-Everything is driven by calls to ``update`` (one per fusion cycle); no clocks.
+On an open site (``SiteConfig.layout = "open"``, e.g. a plaza) there is no corridor axis:
+``NearestAnchorSelector`` gives the zone to the anchor nearest the pose in 2D, with the same
+cooldown and a hysteresis in distance (another anchor must be ``zone_hysteresis_m`` nearer),
+and no turnaround areas. ``make_zone_selector`` picks the one the site asks for.
+
+Everything is driven by calls to ``update``/``update_xy`` (one per fusion cycle); no clocks.
 """
 
 from __future__ import annotations
@@ -155,6 +160,10 @@ class ZoneTracker:
             return along >= cur.end + self._hysteresis
         return along < cur.start - self._hysteresis
 
+    def update_xy(self, x: float, y: float) -> ZoneState:
+        """Advance one cycle at this site-frame position (its along-corridor coordinate)."""
+        return self.update(self.map.along(x, y))
+
     def update(self, along: float) -> ZoneState:
         """Advance one cycle with the pose's along-corridor coordinate.
 
@@ -231,36 +240,97 @@ class ZoneTracker:
         )
 
 
-class AlongAxis(Protocol):
-    """What the fusion needs from a zone map: the corridor axis and the projection on it."""
+class NearestAnchorSelector:
+    """Zones on an open site (``layout = "open"``): the anchor nearest to the pose owns it.
+
+    Each zone of ``site.zones`` names an anchor (no bounds). Every cycle the zone whose
+    anchor is nearest (2D, site frame) to the pose is *located*; the active zone moves to
+    it only when it is ``fusion.zone_hysteresis_m`` nearer than the active zone's anchor
+    (so a pose half-way between two anchors does not flip every cooldown) and at least
+    ``fusion.cooldown_cycles`` cycles have passed since the last switch. There are no
+    turnaround areas and no adjacency (any anchor can be the next), so no pose glitches:
+    a Cartographer jump that makes another anchor nearer is a real move of the estimate.
+    On a tie the zone listed first wins the first cycle, and a tie never switches.
+    """
+
+    def __init__(self, site: SiteConfig) -> None:
+        """Create the selector with no zone yet; the first ``update_xy`` sets it.
+
+        Args:
+            site: The site configuration (anchors, zones, ``fusion`` tuning).
+        """
+        anchors = {a.id: a for a in site.anchors}
+        self.zones: tuple[Zone, ...] = tuple(
+            Zone(index=i, name=z.name, anchor=z.anchor, start=-math.inf, end=math.inf)
+            for i, z in enumerate(site.zones)
+        )
+        self._xy = tuple((anchors[z.anchor].x, anchors[z.anchor].y) for z in self.zones)
+        f = site.fusion
+        self._cooldown = f.cooldown_cycles
+        self._hysteresis = f.zone_hysteresis_m
+        self._current: Zone | None = None
+        self._since = 0
+        self._switches = 0
 
     @property
-    def axis(self) -> str:
-        """``"x"`` or ``"y"``: the map axis along the corridor."""
-        ...
+    def current(self) -> Zone | None:
+        """The active zone, None before the first update."""
+        return self._current
 
-    def along(self, x: float, y: float) -> float:
-        """The along-corridor coordinate of a map point (m)."""
-        ...
+    def distances(self, x: float, y: float) -> tuple[float, ...]:
+        """Horizontal distance from ``(x, y)`` to each zone's anchor, in zone order."""
+        return tuple(math.hypot(ax - x, ay - y) for ax, ay in self._xy)
+
+    def update_xy(self, x: float, y: float) -> ZoneState:
+        """Advance one cycle with the pose's site-frame position (finite)."""
+        d = self.distances(x, y)
+        near = min(range(len(d)), key=d.__getitem__)  # the first listed wins a tie
+        located = self.zones[near]
+        cur = self._current
+        switched = False
+        if cur is None:
+            self._current = located
+            self._since = 0
+            switched = True
+        else:
+            self._since += 1
+            if (
+                near != cur.index
+                and d[near] + self._hysteresis < d[cur.index]
+                and self._since >= self._cooldown
+            ):
+                self._current = located
+                self._since = 0
+                self._switches += 1
+                switched = True
+        assert self._current is not None
+        return ZoneState(
+            zone=self._current, located=located, turnaround=False, switched=switched,
+            cycles_since_switch=self._since, glitch=False, glitches=0,
+            switches=self._switches, cooldown=self._cooldown,
+        )
 
 
 class ZoneSelector(Protocol):
     """What ``FusionCycle`` needs from a zone selector.
 
-    ``ZoneTracker`` is the corridor one; a site that is not a corridor passes its own
-    (e.g. nearest anchor with hysteresis) to ``FusionCycle(..., zones=...)``.
+    ``ZoneTracker`` (``layout = "corridor"``) and ``NearestAnchorSelector`` (``"open"``)
+    are the two the product ships (``make_zone_selector``); a test may pass its own to
+    ``FusionCycle(..., zones=...)``.
     """
-
-    @property
-    def map(self) -> AlongAxis:
-        """The map the selector locates poses on."""
-        ...
 
     @property
     def current(self) -> Zone | None:
         """The active zone, or None before the first update."""
         ...
 
-    def update(self, along: float) -> ZoneState:
-        """Advance one cycle at this along-corridor coordinate."""
+    def update_xy(self, x: float, y: float) -> ZoneState:
+        """Advance one cycle at this site-frame position."""
         ...
+
+
+def make_zone_selector(site: SiteConfig) -> ZoneSelector:
+    """The site's zone selector: ``ZoneTracker`` on a corridor, nearest anchor on an open site."""
+    if site.layout == "open":
+        return NearestAnchorSelector(site)
+    return ZoneTracker(site)

@@ -163,6 +163,8 @@ def cycle_markers(layout: SiteLayout, view: CycleView, frames: SiteFrames | None
                           points=(pt(ray.x0, ray.y0), pt(ray.x1, ray.y1)),
                           lifetime_s=lifetime_s))
         text = f"{ray.anchor} w {ray.weight:.2f}"
+        if view.entries > 1:  # fusion.anchors = "all": the arrow is one of several entries
+            text += f" (+{view.entries - 1} anchors)"
     else:
         out.append(_delete("observation"))
         text = f"no landmark: {view.reason}" if view.reason else ""

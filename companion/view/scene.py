@@ -194,6 +194,8 @@ class CycleView(msgspec.Struct, frozen=True):
         ray: The observation, or None when no landmark was sent.
         reason: Why no landmark was sent (None when one was).
         weight: The weight of the cycle (0 when none).
+        entries: Entries in the cycle's LandmarkList (more than one with
+            ``fusion.anchors = "all"``; ``ray`` draws the status record's anchor).
     """
 
     stamp_ns: int
@@ -207,6 +209,7 @@ class CycleView(msgspec.Struct, frozen=True):
     ray: Ray | None
     reason: str | None
     weight: float
+    entries: int = 0
 
 
 class Entry(msgspec.Struct, frozen=True):
@@ -274,6 +277,7 @@ def cycle_view(
         ray=ray,
         reason=status.reason,
         weight=status.weight,
+        entries=status.landmarks,
     )
 
 

@@ -4,12 +4,15 @@
 wheel odometry and real ranges to surveyed beacons. The odometry path is the local-SLAM
 pose fed to ``tools.sim.cartographer.VirtualCartographer``; every range goes through
 ``edge.pipeline.RangePipeline.process_range`` (with the per-anchor calibration in
-``AnchorConfig.scale``/``offset_m``) into ``companion.core.fusion.FusionCycle``, which picks
-**one** anchor at a time. These sites are not corridors, so the zone tracker is replaced
-by ``NearestAnchorTracker`` (the nearest anchor to the Cartographer pose, switching only
-when another one is ``hysteresis_m`` nearer and the fusion's cooldown has passed). The
-published pose is compared with dead reckoning (the odometry alone) and a reference
-smoother (batch range-only pose graph with every range of every beacon, non-causal).
+``AnchorConfig.scale``/``offset_m``) into ``companion.core.fusion.FusionCycle``. These sites
+are not corridors: their site config says ``layout = "open"``, so the product's own
+``companion.core.zones.NearestAnchorSelector`` gives the zone to the anchor nearest the
+Cartographer pose (switching only when another one is ``fusion.zone_hysteresis_m`` nearer
+and the fusion's cooldown has passed). Each landmark mode runs twice: with
+``fusion.anchors = "zone"`` (the paper: one anchor at a time) and ``"all"`` (every usable
+beacon range its own landmark: ``*_all`` in the tables). The published pose is compared
+with dead reckoning (the odometry alone) and a reference smoother (batch range-only pose
+graph with every range of every beacon, non-causal).
 
 Range calibration (true = scale · raw + offset, per anchor) is fitted on the development
 run only (Plaza1) and applied unchanged to Plaza2.
@@ -31,7 +34,6 @@ import msgspec
 import numpy as np
 
 from companion.core.fusion import FusionCycle, Pose2D
-from companion.core.zones import Zone, ZoneState
 from edge.pipeline import RangePipeline
 from shared.config import (
     AnchorConfig,
@@ -51,89 +53,17 @@ EPOCH_NS = 1_700_000_000 * 1_000_000_000
 REJECTING = int(RangeFlag.rejecting())
 
 
-# --- nearest-anchor zones ---------------------------------------------------------------
-
-
-class _PointMap:
-    """Stands in for ``ZoneMap``: "along" is map x.
-
-    The fusion's corridor-only side logic is switched off for these sites (see
-    ``NON_CORRIDOR``); the zone comes from the 2D position stashed before each cycle.
-    """
-
-    axis = "x"
-
-    def along(self, x: float, y: float) -> float:
-        return x
-
-    def in_turnaround(self, along: float) -> bool:
-        return False
-
-
-# Fusion options that only make sense along a corridor (the mirror-image side tracker and
-# its geometry guard, the consistency drift factor): off on open sites. Set only where the
-# running FusionConfig has them.
-NON_CORRIDOR: dict[str, Any] = {"geometry_guard": False, "side": "pose", "drift_factor": "paper"}
+# --- open-site fusion --------------------------------------------------------------------
 
 
 def fusion_config(**kw: Any) -> FusionConfig:
-    """A FusionConfig with ``kw`` and the corridor-only options off (where they exist)."""
-    fields = set(FusionConfig.__struct_fields__)
-    extra = {k: v for k, v in NON_CORRIDOR.items() if k in fields}
-    return FusionConfig(**{**extra, **kw})
+    """The FusionConfig of a recording's site (``kw`` over the defaults).
 
-
-class NearestAnchorTracker:
-    """Zone = the nearest anchor, with spatial hysteresis and the fusion's cooldown.
-
-    Drop-in for ``companion.core.zones.ZoneTracker`` inside ``FusionCycle`` on sites that are
-    not corridors (the zone state fields keep their meaning; no turnarounds, no glitches).
+    The sites are open (``SiteConfig.layout = "open"``, see ``make_site``): the product's
+    ``companion.core.zones.NearestAnchorSelector`` picks the zone and the fusion takes the
+    bearing from the pose, so no corridor-only option needs switching off here.
     """
-
-    def __init__(self, site: SiteConfig, hysteresis_m: float) -> None:
-        self.map = _PointMap()
-        self._zones = [Zone(i, a.id, a.id, -math.inf, math.inf) for i, a in enumerate(site.anchors)]
-        self._xy = np.array([[a.x, a.y] for a in site.anchors])
-        self._hyst = hysteresis_m
-        self._cooldown = site.fusion.cooldown_cycles
-        self._cur: int | None = None
-        self._since = 0
-        self._switches = 0
-
-    position: tuple[float, float] = (0.0, 0.0)
-
-    def update(self, _along: float) -> ZoneState:
-        """One cycle at ``self.position`` (set by ``NearestAnchorFusion.step``)."""
-        pos = self.position
-        d = np.hypot(self._xy[:, 0] - pos[0], self._xy[:, 1] - pos[1])
-        near = int(np.argmin(d))
-        switched = False
-        if self._cur is None:
-            self._cur, switched, self._since = near, True, 0
-        elif near != self._cur and d[near] + self._hyst < d[self._cur] and (
-            self._since >= self._cooldown
-        ):
-            self._cur, switched, self._since = near, True, 0
-            self._switches += 1
-        else:
-            self._since += 1
-        z = self._zones[self._cur]
-        return ZoneState(z, self._zones[near], False, switched, self._since, False, 0,
-                         self._switches, self._cooldown)
-
-
-class NearestAnchorFusion(FusionCycle):
-    """``FusionCycle`` with the nearest-anchor zone tracker (everything else unchanged)."""
-
-    def __init__(self, site: SiteConfig, mode: str, hysteresis_m: float = 2.0,
-                 predictor: Any = None) -> None:
-        self._nearest = NearestAnchorTracker(site, hysteresis_m)
-        super().__init__(site, mode, predictor, zones=self._nearest)  # type: ignore[arg-type]
-
-    def step(self, pose: Pose2D, boost_override: float | None = None) -> Any:
-        """One cycle (the zone tracker sees the 2D pose)."""
-        self._nearest.position = (pose.x, pose.y)
-        return super().step(pose, boost_override)
+    return FusionConfig(**kw)
 
 
 # --- replay -----------------------------------------------------------------------------
@@ -181,13 +111,12 @@ class SiteTuning:
     max_speed_mps: float
     tag_height_m: float
     max_range_m: float
-    hysteresis_m: float
     edge: EdgeFilterConfig = field(default_factory=EdgeFilterConfig)
     calibration: dict[str, tuple[float, float]] = field(default_factory=dict)  # (scale, offset)
 
 
 def make_site(rec: Recording, tune: SiteTuning) -> SiteConfig:
-    """A SiteConfig for the recording: its anchors (with calibration) and one zone each."""
+    """An open site (``layout = "open"``) for the recording: its calibrated anchors, a zone each."""
     ids = list(rec.anchors)
     anchors = []
     for i in ids:
@@ -195,12 +124,10 @@ def make_site(rec: Recording, tune: SiteTuning) -> SiteConfig:
         sc, off = tune.calibration.get(i, (1.0, 0.0))
         anchors.append(AnchorConfig(id=i, x=x, y=y, z=z, min_range_m=0.1,
                                     max_range_m=tune.max_range_m, scale=sc, offset_m=off))
-    # Zones must be contiguous along an axis to validate; the tracker ignores them.
-    zones = [ZoneConfig(name=i, anchor=i, start_m=None if k == 0 else float(k),
-                        end_m=None if k == len(ids) - 1 else float(k + 1))
-             for k, i in enumerate(ids)]
+    zones = [ZoneConfig(name=i, anchor=i) for i in ids]
+    # On an open site the corridor table only bounds the picture.
     return SiteConfig(name=rec.name, corridor=CorridorConfig(length_m=100.0, width_m=100.0),
-                      anchors=anchors, zones=zones,
+                      anchors=anchors, zones=zones, layout="open",
                       robot=RobotConfig(max_speed_mps=tune.max_speed_mps,
                                         tag_height_m=tune.tag_height_m),
                       edge=tune.edge, fusion=tune.fusion)
@@ -229,15 +156,25 @@ def fit_calibration(rec: Recording, tag_height_m: float) -> dict[str, tuple[floa
 
 
 def replay(rec: Recording, tune: SiteTuning, mode: str = "uwb",
-           frozen: bool = False) -> dict[str, Any]:
+           frozen: bool = False, anchors: str = "zone") -> dict[str, Any]:
     """Run the recording through edge pipeline → fusion → virtual Cartographer.
 
+    Args:
+        rec: The recording.
+        tune: Its settings.
+        mode: ``baseline``, ``uwb`` or ``ai``.
+        frozen: Landmarks frozen at the surveyed beacons.
+        anchors: ``fusion.anchors``: ``zone`` (one beacon at a time) or ``all``.
+
     Returns:
-        ``t``, ``est`` (N × 3 published poses), landmark count, anchor switch count,
-        optimizations, the per-anchor share of landmark cycles and the wall time.
+        ``t``, ``est`` (N × 3 published poses), the cycles with landmarks, the entries per
+        beacon, optimizations, the reasons of empty cycles and the wall time.
     """
     w0 = time.perf_counter()
     site = make_site(rec, tune)
+    site = msgspec.structs.replace(
+        site, fusion=msgspec.convert(
+            msgspec.to_builtins(site.fusion) | {"anchors": anchors}, FusionConfig))
     pipe = RangePipeline(site)
     predictor = None
     if mode == "ai":
@@ -246,7 +183,7 @@ def replay(rec: Recording, tune: SiteTuning, mode: str = "uwb",
         from companion.core.predictor import load_predictor
 
         predictor = load_predictor(site.fusion)
-    fusion = NearestAnchorFusion(site, mode, tune.hysteresis_m, predictor)
+    fusion = FusionCycle(site, mode, predictor)  # type: ignore[arg-type]
     cfg = msgspec.structs.replace(tune.cartographer, frozen_landmarks=frozen)
     carto = VirtualCartographer(cfg, dict(rec.anchors))
     # A real companion cycles on every Cartographer pose (20 Hz and more); the recorded
@@ -259,6 +196,7 @@ def replay(rec: Recording, tune: SiteTuning, mode: str = "uwb",
     u, n_r, seq = 0, rec.range_t.size, 0
     used: dict[str, int] = {}
     reasons: dict[str, int] = {}
+    cycles_with = 0
     for k in range(tc.size):
         t = float(tc[k])
         while u < n_r and rec.range_t[u] <= t:
@@ -273,14 +211,17 @@ def replay(rec: Recording, tune: SiteTuning, mode: str = "uwb",
         if out.landmarks:
             carto.add_landmarks(t, [Observation(t, lm.id, (lm.x, lm.y, lm.z),
                                                 lm.translation_weight) for lm in out.landmarks])
-            used[out.landmarks[0].id] = used.get(out.landmarks[0].id, 0) + 1
+            cycles_with += 1
+            for lm in out.landmarks:
+                used[lm.id] = used.get(lm.id, 0) + 1
         else:
             key = out.status.reason or "?"
             reasons[key] = reasons.get(key, 0) + 1
         est_c[k] = (ex, ey, eyaw)
     est_c[:, 2] = np.unwrap(est_c[:, 2])
     est = np.column_stack([np.interp(rec.t, tc, est_c[:, c]) for c in range(3)])
-    return {"t": rec.t, "est": est, "landmark_cycles": int(sum(used.values())),
+    return {"t": rec.t, "est": est, "landmark_cycles": cycles_with,
+            "landmark_entries": int(sum(used.values())),
             "ai_source": None if predictor is None else (
                 predictor.fallback_reason or "model"),
             "anchor_cycles": used, "no_landmark": reasons,
@@ -371,7 +312,8 @@ def _plot(out: Path, rec: Recording, series: dict[str, np.ndarray], title: str) 
     import matplotlib.pyplot as plt
 
     colors = {"dead_reckoning": "#d62728", "uwb": "#1f77b4", "uwb_frozen": "#2ca02c",
-              "ai": "#17becf", "smoother": "#9467bd"}
+              "ai": "#17becf", "smoother": "#9467bd", "uwb_all": "#8c564b",
+              "uwb_frozen_all": "#bcbd22", "ai_all": "#e377c2"}
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(13, 5.8), gridspec_kw={"width_ratios": [1.2, 1]})
     gt = rec.truth_at(rec.t)
     a1.plot(gt[:, 0], gt[:, 1], color="k", lw=1.6, label="ground truth")
@@ -379,10 +321,12 @@ def _plot(out: Path, rec: Recording, series: dict[str, np.ndarray], title: str) 
     wide = {"uwb_frozen": (2.8, 0.45)}
     for name, p in series.items():
         lw, al = wide.get(name, (0.9, 1.0))
-        a1.plot(p[:, 0], p[:, 1], lw=lw, alpha=al, color=colors.get(name),
+        ls = "--" if name.endswith("_all") else "-"  # fusion.anchors = "all": dashed
+        a1.plot(p[:, 0], p[:, 1], lw=lw, alpha=al, ls=ls, color=colors.get(name),
                 label=name.replace("_", " "))
         e = np.maximum(np.hypot(*(p[:, :2] - gt).T), 1e-3)
-        a2.plot(rec.t, e, lw=lw, alpha=al, color=colors.get(name), label=name.replace("_", " "))
+        a2.plot(rec.t, e, lw=lw, alpha=al, ls=ls, color=colors.get(name),
+                label=name.replace("_", " "))
     for a, (x, y, _z) in rec.anchors.items():
         a1.plot(x, y, "^", color="#ff7f0e", ms=11, mec="k")
         a1.annotate(a, (x, y), xytext=(5, 5), textcoords="offset points", weight="bold")
@@ -405,18 +349,26 @@ def _plot(out: Path, rec: Recording, series: dict[str, np.ndarray], title: str) 
     return png
 
 
+RUNS: tuple[tuple[str, str, bool, str], ...] = tuple(
+    (name + suffix, mode, frozen, anchors)
+    for suffix, anchors in (("", "zone"), ("_all", "all"))
+    for name, mode, frozen in (("uwb", "uwb", False), ("uwb_frozen", "uwb", True),
+                               ("ai", "ai", True))
+)
+"""The fused runs of every recording: (name, mode, frozen landmarks, ``fusion.anchors``)."""
+
+
 def evaluate_recording(rec: Recording, tune: SiteTuning, out: Path, smoother_sigma: float,
                        odo_sigma: tuple[float, float, float], smoother_step: int = 1,
                        held_out: bool = False) -> dict[str, Any]:
-    """Dead reckoning, uwb (free and frozen landmarks), ai, smoother: errors, TUM, plot."""
+    """Dead reckoning, the ``RUNS`` (zone and all anchors), smoother: errors, TUM, plot."""
     series: dict[str, np.ndarray] = {"dead_reckoning": rec.local.copy()}
     info: dict[str, Any] = {}
-    for name, mode, frozen in (("uwb", "uwb", False), ("uwb_frozen", "uwb", True),
-                               ("ai", "ai", True)):
-        r = replay(rec, tune, mode, frozen)
+    for name, mode, frozen, anchors in RUNS:
+        r = replay(rec, tune, mode, frozen, anchors)
         series[name] = r["est"]
-        info[name] = {k: r[k] for k in ("landmark_cycles", "anchor_cycles", "no_landmark",
-                                        "ai_source",
+        info[name] = {k: r[k] for k in ("landmark_cycles", "landmark_entries", "anchor_cycles",
+                                        "no_landmark", "ai_source",
                                         "optimizations", "landmark_factors", "wall_time_s")}
     w0 = time.perf_counter()
     series["smoother"] = reference_smoother(rec, tune, smoother_sigma, odo_sigma, smoother_step)
@@ -425,7 +377,7 @@ def evaluate_recording(rec: Recording, tune: SiteTuning, out: Path, smoother_sig
     dr = errors["dead_reckoning"]["rmse"]
     _write_tums(out, rec, series)
     fig = _plot(out, rec, series, f"{rec.name}{' (held out)' if held_out else ''}: "
-                "one anchor at a time through the virtual Cartographer")
+                "nearest beacon (zone) or every beacon (all) through the virtual Cartographer")
     return {"run": rec.name, "held_out": held_out, "duration_s": float(rec.t[-1] - rec.t[0]),
             "distance_m": float(np.hypot(*np.diff(rec.truth_at(rec.t), axis=0).T).sum()),
             "ranges": int(rec.range_t.size), "errors": errors,
@@ -443,9 +395,9 @@ def print_recording(doc: dict[str, Any]) -> None:
     for k, e in doc["errors"].items():
         print(f"{k:16} {e['mean']:7.2f} {e['std']:7.2f} {e['max']:7.2f} {e['rmse']:9.2f} "
               f"{e['final']:7.2f} {doc['ate_reduction_vs_dead_reckoning_pct'][k]:8.1f}%")
-    for k in ("uwb", "uwb_frozen", "ai"):
+    for k, *_ in RUNS:
         r = doc["runs"][k]
-        print(f"  {k}: {r['landmark_cycles']} landmark cycles {r['anchor_cycles']}, "
+        print(f"  {k}: {r['landmark_cycles']} landmark cycles, entries {r['anchor_cycles']}, "
               f"{r['optimizations']} optimizations, {r['wall_time_s']:.1f} s"
               + (f", ai model: {r['ai_source']}" if r.get("ai_source") else ""))
 
@@ -489,6 +441,8 @@ def plaza_tuning() -> SiteTuning:
         # Tens of metres of drift and beacons 10-70 m away: the paper's 5 m / 20 m
         # attenuations would switch UWB off exactly when it is needed.
         drift_scale_m=60.0, distance_scale_m=150.0, w_base=3.0, w_base_turnaround=3.0,
+        # Beacons tens of metres apart: another must be 5 m nearer to take the zone.
+        zone_hysteresis_m=5.0,
     )
     carto = CartographerConfig(
         node_distance_m=0.5, optimize_every_n_nodes=20,
@@ -499,7 +453,7 @@ def plaza_tuning() -> SiteTuning:
     # the vehicle drives at 1-2 m/s, so the process noise is high and smoothing is off.
     edge = EdgeFilterConfig(range_sigma_m=0.3, accel_sigma_mps2=3.0, smoothing_alpha=1.0)
     return SiteTuning(fusion, carto, max_speed_mps=4.0, tag_height_m=0.0, max_range_m=150.0,
-                      hysteresis_m=5.0, edge=edge)
+                      edge=edge)
 
 
 def evaluate_plaza(root: Path, out: Path, held_out: bool = True) -> dict[str, Any]:
@@ -518,8 +472,8 @@ def evaluate_plaza(root: Path, out: Path, held_out: bool = True) -> dict[str, An
         print_recording(docs[1])
     return {"dataset": "plaza", "calibration": tune.calibration,
             "settings": {"fusion": msgspec.to_builtins(tune.fusion),
-                         "cartographer": msgspec.to_builtins(tune.cartographer),
-                         "hysteresis_m": tune.hysteresis_m}, "runs": docs}
+                         "cartographer": msgspec.to_builtins(tune.cartographer)},
+            "runs": docs}
 
 
 # --- labyrinth --------------------------------------------------------------------------
@@ -582,12 +536,12 @@ def labyrinth_tuning() -> SiteTuning:
     """A 2.4 m maze, a small robot at ~0.2 m/s, ranges to each anchor ~2 Hz."""
     fusion = fusion_config(max_range_age_s=0.05, cooldown_cycles=8, transition_cycles=4,
                           drift_scale_m=2.0, distance_scale_m=8.0, w_base=10.0,
-                          w_base_turnaround=10.0, min_bearing_distance_m=0.1)
+                          w_base_turnaround=10.0, min_bearing_distance_m=0.1,
+                          zone_hysteresis_m=0.3)
     carto = CartographerConfig(node_distance_m=0.03, node_angle_rad=math.radians(3.0),
                                optimize_every_n_nodes=10, between_sigma_along_m=0.01,
                                between_sigma_across_m=0.01, between_sigma_yaw_rad=0.01)
-    return SiteTuning(fusion, carto, max_speed_mps=1.0, tag_height_m=0.0, max_range_m=10.0,
-                      hysteresis_m=0.3)
+    return SiteTuning(fusion, carto, max_speed_mps=1.0, tag_height_m=0.0, max_range_m=10.0)
 
 
 def evaluate_labyrinth(root: Path, out: Path) -> dict[str, Any]:

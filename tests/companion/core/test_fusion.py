@@ -409,16 +409,12 @@ def test_custom_zone_selector_is_used() -> None:
             self.calls = 0
 
         @property
-        def map(self):  # type: ignore[no-untyped-def]
-            return self.inner.map
-
-        @property
         def current(self):  # type: ignore[no-untyped-def]
             return self.inner.current
 
-        def update(self, along: float) -> ZoneState:
+        def update_xy(self, x: float, y: float) -> ZoneState:
             self.calls += 1
-            return self.inner.update(along)
+            return self.inner.update_xy(x, y)
 
     spy = Spy()
     fc = FusionCycle(s, "uwb", zones=spy)

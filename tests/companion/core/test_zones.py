@@ -1,4 +1,5 @@
-"""Zone tracking: adjacency, cooldown (halved in turnarounds), hysteresis, glitches."""
+"""Zone selection: corridor (adjacency, cooldown halved in turnarounds, hysteresis,
+glitches) and open sites (nearest anchor, hysteresis, cooldown, ties, config errors)."""
 
 from __future__ import annotations
 
@@ -7,8 +8,11 @@ import logging
 
 import pytest
 
-from companion.core.zones import ZoneMap, ZoneTracker
+from companion.core.zones import NearestAnchorSelector, ZoneMap, ZoneTracker, make_zone_selector
+from shared.config import SiteConfig, parse_site
+from shared.errors import ConfigError
 from tests.companion.helpers import site, with_corridor
+from tests.conftest import SITE_EXAMPLE
 
 
 def names(tracker: ZoneTracker, xs: list[float]) -> list[str]:
@@ -114,3 +118,116 @@ def test_out_and_back_visits_zones_in_order() -> None:
         if not seen or seen[-1] != z:
             seen.append(z)
     assert seen == ["B", "A", "C", "D", "C", "A", "B"]
+
+
+# --- open sites: the nearest anchor owns the zone ---------------------------------------
+
+
+def open_site(cooldown: int = 3, hysteresis: float = 2.0) -> SiteConfig:
+    """Three anchors on an open site: a (0, 0), b (20, 0), c (10, 15)."""
+    return parse_site(
+        SITE_OPEN_TEXT.replace("cooldown_cycles = 3", f"cooldown_cycles = {cooldown}")
+        .replace("zone_hysteresis_m = 2.0", f"zone_hysteresis_m = {hysteresis}")
+    )
+
+
+SITE_OPEN_TEXT = """
+name = "open"
+layout = "open"
+[corridor]
+length_m = 40.0
+width_m = 40.0
+[[anchors]]
+id = "a"
+x = 0.0
+y = 0.0
+[[anchors]]
+id = "b"
+x = 20.0
+y = 0.0
+[[anchors]]
+id = "c"
+x = 10.0
+y = 15.0
+[[zones]]
+name = "za"
+anchor = "a"
+[[zones]]
+name = "zb"
+anchor = "b"
+[[zones]]
+name = "zc"
+anchor = "c"
+[fusion]
+cooldown_cycles = 3
+zone_hysteresis_m = 2.0
+"""
+
+
+def test_open_site_gets_the_nearest_anchor_selector() -> None:
+    assert isinstance(make_zone_selector(open_site()), NearestAnchorSelector)
+    assert isinstance(make_zone_selector(site()), ZoneTracker)
+    st = NearestAnchorSelector(open_site()).update_xy(9.0, 13.0)
+    assert st.zone.name == "zc" and st.zone.anchor == "c" and st.switched
+    assert not st.turnaround and not st.glitch and st.switches == 0
+
+
+def test_nearest_switches_only_beyond_the_hysteresis() -> None:
+    sel = NearestAnchorSelector(open_site(cooldown=0, hysteresis=2.0))
+    assert sel.update_xy(2.0, 0.0).zone.anchor == "a"
+    # b nearer by 1 m (d_a 10.5, d_b 9.5): located b, still a.
+    st = sel.update_xy(10.5, 0.0)
+    assert st.located.anchor == "b" and st.zone.anchor == "a" and not st.switched
+    # b nearer by exactly the hysteresis (11 vs 9): not more than it, held.
+    assert sel.update_xy(11.0, 0.0).zone.anchor == "a"
+    st = sel.update_xy(11.1, 0.0)
+    assert st.zone.anchor == "b" and st.switched and st.switches == 1
+    # Jitter around the bisector never flips back.
+    assert {sel.update_xy(10.0 + (0.8 if k % 2 else -0.8), 0.0).zone.anchor
+            for k in range(50)} == {"b"}
+
+
+def test_nearest_waits_for_the_cooldown() -> None:
+    sel = NearestAnchorSelector(open_site(cooldown=3, hysteresis=0.5))
+    sel.update_xy(0.0, 0.0)
+    states = [sel.update_xy(19.0, 0.0) for _ in range(5)]
+    assert [s.switched for s in states] == [False, False, True, False, False]
+    assert states[2].cycles_since_switch == 0 and states[1].cycles_since_switch == 2
+    assert states[-1].zone.anchor == "b" and states[-1].cooldown == 3
+
+
+def test_nearest_ties() -> None:
+    # Equidistant from a and b at the start: the zone listed first.
+    sel = NearestAnchorSelector(open_site(cooldown=0, hysteresis=0.0))
+    assert sel.update_xy(10.0, -5.0).zone.anchor == "a"
+    # A tie never switches, even with no hysteresis; strictly nearer does.
+    sel2 = NearestAnchorSelector(open_site(cooldown=0, hysteresis=0.0))
+    sel2.update_xy(19.0, 0.0)
+    assert sel2.update_xy(10.0, -5.0).zone.anchor == "b"
+    assert sel2.update_xy(9.99, -5.0).zone.anchor == "a"
+
+
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        (('layout = "open"', 'layout = "plaza"'), "at `$.layout`"),
+        (('anchor = "b"\n', 'anchor = "b"\nstart_m = 5.0\n'), 'zones[1] (zb): layout = "open"'),
+        (('anchor = "c"\n', 'anchor = "a"\n'), "anchor 'a' owns two zones"),
+        (("[fusion]\n", '[fusion]\nside = "tracked"\n'), "fusion.side"),
+        (("[fusion]\n", '[fusion]\ndrift_factor = "consistency"\n'), "fusion.drift_factor"),
+        (("[fusion]\n", '[fusion]\nanchors = "every"\n'), "at `$.fusion.anchors`"),
+        (("zone_hysteresis_m = 2.0", "zone_hysteresis_m = -1.0"),
+         "at `$.fusion.zone_hysteresis_m`"),
+    ],
+)
+def test_bad_open_site_config_names_the_field(edit: tuple[str, str], message: str) -> None:
+    text = (SITE_OPEN_TEXT).replace(*edit)
+    with pytest.raises(ConfigError, match=r"^open\.toml: ") as err:
+        parse_site(text, "open.toml")
+    assert message in str(err.value)
+
+
+def test_corridor_rules_unchanged_for_corridor_sites() -> None:
+    text = SITE_EXAMPLE.read_text().replace('start_m = 18.0', 'start_m = 19.0', 1)
+    with pytest.raises(ConfigError, match="zones must be contiguous"):
+        parse_site(text, "site.toml")

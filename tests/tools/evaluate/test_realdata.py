@@ -44,25 +44,16 @@ def _recording(n: int = 600, scale_err: float = 0.08, seed: int = 0) -> R.Record
     return R.Recording("synthetic", t, local, np.array(rt), ra, np.array(rm), anchors, t, gt)
 
 
-def test_nearest_anchor_tracker_hysteresis_and_cooldown() -> None:
+def test_recording_sites_are_open_and_use_the_products_selector() -> None:
+    from companion.core.fusion import FusionCycle
+    from companion.core.zones import NearestAnchorSelector
+
     rec = _recording(10)
-    tune = R.plaza_tuning()
-    tune.fusion = R.fusion_config(cooldown_cycles=2)
-    site = R.make_site(rec, tune)
-    tr = R.NearestAnchorTracker(site, hysteresis_m=2.0)
-
-    def at(x: float, y: float) -> R.ZoneState:
-        tr.position = (x, y)
-        return tr.update(x)
-
-    assert at(11.0, 0.0).zone.anchor == "a"
-    # Nearer to b by less than the hysteresis: stays on a.
-    st = at(6.0, 3.0)
-    assert st.zone.anchor == "a" and st.located.anchor in ("a", "b")
-    # Clearly nearer to b but inside the cooldown (1 cycle since the start): held.
-    assert at(0.0, 6.0).zone.anchor == "a"
-    st = at(0.0, 6.0)
-    assert st.zone.anchor == "b" and st.switched and st.switches == 1
+    site = R.make_site(rec, R.plaza_tuning())
+    assert site.layout == "open" and site.fusion.zone_hysteresis_m == 5.0
+    assert [z.anchor for z in site.zones] == list(rec.anchors)
+    assert isinstance(FusionCycle(site, "uwb")._zones, NearestAnchorSelector)
+    assert not hasattr(R, "NearestAnchorTracker")  # the research copy is gone
 
 
 def test_calibration_recovers_scale_and_offset() -> None:
@@ -87,6 +78,13 @@ def test_replay_with_landmarks_beats_dead_reckoning() -> None:
     assert r["landmark_cycles"] > 50 and r["optimizations"] > 5
     assert len(r["anchor_cycles"]) >= 3  # it switched between anchors
     assert err < 0.7 * dr, (err, dr)
+    # Every beacon's range (round robin: one fresh at a time) instead of the zone's only.
+    ra = R.replay(rec, tune, "uwb", frozen=True, anchors="all")
+    assert ra["landmark_cycles"] > 2 * r["landmark_cycles"]
+    assert ra["landmark_entries"] == sum(ra["anchor_cycles"].values())
+    assert len(ra["anchor_cycles"]) == 4
+    err_all = float(np.mean(np.hypot(*(ra["est"][:, :2] - truth).T)))
+    assert err_all < 0.7 * dr, (err_all, dr)
     base = R.replay(rec, tune, "baseline")
     assert base["landmark_cycles"] == 0
     assert np.allclose(base["est"][:, :2], rec.local[:, :2], atol=1e-6)
