@@ -1,23 +1,38 @@
 """Error budget by ablation: which part of the chain the published pose's error comes from.
 
-Each row removes one error source from the simulated world (or changes one setting) and
-reruns the same seeds in lockstep; the drop of the mean true error against ``as is`` is
-that term's share. Rows:
+Each row removes one error source from the simulated world (or changes one setting, or
+scores the run another way) and reruns the same seeds in lockstep; the drop of the mean
+true error against ``as is`` is that term's share. Rows:
 
 * ``as is``: the scenario at the chosen settings;
 * ``perfect ranges``: no noise, offsets, NLOS, spikes or dropouts (1 mm σ, 1 mm print);
-* ``perfect odometry``: no wheel-odometry error and a scan matcher without corridor
-  shortening or lateral/heading error;
+* ``true bearing``: each observation the fusion makes keeps its measured horizontal range
+  but points along the true bearing (from the true pose to the anchor) instead of the
+  one predicted from the published pose;
+* ``every anchor in range``: no radio range limit, dropouts or outages (the fusion still
+  observes only what its ``fusion`` settings select, e.g. the zone's anchor);
+* ``perfect odometry``: no wheel-odometry error (virtual: also a scan matcher without
+  corridor shortening or lateral/heading error; real: the real local SLAM on the LiDAR);
 * ``cadence 1``: a global optimization after every node;
-* ``looser chain``: the consecutive-node constraint 10× looser along the heading (the
-  virtual model's stand-in for lowering Cartographer's own chain weights);
-* ``optimised nodes``: the ``as is`` run scored on the optimised node poses instead of
-  the published pose (virtual backend only): the part the published pose adds by
-  extrapolating from the last optimization.
+* ``optimised node``: the ``as is`` run scored on the pose through the newest optimised
+  node (real: ``RealBackend.node_anchored``, causal: the local pose through the newest node's
+  optimised pose as of the latest optimization, instead of through the last submap's);
+  ``nodes after the run`` scores the node poses after the last optimization (not causal:
+  later observations moved them);
+* ``pose graph's own weights``: the settings with Cartographer's own pose-graph weights
+  and landmark weights (real: chain 1e5, ``matcher_translation_weight`` 5e2, Huber 10,
+  loop-closure sampling 0.3, ``w_base`` unscaled; virtual:
+  ``chain_translation_weight`` 1e5) instead of the retuned ones;
+* ``looser chain`` (virtual only): the consecutive-node constraint 10× looser.
 
-Usage: ``python -m tools.evaluate.budget [--scenario NAME] [--seeds N] [--first-seed K]
-[--default-settings] [--mode uwb|ai]`` (recommended settings by default: frozen anchors,
-optimize_every_n_nodes 10). Prints a table and, as its last line, one JSON object.
+Settings: ``recommended`` (default; real: ``tools.sim.real_backend.recommended``, the
+README's recommended Cartographer settings; virtual: frozen anchors, cadence 10) or
+``defaults`` (the scenario's own); ``--set KEY=VALUE`` adds real Cartographer overrides.
+
+Usage: ``python -m tools.evaluate.budget [--cartographer virtual|real] [--scenario NAME]
+[--seeds N] [--first-seed K] [--settings recommended|defaults] [--mode uwb|ai]
+[--set KEY=VALUE ...] [--jobs N] [--rows NAME,...]``. Prints a table and, as its last
+line, one JSON object.
 """
 
 from __future__ import annotations
@@ -25,14 +40,15 @@ from __future__ import annotations
 import argparse
 import json
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import msgspec
 import numpy as np
 
 from tools.sim.scenario import LoadedScenario
-from tools.sim.world import to_site
+
+Overrides = dict[str, float | int | bool | str]
 
 
 def _perfect_ranges(ls: LoadedScenario) -> LoadedScenario:
@@ -40,6 +56,12 @@ def _perfect_ranges(ls: LoadedScenario) -> LoadedScenario:
         ls.scenario.radio, los_sigma_m=1e-3, offset_sd_m=0.0, offsets_m={}, nlos_fraction=0.0,
         spike_probability=0.0, dropout_probability=0.0, quantum_m=1e-3, anchors={},
     )
+    return msgspec.structs.replace(ls, scenario=msgspec.structs.replace(ls.scenario, radio=r))
+
+
+def _all_in_range(ls: LoadedScenario) -> LoadedScenario:
+    r = msgspec.structs.replace(ls.scenario.radio, max_range_m=1e4, dropout_probability=0.0,
+                                outages=[])
     return msgspec.structs.replace(ls, scenario=msgspec.structs.replace(ls.scenario, radio=r))
 
 
@@ -58,84 +80,243 @@ def _perfect_odometry(ls: LoadedScenario) -> LoadedScenario:
         ls, scenario=msgspec.structs.replace(sc, odometry=o, scan_matching=m))
 
 
-def _cadence_1(ls: LoadedScenario) -> LoadedScenario:
-    c = msgspec.structs.replace(ls.scenario.cartographer, optimize_every_n_nodes=1)
+def _cartographer(ls: LoadedScenario, **changes: Any) -> LoadedScenario:
+    c = msgspec.structs.replace(ls.scenario.cartographer, **changes)
     return msgspec.structs.replace(
         ls, scenario=msgspec.structs.replace(ls.scenario, cartographer=c))
 
 
 def _looser_chain(ls: LoadedScenario) -> LoadedScenario:
     c = ls.scenario.cartographer
-    c = msgspec.structs.replace(c, between_sigma_along_m=10.0 * c.between_sigma_along_m)
-    return msgspec.structs.replace(
-        ls, scenario=msgspec.structs.replace(ls.scenario, cartographer=c))
+    return _cartographer(ls, between_sigma_along_m=10.0 * c.between_sigma_along_m)
 
 
-ABLATIONS: dict[str, Callable[[LoadedScenario], LoadedScenario]] = {
+WORLD_ROWS: dict[str, Callable[[LoadedScenario], LoadedScenario]] = {
     "perfect ranges": _perfect_ranges,
+    "every anchor in range": _all_in_range,
     "perfect odometry": _perfect_odometry,
-    "cadence 1": _cadence_1,
-    "looser chain": _looser_chain,
 }
-"""Row name → the change it makes to the scenario."""
+"""Rows that change the simulated world (both backends)."""
+
+ROWS = ("as is", "optimised node", "nodes after the run", "perfect ranges", "true bearing",
+        "every anchor in range", "perfect odometry", "cadence 1", "pose graph's own weights",
+        "looser chain")
+"""Every row, in print order (``looser chain`` on the virtual backend only,
+``optimised node`` on the real one only)."""
 
 
-def _node_error(ep: Any) -> float:
-    nodes = ep.cartographer.node_poses()
+def true_bearing_hook(ls: LoadedScenario) -> Callable[[Any, list[Any]], list[Any]]:
+    """An observation hook: the fusion's observations re-pointed along the true bearing.
+
+    The measured horizontal range (tag to anchor, what the fusion laid along its predicted
+    bearing) is kept; only its direction is taken from the true pose, so the row isolates
+    the bearing's share of the error.
+    """
+    from companion.core.fusion import Pose2D, landmark_observation
+    from tools.sim.cartographer import Observation
+
+    site = ls.site
+    anchors = {a.id: a for a in site.anchors}
+    off = site.robot.tag_offset_m
+    h_tag = site.robot.tag_height_m
+
+    def hook(ctx: Any, obs: list[Any]) -> list[Any]:
+        out = []
+        for ob in obs:
+            a = anchors.get(ob.landmark)
+            if a is None:
+                out.append(ob)
+                continue
+            x, y, _z = ob.point
+            r = math.hypot(x - off[0], y - off[1])
+            lm = landmark_observation(a, Pose2D(ctx.stamp_ns, ctx.x, ctx.y, ctx.yaw), h_tag,
+                                      r, ob.weight, 0.0, off)
+            out.append(ob if lm is None else Observation(ob.t, ob.landmark,
+                                                         (lm.x, lm.y, lm.z), ob.weight))
+        return out
+
+    return hook
+
+
+def _pose_error(ep: Any, poses: np.ndarray) -> float:
+    """Mean horizontal error of map-frame poses ``(t, x, y, yaw)`` against the run's truth."""
+    from companion.core.frames import SiteFrames
+
     a = ep.arrays()
     t = a["t"]
-    tx = np.interp(nodes[:, 0], t, a["true_xy"][:, 0])
-    ty = np.interp(nodes[:, 0], t, a["true_xy"][:, 1])
-    # Node poses are in Cartographer's map frame; the truth in the run is in the site frame.
-    sx, sy, _ = to_site(ep.world.odometry.site_from_map, nodes[:, 1], nodes[:, 2], nodes[:, 3])
-    return float(np.mean(np.hypot(sx - tx, sy - ty)))
+    frames = SiteFrames.of(ep.world.scenario.site)
+    site = np.array([frames.pose_to_site(float(x), float(y), float(th))
+                     for _, x, y, th in poses])
+    tx = np.interp(poses[:, 0], t, a["true_xy"][:, 0])
+    ty = np.interp(poses[:, 0], t, a["true_xy"][:, 1])
+    return float(np.mean(np.hypot(site[:, 0] - tx, site[:, 1] - ty)))
 
 
-def budget(scenario: str, seeds: list[int], mode: str, recommended: bool) -> dict[str, Any]:
-    """Mean true error per ablation row over ``seeds`` (see the module docstring)."""
-    from tools.evaluate.corridor import _predictor
+def _nodes_after(ep: Any) -> float:
+    from tools.sim.real_backend import RealBackend
+
+    backend = ep.backend
+    if isinstance(backend, RealBackend):
+        nodes = backend.final_node_poses
+    else:
+        nodes = ep.cartographer.node_poses()
+    return _pose_error(ep, np.asarray(nodes, dtype=float)) if len(nodes) else math.nan
+
+
+def settings(scenario: str, seed: int, cartographer: str, recommended: bool,
+             extra: Overrides) -> tuple[LoadedScenario, Overrides]:
+    """The scenario at the budget's settings and the real Cartographer overrides."""
     from tools.sim.family import load_any
-    from tools.sim.lockstep import run_episode
     from tools.sim.scenario import with_overrides
 
-    rows: dict[str, list[float]] = {"as is": [], "optimised nodes": []}
-    rows.update({k: [] for k in ABLATIONS})
-    for seed in seeds:
-        base = with_overrides(load_any(scenario), seed=seed,
-                              frozen=True if recommended else None,
-                              optimize_every=10 if recommended else None)
-        variants = [("as is", base)] + [(k, f(base)) for k, f in ABLATIONS.items()]
-        for name, ls in variants:
-            pred = _predictor(ls.site, None) if mode == "ai" else None
-            ep = run_episode(ls, mode, predictor=pred, with_smoother=False)  # type: ignore[arg-type]
-            rows[name].append(ep.summary().error.mean)
-            if name == "as is":
-                rows["optimised nodes"].append(_node_error(ep))
-    out = {k: float(np.mean(v)) if v else math.nan for k, v in rows.items()}
-    return {"scenario": scenario, "seeds": seeds, "mode": mode,
-            "settings": "recommended (frozen, every 10 nodes)" if recommended else "scenario's",
-            "mean_true_error_m": out, "per_seed": rows}
+    ls = with_overrides(load_any(scenario), seed=seed)
+    ov: Overrides = {}
+    if recommended:
+        if cartographer == "real":
+            from tools.sim.real_backend import recommended as real_recommended
+
+            ls, ov = real_recommended(ls)
+        else:
+            ls = with_overrides(ls, frozen=True, optimize_every=10)
+    if extra and cartographer != "real":
+        raise SystemExit("budget: --set needs --cartographer real")
+    return ls, {**ov, **extra}
+
+
+def _job(args: tuple[str, int, str, str, bool, Overrides, str]) -> dict[str, Any]:
+    """One (seed, row) run; returns the row's figures (a worker of ``budget``)."""
+    from tools.evaluate.corridor import _predictor
+    from tools.sim.lockstep import run_episode
+
+    scenario, seed, mode, kind, recommended, extra, row = args
+    ls, ov = settings(scenario, seed, kind, recommended, extra)
+    hook = None
+    if row in WORLD_ROWS:
+        ls = WORLD_ROWS[row](ls)
+    elif row == "true bearing":
+        hook = true_bearing_hook(ls)
+    elif row == "cadence 1":
+        if kind == "real":
+            ov = {**ov, "POSE_GRAPH.optimize_every_n_nodes": 1}
+        else:
+            ls = _cartographer(ls, optimize_every_n_nodes=1)
+    elif row == "looser chain":
+        ls = _looser_chain(ls)
+    elif row == "pose graph's own weights":
+        if kind == "real":
+            from tools.sim.real_backend import own_weights
+
+            ls, ov = own_weights(ls, ov)
+        else:
+            ls = _cartographer(ls, chain_translation_weight=1e5)
+    elif row != "as is":
+        raise ValueError(f"unknown budget row {row!r}")
+    pred = _predictor(ls.site, None) if mode == "ai" else None
+    ep = run_episode(ls, mode, predictor=pred, with_smoother=False,  # type: ignore[arg-type]
+                     cartographer=kind, overrides=ov if kind == "real" else None,  # type: ignore[arg-type]
+                     observation_hook=hook)
+    out = {"seed": seed, "row": row, "error": ep.summary().error.mean,
+           "max": ep.summary().error.max}
+    if row == "as is":
+        out["nodes after the run"] = _nodes_after(ep)
+        from tools.sim.real_backend import RealBackend
+
+        if isinstance(ep.backend, RealBackend):
+            out["optimised node"] = _pose_error(
+                ep, np.asarray(ep.backend.node_anchored, dtype=float))
+    return out
+
+
+def budget(scenario: str, seeds: Sequence[int], mode: str, recommended: bool,
+           cartographer: str = "virtual", extra: Overrides | None = None, jobs: int = 1,
+           rows: Sequence[str] | None = None) -> dict[str, Any]:
+    """Mean true error per ablation row over ``seeds`` (see the module docstring)."""
+    skip = {"looser chain"} if cartographer == "real" else {"optimised node"}
+    derived = ("optimised node", "nodes after the run")
+    want = [r for r in (rows or ROWS) if r not in skip]
+    for r in want:
+        if r not in ROWS:
+            raise SystemExit(f"budget: unknown row {r!r}; rows: {', '.join(ROWS)}")
+    run_rows = ["as is"] + [r for r in want if r not in derived and r != "as is"]
+    todo = [(scenario, s, mode, cartographer, recommended, dict(extra or {}), r)
+            for s in seeds for r in run_rows]
+    if jobs > 1 and len(todo) > 1:
+        import multiprocessing as mp
+
+        from tools.evaluate.budget import _job as worker  # by module path, also from __main__
+
+        with mp.get_context("fork").Pool(min(jobs, len(todo)), maxtasksperchild=1) as pool:
+            results = list(pool.imap_unordered(worker, todo))
+    else:
+        results = [_job(t) for t in todo]
+    per_seed: dict[str, dict[int, float]] = {r: {} for r in ["as is", *want]}
+    maxima: dict[str, dict[int, float]] = {r: {} for r in ["as is", *want]}
+    for res in results:
+        per_seed[res["row"]][res["seed"]] = res["error"]
+        maxima[res["row"]][res["seed"]] = res["max"]
+        for d in derived:
+            if d in res and d in per_seed:
+                per_seed[d][res["seed"]] = res[d]
+    table = {r: [v[s] for s in seeds if s in v] for r, v in per_seed.items()}
+    out = {k: float(np.mean(v)) if v else math.nan for k, v in table.items()}
+    mx = {k: float(np.mean([v[s] for s in seeds if s in v])) if v else math.nan
+          for k, v in maxima.items()}
+    label = ("recommended (" + ("tools.sim.real_backend.recommended" if cartographer == "real"
+                                else "frozen, every 10 nodes") + ")"
+             if recommended else "scenario's")
+    return {"scenario": scenario, "seeds": list(seeds), "mode": mode,
+            "cartographer": cartographer, "settings": label, "overrides": dict(extra or {}),
+            "mean_true_error_m": out, "mean_max_error_m": mx, "per_seed": table}
+
+
+def _key(row: str) -> str:
+    return row.replace(" ", "_").replace("'", "") + "_m"
 
 
 def main(argv: list[str] | None = None) -> int:
     """Command line (see the module docstring)."""
-    p = argparse.ArgumentParser(prog="python -m tools.evaluate.budget", description=__doc__)
+    from tools.sim.cli import parse_overrides
+
+    p = argparse.ArgumentParser(prog="python -m tools.evaluate.budget", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--scenario", default="paper-corridor")
     p.add_argument("--seeds", type=int, default=5)
     p.add_argument("--first-seed", type=int, default=0)
     p.add_argument("--mode", choices=("uwb", "ai"), default="uwb")
+    p.add_argument("--cartographer", choices=("virtual", "real"), default="virtual")
+    p.add_argument("--settings", choices=("recommended", "defaults"), default="recommended")
     p.add_argument("--default-settings", action="store_true",
-                   help="the scenario's own settings instead of the recommended ones")
+                   help="the same as --settings defaults")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="real: a Cartographer option override (dotted Lua path)")
+    p.add_argument("--rows", default="", help="comma-separated subset of the rows")
+    p.add_argument("--jobs", type=int, default=1)
     a = p.parse_args(argv)
+    if a.cartographer == "real":
+        from tools.sim.real_backend import NotBuiltError, require
+
+        try:
+            require()
+        except NotBuiltError as err:
+            print(f"budget: error: {err}", flush=True)
+            return 2
+    recommended = a.settings == "recommended" and not a.default_settings
+    rows = [r.strip() for r in a.rows.split(",") if r.strip()] or None
     doc = budget(a.scenario, list(range(a.first_seed, a.first_seed + a.seeds)), a.mode,
-                 not a.default_settings)
+                 recommended, a.cartographer, parse_overrides(a.set), a.jobs, rows)
     e = doc["mean_true_error_m"]
+    mx = doc["mean_max_error_m"]
     ref = e["as is"]
-    print(f"error budget: {a.scenario}, {a.mode}, seeds {doc['seeds']}, {doc['settings']}")
+    print(f"error budget: {a.scenario}, {a.mode}, {a.cartographer} Cartographer, seeds "
+          f"{doc['seeds']}, {doc['settings']}" + (f", --set {doc['overrides']}"
+                                                  if doc["overrides"] else ""))
     for k, v in e.items():
-        print(f"  {k:18} {v:7.3f} m  ({100 * (v - ref) / ref:+6.1f} % vs as is)")
-    print(json.dumps({"scenario": a.scenario, "mode": a.mode,
-                      **{f"{k.replace(' ', '_')}_m": v for k, v in e.items()}}))
+        m = mx.get(k, math.nan)
+        ms = f"max {m:6.2f} m" if math.isfinite(m) else " " * 12
+        print(f"  {k:26} {v:7.3f} m  {ms}  ({100 * (v - ref) / ref:+6.1f} % vs as is)")
+    print(json.dumps({"scenario": a.scenario, "mode": a.mode, "cartographer": a.cartographer,
+                      "seeds": doc["seeds"],
+                      **{_key(k): v for k, v in e.items()}}))
     return 0
 
 

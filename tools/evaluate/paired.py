@@ -48,12 +48,19 @@ def run(scenario: str, seeds: list[int], variants: list[tuple[str, str, dict[str
     rows: list[dict[str, Any]] = []
     for seed in seeds:
         member = scenario.startswith("family:") and scenario.count(":") == 1
-        ls = with_overrides(load_any(f"{scenario}:{seed}" if member else scenario), seed=seed,
-                            frozen=True if recommended else None,
-                            optimize_every=10 if recommended else None)
+        ls = with_overrides(load_any(f"{scenario}:{seed}" if member else scenario), seed=seed)
+        ov = dict(overrides or {})
+        if recommended and cartographer == "real":
+            # The real library's recommended settings (pose graph, submaps, weights).
+            from tools.sim.real_backend import recommended as real_recommended
+
+            ls, rec = real_recommended(ls)
+            ov = {**rec, **ov}
+        elif recommended:
+            ls = with_overrides(ls, frozen=True, optimize_every=10)
         world = make_world(ls)
         kw: dict[str, Any] = {"world": world, "with_smoother": False,
-                              "cartographer": cartographer, "overrides": dict(overrides or {})}
+                              "cartographer": cartographer, "overrides": ov}
         b = run_episode(ls, "baseline", **kw).summary().error
         row: dict[str, Any] = {"seed": seed, "baseline": [b.mean, b.max]}
         line = f"{scenario[:24]:24} {seed:5d} baseline {b.mean:6.2f} {b.max:6.2f} |"
@@ -98,7 +105,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seeds", type=int, default=10)
     p.add_argument("--first-seed", type=int, default=0)
     p.add_argument("--recommended", action="store_true",
-                   help="frozen anchors, optimize_every_n_nodes 10")
+                   help="frozen anchors, optimize_every_n_nodes 10 (real: "
+                        "tools.sim.real_backend.recommended)")
     p.add_argument("--cartographer", choices=("virtual", "real"), default="virtual")
     p.add_argument("--set", action="append", default=[], help="real: Lua option KEY=VALUE")
     a = p.parse_args(argv)

@@ -6,7 +6,9 @@ Cartographer (``tools.sim.cartographer``, the GTSAM model) and with the real lib
 (``tools.sim.real_backend``). Real runs also keep their occupancy grid after the final
 optimization, for the map-quality figures and the paper's Fig. 5.
 
-Settings are named ``NAME=free|frozen,N[,KEY=VALUE...]``: landmarks free or frozen (the
+Settings are named ``NAME=free|frozen,N[,KEY=VALUE...]`` or ``NAME=recommended[,KEY=VALUE...]``
+(the README's recommended real-Cartographer settings, ``tools.sim.real_backend.recommended``,
+plus more overrides): landmarks free or frozen (the
 surveyed anchors loaded from a pbstream), ``optimize_every_n_nodes`` N, and optional
 Cartographer overrides for the real runs only (the virtual model has no counterpart of,
 e.g., the pose graph's Huber scale); the key ``weight_scale`` instead multiplies the
@@ -81,8 +83,11 @@ def parse_setting(text: str) -> Setting:
 
     name, sep, rest = text.partition("=")
     parts = [p.strip() for p in rest.split(",") if p.strip()]
+    if sep and parts and parts[0] == "recommended":
+        return _recommended(name.strip(), parse_overrides(parts[1:]))
     if not sep or len(parts) < 2 or parts[0] not in ("free", "frozen"):
-        raise ValueError(f"--setting {text!r}: expected NAME=free|frozen,N[,KEY=VALUE...]")
+        raise ValueError(f"--setting {text!r}: expected NAME=free|frozen,N[,KEY=VALUE...] "
+                         "or NAME=recommended[,KEY=VALUE...]")
     try:
         n = int(parts[1])
     except ValueError as err:
@@ -93,6 +98,17 @@ def parse_setting(text: str) -> Setting:
     huber = ov.pop("huber", None)
     return Setting(name.strip(), parts[0] == "frozen", n, tuple(sorted(ov.items())), scale,
                    None if chain is None else float(chain),
+                   None if huber is None else float(huber))
+
+
+def _recommended(name: str, extra: dict[str, float | int | bool | str]) -> Setting:
+    """``tools.sim.real_backend.recommended`` as a ``Setting`` (``extra``: more real overrides)."""
+    from tools.sim import real_backend as rb
+
+    ov = {**rb.CORRIDOR_OVERRIDES, **extra}
+    huber = ov.get("POSE_GRAPH.optimization_problem.huber_scale")
+    return Setting(name, True, rb.CORRIDOR_OPTIMIZE_EVERY, tuple(sorted(ov.items())),
+                   rb.CORRIDOR_WEIGHT_SCALE, rb.CORRIDOR_CHAIN_WEIGHT,
                    None if huber is None else float(huber))
 
 

@@ -154,6 +154,10 @@ def record_to_dict(record: CycleRecord) -> dict[str, object]:
 BoostPolicy = Callable[[CycleTruth], "float | None"]
 """Given a cycle's ground truth, the ai_boost to inject (None = let the fusion decide)."""
 
+ObservationHook = Callable[[CycleTruth, "list[Observation]"], "list[Observation]"]
+"""Given a cycle's ground truth and the observations the fusion made, what Cartographer gets
+(an ablation's stand-in for a better fusion, e.g. the error budget's "true bearing")."""
+
 
 class Summary(msgspec.Struct, frozen=True):
     """The JSON summary of one run.
@@ -462,6 +466,7 @@ def run_episode(
     cartographer: Kind = "virtual",
     overrides: dict[str, float | int | bool | str] | None = None,
     want_map: bool = False,
+    observation_hook: ObservationHook | None = None,
 ) -> Episode:
     """Run one lockstep episode.
 
@@ -485,6 +490,9 @@ def run_episode(
             ``POSE_GRAPH.optimize_every_n_nodes``; see ``tools.sim.real_backend``).
         want_map: ``real`` only: after the run, Cartographer's final optimization and
             its occupancy grid (``Episode.backend.grid``).
+        observation_hook: Called with each cycle's ground truth and the fusion's
+            observations; what it returns goes to Cartographer instead (the records keep
+            the fusion's own LandmarkLists).
 
     Raises:
         tools.sim.real_backend.NotBuiltError: ``real`` asked for but not built.
@@ -567,10 +575,10 @@ def run_episode(
         if out is None:  # the rate gate skipped this pose (poses above companion.max_rate_hz)
             continue
         if out.landmarks:
-            backend.add_landmarks(t, [
-                Observation(t, lm.id, (lm.x, lm.y, lm.z), lm.translation_weight)
-                for lm in out.landmarks
-            ])
+            obs = [Observation(t, lm.id, (lm.x, lm.y, lm.z), lm.translation_weight)
+                   for lm in out.landmarks]
+            backend.add_landmarks(t, obs if observation_hook is None
+                                  else observation_hook(ctx, obs))
         records.append(CycleRecord(ctx, out.status, out.features, out.landmarks, boost,
                                    backend.map_to_odom))
     backend.finish()

@@ -41,6 +41,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+import msgspec
 import numpy as np
 
 from shared.errors import UwbCartoError
@@ -89,6 +90,59 @@ CORRIDOR_CHAIN_WEIGHT = 1000.0
 
 CORRIDOR_WEIGHT_SCALE = 100.0
 """Landmark-weight scale of the tuned setting (fusion ``w_base`` 10 → 1000)."""
+
+
+CORRIDOR_OPTIMIZE_EVERY = 10
+"""``POSE_GRAPH.optimize_every_n_nodes`` of the tuned setting."""
+
+OWN_WEIGHTS: dict[str, OptionValue] = {
+    # Cartographer's pose_graph.lua values of what the tuned setting changes.
+    "POSE_GRAPH.optimization_problem.huber_scale": 10.0,
+    "POSE_GRAPH.constraint_builder.sampling_ratio": 0.3,
+    "POSE_GRAPH.matcher_translation_weight": 500.0,
+    "POSE_GRAPH.optimization_problem.local_slam_pose_translation_weight": 1e5,
+    "POSE_GRAPH.optimization_problem.odometry_translation_weight": 1e5,
+}
+"""Cartographer's own values of the pose-graph options ``CORRIDOR_*`` changes."""
+
+
+def _with_cartographer(loaded: LoadedScenario, **changes: Any) -> LoadedScenario:
+    c = msgspec.structs.replace(loaded.scenario.cartographer, **changes)
+    return msgspec.structs.replace(
+        loaded, scenario=msgspec.structs.replace(loaded.scenario, cartographer=c))
+
+
+def _weights_scaled(loaded: LoadedScenario, scale: float) -> LoadedScenario:
+    fu = loaded.site.fusion
+    fu = msgspec.structs.replace(fu, w_base=fu.w_base * scale,
+                                 w_base_turnaround=fu.w_base_turnaround * scale,
+                                 max_weight=fu.max_weight * scale)
+    return msgspec.structs.replace(loaded, site=msgspec.structs.replace(loaded.site, fusion=fu))
+
+
+def recommended(loaded: LoadedScenario) -> tuple[LoadedScenario, dict[str, OptionValue]]:
+    """A scenario at the recommended real-Cartographer settings, and their Lua overrides.
+
+    Frozen anchors, ``optimize_every_n_nodes`` ``CORRIDOR_OPTIMIZE_EVERY``, chain weights
+    ``CORRIDOR_CHAIN_WEIGHT``, landmark weights × ``CORRIDOR_WEIGHT_SCALE`` (the site's
+    ``fusion``), and ``CORRIDOR_OVERRIDES`` (returned, for ``RealBackend``'s ``overrides``).
+    """
+    ls = _with_cartographer(loaded, frozen_landmarks=True,
+                            optimize_every_n_nodes=CORRIDOR_OPTIMIZE_EVERY,
+                            chain_translation_weight=CORRIDOR_CHAIN_WEIGHT)
+    return _weights_scaled(ls, CORRIDOR_WEIGHT_SCALE), dict(CORRIDOR_OVERRIDES)
+
+
+def own_weights(loaded: LoadedScenario, overrides: Mapping[str, OptionValue]
+                ) -> tuple[LoadedScenario, dict[str, OptionValue]]:
+    """``recommended``'s scenario and overrides with Cartographer's own pose-graph weights.
+
+    Everything else (frozen anchors, cadence, submap size...) stays; the landmark weights
+    go back to the site's (divided by ``CORRIDOR_WEIGHT_SCALE``).
+    """
+    ls = _with_cartographer(loaded, chain_translation_weight=None)
+    return (_weights_scaled(ls, 1.0 / CORRIDOR_WEIGHT_SCALE),
+            {**overrides, **OWN_WEIGHTS})
 
 
 class NotBuiltError(UwbCartoError):
@@ -229,6 +283,17 @@ class RealBackend:
         self._final_stats = BackendStats(0, 0, 0)
         self._finished = False
         self._pose: Pose2 = (0.0, 0.0, 0.0)
+        self._n_opt = 0
+        self._node_l2g: Pose2 = (0.0, 0.0, 0.0)
+        self.final_node_poses = np.zeros((0, 4))
+        self.node_anchored: list[tuple[float, float, float, float]] = []
+        """Per cycle ``(t, x, y, yaw)``, map frame: the pose through the newest optimised node.
+
+        Cartographer publishes ``local_to_global ∘ local``, where ``local_to_global`` comes
+        from the trajectory's last optimised *submap*; this is the same local pose through
+        the newest node's optimised pose (``global_node ∘ local_node⁻¹``) as of the latest
+        optimization. It is causal (what a node-based publisher would have shown then) and
+        is what the error budget's "published pose vs optimised node" row scores."""
 
     def __getstate__(self) -> dict[str, object]:
         """Pickle support: the library handle and the scans are dropped."""
@@ -257,6 +322,10 @@ class RealBackend:
                 c.add_scan(ts, pts, offs)
             self._scan_i += 1
         local = c.local_pose()
+        n_opt = c.num_optimizations
+        if n_opt != self._n_opt:
+            self._n_opt = n_opt
+            self._node_l2g = self._newest_node_l2g()
         if local is not None:
             t_s, pose_l = local
             # map→odom as a robot with its own odometry publishes it: the newest local
@@ -264,6 +333,22 @@ class RealBackend:
             self._map_to_odom = _compose(_compose(c.map_to_odom, pose_l),
                                          _inverse(self._odom_at(t_s)))
         self._pose = _compose(self._map_to_odom, odom)
+        if local is not None:
+            t_s, pose_l = local
+            self.node_anchored.append((t, *_compose(_compose(
+                _compose(self._node_l2g, pose_l), _inverse(self._odom_at(t_s))), odom)))
+        else:
+            self.node_anchored.append((t, *self._pose))
+
+    def _newest_node_l2g(self) -> Pose2:
+        # Right after an optimization (deterministic runs) the newest node is in it.
+        glob = self._carto.node_poses()
+        if not len(glob):
+            return self._node_l2g
+        loc = self._carto.local_node_poses()
+        g = (float(glob[-1, 1]), float(glob[-1, 2]), float(glob[-1, 3]))
+        lo = (float(loc[-1, 1]), float(loc[-1, 2]), float(loc[-1, 3]))
+        return _compose(g, _inverse(lo))
 
     def published_pose(self) -> Pose2:
         """map→odom ∘ odom→base of this cycle, in Cartographer's map frame."""
@@ -288,8 +373,13 @@ class RealBackend:
             for ob in observations])
 
     def finish(self) -> None:
-        """With ``want_map``: Cartographer's final optimization, then keep the grid."""
+        """With ``want_map``: Cartographer's final optimization, then keep the grid.
+
+        ``final_node_poses`` keeps the node poses (map frame) as the run left them,
+        before any final optimization.
+        """
         self._final_stats = self.stats()
+        self.final_node_poses = self._carto.node_poses()
         self._finished = True
         if self._want_map:
             self._carto.run_final_optimization()

@@ -2,23 +2,72 @@
 
 from __future__ import annotations
 
+import math
+from types import SimpleNamespace
+
 import numpy as np
 
-from tools.evaluate.budget import ABLATIONS
+from tools.evaluate.budget import WORLD_ROWS, _cartographer, settings, true_bearing_hook
+from tools.sim.cartographer import Observation
 from tools.sim.lockstep import make_world
 from tools.sim.scenario import load_scenario, with_overrides
 
 
-def test_ablations_remove_their_error_source() -> None:
+def test_world_ablations_remove_their_error_source() -> None:
     base = with_overrides(load_scenario("heavy-nlos"), seed=3)
-    r = make_world(ABLATIONS["perfect ranges"](base)).radio
+    r = make_world(WORLD_ROWS["perfect ranges"](base)).radio
     err = r.measured - r.true_range
     # no dropouts or outages; only the radio range (60 m) removes an anchor
     assert np.isfinite(r.measured).mean() > 0.8 and not r.nlos.any() and not r.spike.any()
     assert np.nanmax(np.abs(err)) < 0.01
-    w = make_world(ABLATIONS["perfect odometry"](base))
+    w = make_world(WORLD_ROWS["perfect odometry"](base))
     sx, sy, _ = w.odometry.local_in_site()
     assert np.abs(sx - w.truth.x).max() < 1e-3 and np.abs(sy - w.truth.y).max() < 0.01
-    assert ABLATIONS["cadence 1"](base).scenario.cartographer.optimize_every_n_nodes == 1
-    c0 = base.scenario.cartographer.between_sigma_along_m
-    assert ABLATIONS["looser chain"](base).scenario.cartographer.between_sigma_along_m == 10 * c0
+    everyone = make_world(WORLD_ROWS["every anchor in range"](base)).radio
+    assert np.isfinite(everyone.measured).all()  # every anchor in every update
+    assert np.isfinite(make_world(base).radio.measured).mean() < 1.0
+    assert _cartographer(base, optimize_every_n_nodes=1).scenario.cartographer \
+        .optimize_every_n_nodes == 1
+
+
+def test_true_bearing_keeps_the_range_and_takes_the_true_direction() -> None:
+    ls = with_overrides(load_scenario("paper-corridor"), seed=0)
+    hook = true_bearing_hook(ls)
+    a = next(x for x in ls.site.anchors if x.id == "A")
+    off = ls.site.robot.tag_offset_m
+    # Robot truly at x = a.x - 5 facing +x; the fusion's observation pointed 40° off.
+    ctx = SimpleNamespace(x=a.x - 5.0, y=1.27, yaw=0.0, stamp_ns=1)
+    r = 4.9
+    wrong = (off[0] + r * math.cos(0.7), off[1] + r * math.sin(0.7), 1.0)
+    (out,) = hook(ctx, [Observation(0.0, "A", wrong, 123.0)])
+    assert out.weight == 123.0 and out.landmark == "A"
+    dx, dy = out.point[0] - off[0], out.point[1] - off[1]
+    assert abs(math.hypot(dx, dy) - r) < 1e-9
+    tx, ty = a.x - ctx.x - off[0], a.y - ctx.y - off[1]
+    assert abs(math.atan2(dy, dx) - math.atan2(ty, tx)) < 1e-9
+    # An id the site does not know passes unchanged.
+    other = Observation(0.0, "Z", wrong, 1.0)
+    assert hook(ctx, [other]) == [other]
+
+
+def test_recommended_real_settings_and_the_own_weights_row() -> None:
+    from tools.sim import real_backend as rb
+
+    ls, ov = settings("paper-corridor", 3, "real", True, {"X.y": 1})
+    c = ls.scenario.cartographer
+    assert c.frozen_landmarks and c.optimize_every_n_nodes == rb.CORRIDOR_OPTIMIZE_EVERY
+    assert c.chain_translation_weight == rb.CORRIDOR_CHAIN_WEIGHT
+    plain = load_scenario("paper-corridor").site.fusion
+    assert ls.site.fusion.w_base == plain.w_base * rb.CORRIDOR_WEIGHT_SCALE
+    assert ov == {**rb.CORRIDOR_OVERRIDES, "X.y": 1}
+    own, oov = rb.own_weights(ls, ov)
+    assert own.scenario.cartographer.chain_translation_weight is None
+    assert math.isclose(own.site.fusion.w_base, plain.w_base)
+    assert oov["POSE_GRAPH.matcher_translation_weight"] == 500.0
+    assert oov["POSE_GRAPH.optimization_problem.huber_scale"] == 10.0
+    # Everything the own-weights row does not name stays (e.g. the submap size).
+    for k, v in ov.items():
+        if k not in rb.OWN_WEIGHTS:
+            assert oov[k] == v
+    vls, vov = settings("paper-corridor", 3, "virtual", True, {})
+    assert vls.scenario.cartographer.optimize_every_n_nodes == 10 and vov == {}

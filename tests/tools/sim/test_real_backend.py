@@ -66,31 +66,20 @@ def _short() -> object:
 
 @needs_real
 def test_frozen_anchor_landmarks_lower_the_real_error_below_baseline() -> None:
-    # With the tuned corridor setting (tools.sim.real_backend.CORRIDOR_*); at
+    # At the recommended real setting (tools.sim.real_backend.recommended); at
     # Cartographer's default pose-graph weights the landmarks change nothing (measured,
     # tools/sim/README.md), which the second half checks.
-    import msgspec
-
-    from tools.evaluate.corridor import _scaled
     from tools.sim.lockstep import make_world, run_episode
-    from tools.sim.real_backend import (
-        CORRIDOR_CHAIN_WEIGHT,
-        CORRIDOR_OVERRIDES,
-        CORRIDOR_WEIGHT_SCALE,
-    )
+    from tools.sim.real_backend import RealBackend, recommended
     from tools.sim.scenario import with_overrides
 
     plain = with_overrides(_short(), seed=2, frozen=True, optimize_every=10)  # type: ignore[arg-type]
-    sc = plain.scenario
-    tuned = _scaled(msgspec.structs.replace(plain, scenario=msgspec.structs.replace(
-        sc, cartographer=msgspec.structs.replace(
-            sc.cartographer, chain_translation_weight=CORRIDOR_CHAIN_WEIGHT))),
-        CORRIDOR_WEIGHT_SCALE)
+    tuned, overrides = recommended(plain)
     world = make_world(plain)
     base = run_episode(tuned, "baseline", world=world, with_smoother=False, cartographer="real",
-                       overrides=dict(CORRIDOR_OVERRIDES))
+                       overrides=overrides)
     uwb = run_episode(tuned, "uwb", world=world, with_smoother=False, cartographer="real",
-                      overrides=dict(CORRIDOR_OVERRIDES))
+                      overrides=overrides)
     sb, su = base.summary(), uwb.summary()
     assert sb.cartographer == su.cartographer == "real"
     assert su.upstream_commit and len(su.upstream_commit) == 40
@@ -98,6 +87,16 @@ def test_frozen_anchor_landmarks_lower_the_real_error_below_baseline() -> None:
     assert sb.landmark_factors == 0
     assert sb.error.mean > 0.3, "the biased odometry must make pure Cartographer drift"
     assert su.error.mean < 0.7 * sb.error.mean, (su.error.mean, sb.error.mean)
+    # The node-anchored pose: one per cycle, the published pose until the first
+    # optimization, then through the newest node (not the same as the published pose).
+    assert isinstance(uwb.backend, RealBackend)
+    na = np.asarray(uwb.backend.node_anchored)
+    a = uwb.arrays()
+    assert na.shape == (world.truth.t.size, 4)
+    np.testing.assert_allclose(na[:, 0], world.truth.t)
+    assert np.abs(na[:20, 1:3] - a["est_map_xy"][:20]).max() < 1e-9
+    assert np.abs(na[-200:, 1:3] - a["est_map_xy"][-200:]).max() > 1e-3
+    assert uwb.backend.final_node_poses.shape[0] == su.nodes
     # Cartographer's defaults: the same landmarks leave the published pose where it was.
     b0 = run_episode(plain, "baseline", world=world, with_smoother=False, cartographer="real")
     u0 = run_episode(plain, "uwb", world=world, with_smoother=False, cartographer="real")
