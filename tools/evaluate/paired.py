@@ -10,7 +10,8 @@ are worse than baseline in mean or max true error.
 Usage::
 
     python -m tools.evaluate.paired --scenario paper-corridor --first-seed 10 --seeds 20 \\
-        before=uwb:side=pose after=uwb [--recommended] [--cartographer real --set K=V ...]
+        before=uwb:side=pose after=uwb [--recommended] [--cartographer real --set K=V ...] \\
+        [--json OUT.json]
 
 The last line printed is one JSON object: per variant the worst per-seed ratio to
 baseline (mean and max) and how many seeds were worse.
@@ -21,6 +22,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+from pathlib import Path
 from typing import Any
 
 
@@ -109,6 +111,8 @@ def main(argv: list[str] | None = None) -> int:
                         "tools.sim.real_backend.recommended)")
     p.add_argument("--cartographer", choices=("virtual", "real"), default="virtual")
     p.add_argument("--set", action="append", default=[], help="real: Lua option KEY=VALUE")
+    p.add_argument("--json", type=Path, default=None,
+                   help="also write the whole document, per-seed rows included, here")
     a = p.parse_args(argv)
     doc = run(a.scenario, list(range(a.first_seed, a.first_seed + a.seeds)),
               [_variant(v) for v in a.variants], a.recommended, a.cartographer,
@@ -119,6 +123,9 @@ def main(argv: list[str] | None = None) -> int:
               f"{s['worst_mean_ratio']:.2f} (seed {s['worst_mean_seed']}), max "
               f"{s['worst_max_ratio']:.2f} (seed {s['worst_max_seed']}); worse in "
               f"{len(s['worse_seeds'])}/{len(doc['seeds'])} {s['worse_seeds']}")
+    if a.json is not None:
+        a.json.parent.mkdir(parents=True, exist_ok=True)
+        a.json.write_text(json.dumps(doc, indent=1) + "\n")
     print(json.dumps({k: v for k, v in doc.items() if k != "rows"}))
     return 0
 

@@ -81,9 +81,18 @@ CORRIDOR_OVERRIDES: dict[str, OptionValue] = {
     "POSE_GRAPH.optimization_problem.huber_scale": 1000.0,
     "POSE_GRAPH.constraint_builder.sampling_ratio": 0.0,
     "POSE_GRAPH.matcher_translation_weight": 50.0,
+    # Small submaps. The published pose is the local pose through the trajectory's
+    # local-to-global transform, which Cartographer takes from the newest optimised
+    # *submap*; with the default 90 range data a submap spans ~18 m of corridor, so the
+    # landmarks' corrections reach the published pose late and averaged (the error saws
+    # from ~0.4 m at an anchor to ~2.5 m before the next). 10 range data (~2 m) took the
+    # uwb error from 1.15 to 0.53 m on tuning seeds 100-101 (python -m
+    # tools.evaluate.budget --cartographer real; tools/sim/README.md).
+    "TRAJECTORY_BUILDER_2D.submaps.num_range_data": 10,
 }
-"""Pose-graph overrides of the tuned corridor setting (with ``CORRIDOR_CHAIN_WEIGHT``,
-``CORRIDOR_WEIGHT_SCALE``, frozen landmarks and ``optimize_every_n_nodes = 10``)."""
+"""Pose-graph and submap overrides of the recommended corridor setting (with
+``CORRIDOR_CHAIN_WEIGHT``, ``CORRIDOR_WEIGHT_SCALE``, frozen landmarks and
+``CORRIDOR_OPTIMIZE_EVERY``)."""
 
 CORRIDOR_CHAIN_WEIGHT = 1000.0
 """``cartographer.chain_translation_weight`` of the tuned setting (Cartographer: 1e5)."""
@@ -92,8 +101,10 @@ CORRIDOR_WEIGHT_SCALE = 100.0
 """Landmark-weight scale of the tuned setting (fusion ``w_base`` 10 → 1000)."""
 
 
-CORRIDOR_OPTIMIZE_EVERY = 10
-"""``POSE_GRAPH.optimize_every_n_nodes`` of the tuned setting."""
+CORRIDOR_OPTIMIZE_EVERY = 5
+"""``POSE_GRAPH.optimize_every_n_nodes`` of the recommended setting (with the small
+submaps: 0.505 m against 0.557 m at 10 on tuning seeds 103-108; at 1-2 one tuning seed
+ran away at the end of the run, see tools/sim/README.md)."""
 
 OWN_WEIGHTS: dict[str, OptionValue] = {
     # Cartographer's pose_graph.lua values of what the tuned setting changes.
