@@ -10,7 +10,9 @@ true error against ``as is`` is that term's share. Rows:
   but points along the true bearing (from the true pose to the anchor) instead of the
   one predicted from the published pose;
 * ``every anchor in range``: no radio range limit, dropouts or outages (the fusion still
-  observes only what its ``fusion`` settings select, e.g. the zone's anchor);
+  observes only what its ``fusion`` settings select: the zone's anchor by default);
+* ``every anchor observed``: the same world with ``fusion.anchors = "all"`` (every usable
+  anchor its own landmark entry);
 * ``perfect odometry``: no wheel-odometry error (virtual: also a scan matcher without
   corridor shortening or lateral/heading error; real: the real local SLAM on the LiDAR);
 * ``cadence 1``: a global optimization after every node;
@@ -99,8 +101,8 @@ WORLD_ROWS: dict[str, Callable[[LoadedScenario], LoadedScenario]] = {
 """Rows that change the simulated world (both backends)."""
 
 ROWS = ("as is", "optimised node", "nodes after the run", "perfect ranges", "true bearing",
-        "every anchor in range", "perfect odometry", "cadence 1", "pose graph's own weights",
-        "looser chain")
+        "every anchor in range", "every anchor observed", "perfect odometry", "cadence 1",
+        "pose graph's own weights", "looser chain")
 """Every row, in print order (``looser chain`` on the virtual backend only,
 ``optimised node`` on the real one only)."""
 
@@ -193,6 +195,10 @@ def _job(args: tuple[str, int, str, str, bool, Overrides, str]) -> dict[str, Any
     hook = None
     if row in WORLD_ROWS:
         ls = WORLD_ROWS[row](ls)
+    elif row == "every anchor observed":
+        from tools.evaluate.corridor import with_fusion
+
+        ls = with_fusion(_all_in_range(ls), (("anchors", "all"),))
     elif row == "true bearing":
         hook = true_bearing_hook(ls)
     elif row == "cadence 1":

@@ -69,5 +69,8 @@ def test_recommended_real_settings_and_the_own_weights_row() -> None:
     for k, v in ov.items():
         if k not in rb.OWN_WEIGHTS:
             assert oov[k] == v
+    from tools.evaluate.budget import ROWS
+
+    assert "every anchor observed" in ROWS and "true bearing" in ROWS
     vls, vov = settings("paper-corridor", 3, "virtual", True, {})
     assert vls.scenario.cartographer.optimize_every_n_nodes == 10 and vov == {}
