@@ -252,6 +252,9 @@ class FusionConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             paper: only the anchor owning the robot's zone) or ``all`` (every anchor with a
             fresh, usable, confident range, each its own entry with its own weight; see
             ``companion.core.fusion``).
+        range_bias: ``estimate``: subtract each anchor's constant range offset, estimated
+            online from the range minimum at every pass (``companion.core.rangebias``);
+            ``off``: use the ranges as the edge calibrated them.
     """
 
     max_range_age_s: _Positive = 0.5
@@ -282,6 +285,7 @@ class FusionConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     side_drift_rate: _NonNegative = 0.2
     geometry_margin_m: _Positive = 0.5
     anchors: Literal["zone", "all"] = "zone"
+    range_bias: Literal["off", "estimate"] = "off"
 
 
 class CompanionConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):

@@ -144,6 +144,7 @@ from companion.core.drift import (
 )
 from companion.core.features import FeatureBuilder
 from companion.core.frames import FrameCheck, SiteFrames, drift_tolerant_residual, tag_position
+from companion.core.rangebias import RangeBias
 from companion.core.rangeside import RangeSide
 from companion.core.weights import compute_weight, geometry_factor
 from companion.core.zones import ZoneMap, ZoneSelector, ZoneState, make_zone_selector
@@ -451,6 +452,7 @@ class FusionCycle:
         self._side = SideTracker(self._cfg.side_u0_m, self._cfg.side_drift_rate)
         self._rside = RangeSide()
         self._rside_seen: dict[str, int] = {}
+        self._bias = RangeBias() if self._cfg.range_bias == "estimate" else None
         self._latest: dict[str, tuple[int, AnchorRange]] = {}
         self._unknown: dict[str, int] = {}
         self.reported_ids: set[str] = set()
@@ -506,6 +508,12 @@ class FusionCycle:
         elif not r.confidence >= self._cfg.min_confidence:
             reason = Reason.LOW_CONFIDENCE
         return RangeSelection(anchor_id, r, age_ms, reason)
+
+    def _debiased(self, anchor_id: str, slant_m: float) -> float:
+        """The slant range less the anchor's estimated constant offset (``range_bias``)."""
+        if self._bias is None:
+            return slant_m
+        return slant_m - self._bias.bias(anchor_id)
 
     # ------------------------------------------------------------------ cycle
     def _status(
@@ -655,6 +663,11 @@ class FusionCycle:
                     self._rside.add(
                         aid, horizontal_range(r_new.filtered_m, a_cfg.z - self._tag_h)[0]
                     )
+                    if self._bias is not None:
+                        dz = a_cfg.z - self._tag_h
+                        c = (a_cfg.y - pose.y) if zmap.axis == "x" else (a_cfg.x - pose.x)
+                        self._bias.add(aid, self._rside.along_m, r_new.filtered_m,
+                                       math.sqrt(c * c + dz * dz))
 
         sel = self.select(anchor.id, pose.stamp_ns)
         if anchor.id != self._drift_anchor:
@@ -665,7 +678,9 @@ class FusionCycle:
         drift_v: float | None = None
         r_h = math.nan
         if sel.range is not None and sel.reason in (None, Reason.LOW_CONFIDENCE):
-            r_h, _clamped = horizontal_range(sel.range.filtered_m, anchor.z - self._tag_h)
+            r_h, _clamped = horizontal_range(
+                self._debiased(anchor.id, sel.range.filtered_m), anchor.z - self._tag_h
+            )
             tx, ty = tag_position(self._robot, pose.x, pose.y, pose.yaw)
             d = compute_drift(anchor.x, anchor.y, tx, ty, r_h)
             self._drift_vel.add(pose.stamp_ns, d.drift_m)
@@ -909,7 +924,9 @@ class FusionCycle:
             sel = self.select(a.id, pose.stamp_ns)
             if sel.reason is not None or sel.range is None:
                 continue
-            r_h, _clamped = horizontal_range(sel.range.filtered_m, a.z - self._tag_h)
+            r_h, _clamped = horizontal_range(
+                self._debiased(a.id, sel.range.filtered_m), a.z - self._tag_h
+            )
             d = compute_drift(a.x, a.y, tx, ty, r_h)
             e = self._entry(
                 a, pose, zs, along, pred, r_h, sel.range.confidence, d.drift_m,

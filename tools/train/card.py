@@ -120,8 +120,13 @@ def render(rep: dict[str, Any]) -> str:
     a("")
     a("## Data")
     a("")
-    names = ", ".join(f"`{s}`" for s in cfg["scenarios"])
-    a(f"Scenarios: {names} (all of `tools/sim/scenarios/`).")
+    fam = [s for s in cfg["scenarios"] if s.startswith("family:")]
+    shipped = [s for s in cfg["scenarios"] if not s.startswith("family:")]
+    a(f"Scenarios: {', '.join(f'`{s}`' for s in shipped)} (the correctly configured files of "
+      "`tools/sim/scenarios/`)" + (
+          f" and {len(fam)} generated corridors `{fam[0]}` .. `{fam[-1]}` (family members at "
+          "`tools.sim.family.TRAIN_BASE` and up; evaluation uses the members below it, which "
+          "the training never saw)." if fam else "."))
     a(f"Seeds per scenario: train {seeds['train']}, validation {seeds['val']}, "
       f"test {seeds['test']} (split by seed).")
     a("Episodes: the expert's own closed-loop runs plus `uwb`-mode runs, both labelled by the")

@@ -43,11 +43,20 @@ class Job:
     def key(self) -> str:
         """A stable identity for caching and sorting."""
         h = hashlib.sha256()
-        h.update(Path(self.scenario).read_bytes())
+        if self.scenario.startswith("family:"):
+            # A generated member: its identity is the spec and the generator's code.
+            from tools.sim import family
+
+            h.update(self.scenario.encode())
+            h.update(Path(family.__file__).read_bytes())
+            stem = self.scenario.replace(":", "-")
+        else:
+            h.update(Path(self.scenario).read_bytes())
+            stem = Path(self.scenario).stem
         h.update(repr((self.seed, self.mode, self.expert)).encode())
         if self.model is not None:
             h.update(self.model)
-        return f"{Path(self.scenario).stem}-{self.mode}-{self.seed}-{h.hexdigest()[:12]}"
+        return f"{stem}-{self.mode}-{self.seed}-{h.hexdigest()[:12]}"
 
 
 @dataclass

@@ -112,10 +112,11 @@ def to_episode(sim_ep: object, scenario: str, seed: int, mode: str, expert: Expe
 
 def simulate(job: Job) -> Episode:
     """Run ``job`` in lockstep (no reference smoother) and convert the result."""
+    from tools.sim.family import load_any
     from tools.sim.lockstep import make_world, run_episode
-    from tools.sim.scenario import load_scenario, with_overrides
+    from tools.sim.scenario import with_overrides
 
-    loaded = with_overrides(load_scenario(job.scenario), seed=job.seed)
+    loaded = with_overrides(load_any(job.scenario), seed=job.seed)
     site = loaded.site
     t0 = time.perf_counter()
     if job.mode == "expert":

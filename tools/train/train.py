@@ -47,7 +47,12 @@ class PipelineConfig:
     """What one regeneration does.
 
     Attributes:
-        scenarios: Scenario files (default: every ``tools/sim/scenarios/*.toml``).
+        scenarios: Scenario files or family member specs (default: every correctly
+            configured ``tools/sim/scenarios/*.toml``).
+        family: A scenario family (``tools.sim.family``) whose members are added to the
+            scenarios; empty for none.
+        family_count: How many members: indices ``TRAIN_BASE ..`` (evaluation stays
+            below ``TRAIN_BASE``, so the members evaluated on are never trained on).
         search_seeds: Training seeds per scenario used for the expert search.
         train_seeds: Training seeds per scenario.
         val_seeds: Validation seeds per scenario.
@@ -68,6 +73,8 @@ class PipelineConfig:
     """
 
     scenarios: list[str] = field(default_factory=list)
+    family: str = ""
+    family_count: int = 0
     search_seeds: int = 2
     train_seeds: int = 4
     val_seeds: int = 2
@@ -112,8 +119,20 @@ def default_scenarios() -> list[str]:
     )
 
 
+def family_members(family: str, count: int) -> list[str]:
+    """Specs of the training members of ``family`` (indices ``TRAIN_BASE`` up)."""
+    from tools.sim.family import SPEC_PREFIX, TRAIN_BASE
+
+    if count < 0:
+        raise ValueError("family_count must be >= 0")
+    if count and not family:
+        raise ValueError("family_count needs a family name")
+    return [f"{SPEC_PREFIX}{family}:{TRAIN_BASE + i}" for i in range(count)]
+
+
 def _name(path: str) -> str:
-    return Path(path).stem
+    # A family member spec is its own name; a file is named by its stem.
+    return path if path.startswith("family:") else Path(path).stem
 
 
 def summarise(episodes: Sequence[object]) -> dict[str, dict[str, float]]:
@@ -187,7 +206,7 @@ def run(cfg: PipelineConfig) -> dict[str, object]:
     from tools.train.model import n_parameters
 
     t0 = time.monotonic()
-    scen = cfg.scenarios or default_scenarios()
+    scen = (cfg.scenarios or default_scenarios()) + family_members(cfg.family, cfg.family_count)
     if not scen:
         raise SystemExit("no scenarios found")
     work = Path(cfg.work)
@@ -363,7 +382,12 @@ def parse_args(argv: Sequence[str] | None = None) -> PipelineConfig:
         prog="python -m tools.train",
         description="Regenerate companion/models/drift_predictor.onnx and its model card.",
     )
-    p.add_argument("--scenario", action="append", default=[], help="scenario file (repeat)")
+    p.add_argument("--scenario", action="append", default=[],
+                   help="scenario file or family member spec (repeat)")
+    p.add_argument("--family", default=d.family,
+                   help="also train on members of this scenario family (tools.sim.family)")
+    p.add_argument("--family-count", type=int, default=d.family_count,
+                   help="how many family members (indices from tools.sim.family.TRAIN_BASE)")
     p.add_argument("--search-seeds", type=int, default=d.search_seeds)
     p.add_argument("--train-seeds", type=int, default=d.train_seeds)
     p.add_argument("--val-seeds", type=int, default=d.val_seeds)
@@ -382,8 +406,12 @@ def parse_args(argv: Sequence[str] | None = None) -> PipelineConfig:
     a = p.parse_args(argv)
     if a.processes > 2:
         p.error("--processes is at most 2 (shared machine)")
+    if a.family_count < 0 or (a.family_count and not a.family):
+        p.error("--family-count needs --family NAME and must be >= 0")
     return PipelineConfig(
-        scenarios=[str(Path(s).resolve()) for s in a.scenario],
+        scenarios=[s if s.startswith("family:") else str(Path(s).resolve()) for s in a.scenario],
+        family=a.family,
+        family_count=a.family_count,
         search_seeds=a.search_seeds,
         train_seeds=a.train_seeds,
         val_seeds=a.val_seeds,
