@@ -252,6 +252,9 @@ class FusionConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             paper: only the anchor owning the robot's zone) or ``all`` (every anchor with a
             fresh, usable, confident range, each its own entry with its own weight; see
             ``companion.core.fusion``).
+        ai_max_abs_z: ``ai`` mode falls back to ai_boost = 1 (``fallback:out_of_range``)
+            while any normalised input of the predictor's window is farther than this
+            from the training mean (in training standard deviations); 0 = never.
         range_bias: ``estimate``: subtract each anchor's constant range offset, estimated
             online from the range minimum at every pass (``companion.core.rangebias``);
             ``off``: use the ranges as the edge calibrated them.
@@ -286,6 +289,7 @@ class FusionConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     geometry_margin_m: _Positive = 0.5
     anchors: Literal["zone", "all"] = "zone"
     range_bias: Literal["off", "estimate"] = "off"
+    ai_max_abs_z: _NonNegative = 4.0
 
 
 class CompanionConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):

@@ -28,7 +28,11 @@ error: the predictor then returns 1.0 with ``source = "fallback:no_model"``, so 
 ``ai`` mode degrades to the ``uwb`` mode and says so. At run time a short history
 (fewer than ``window`` vectors), a non-finite input or output, or a runtime failure also
 give 1.0 with ``fallback:short_history``, ``fallback:nan_input``, ``fallback:nan_output``
-or ``fallback:runtime_error``.
+or ``fallback:runtime_error``; so does an input window with a value farther than
+``fusion.ai_max_abs_z`` training standard deviations from the training mean
+(``fallback:out_of_range``, default 4; 0 turns it off): on generated corridors unlike the
+training's (longer, anchors farther apart) the network's extrapolations made ``ai`` worse
+than ``uwb`` (``tools/evaluate/README.md``, "Never worse").
 
 One ``InferenceSession`` is created per predictor, with one intra-op and one inter-op
 thread: the model is tiny, and thread hand-offs would cost more than the maths (and the
@@ -302,6 +306,12 @@ class DriftPredictor:
             return Boost(1.0, "fallback:short_history")
         if not np.isfinite(self._hist).all():
             return Boost(1.0, "fallback:nan_input")
+        zmax = self._cfg.ai_max_abs_z
+        if zmax > 0.0 and float(np.abs(self._hist).max()) > zmax:
+            # An input far outside the training set (a corridor longer than any it saw,
+            # anchors farther apart): the network's answer there is an extrapolation, and
+            # measured on unseen generated corridors it was worse than ai_boost = 1.
+            return Boost(1.0, "fallback:out_of_range")
         self._buf[0] = self._hist
         try:
             (out,) = self._session.run([self._output], {INPUT_NAME: self._buf})

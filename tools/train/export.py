@@ -36,6 +36,7 @@ from companion.core.predictor import (
     META_WINDOW,
     DriftPredictor,
 )
+from shared.config import FusionConfig
 from tools.train.model import DriftLSTM
 
 OUTPUT_NAME = "ai_boost"
@@ -177,7 +178,8 @@ def runtime_vs_torch(
     """
     if len(raw_windows) == 0:
         return 0.0
-    pred = DriftPredictor(onnx_bytes)
+    # The network itself is compared: the runtime's out-of-range guard is off here.
+    pred = DriftPredictor(onnx_bytes, FusionConfig(ai_max_abs_z=0.0))
     got = np.empty(len(raw_windows), np.float32)
     for i, w in enumerate(raw_windows):
         pred.reset()

@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 
 from companion.core.features import FEATURE_NAMES
 from companion.core.fusion import FusionCycle, FusionOutput, Pose2D
-from shared.config import AnchorConfig
+from shared.config import AnchorConfig, FusionConfig
 from shared.records import RangeFlag, RangeUpdate
 from tests.companion.helpers import pose, site, stamp, true_range, update
 
@@ -255,8 +255,9 @@ def test_replay_twice_identical(tmp_path: object) -> None:
 
     rec = _recorded_sequence()
     model = lstm_onnx()
-    a = _replay(rec, "ai", DriftPredictor(model))
-    b = _replay(rec, "ai", DriftPredictor(model))
+    raw = FusionConfig(ai_max_abs_z=0.0)  # the test model's statistics are not these features
+    a = _replay(rec, "ai", DriftPredictor(model, raw))
+    b = _replay(rec, "ai", DriftPredictor(model, raw))
     assert a == b
     assert _replay(rec, "uwb") == _replay(rec, "uwb")
     decoded = [msgspec.msgpack.decode(o, type=FusionOutput) for o in a]

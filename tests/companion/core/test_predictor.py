@@ -18,6 +18,7 @@ from tests.companion.helpers import pose, site, stamp, true_range, update
 from tools.bench.companion_cycle import contract_metadata, linear_onnx, lstm_onnx
 
 W = 10
+RAW = FusionConfig(ai_max_abs_z=0.0)  # the contract tests feed values far from any mean
 
 
 def feats(k: int) -> list[float]:
@@ -37,7 +38,7 @@ def test_lstm_two_layers_32_16_loads_and_predicts(lstm_model: bytes, tmp_path: P
     assert [next(a.i for a in n.attribute if a.name == "hidden_size") for n in lstms] == [32, 16]
     path = tmp_path / "drift_predictor.onnx"
     path.write_bytes(lstm_model)
-    p = DriftPredictor(path)
+    p = DriftPredictor(path, RAW)
     assert p.available and p.info is not None and p.info.names == FEATURE_NAMES
     rng = np.random.default_rng(0)
     out = [p.step(list(rng.normal(size=N_FEATURES))) for _ in range(W + 5)]
@@ -53,7 +54,7 @@ def test_normalisation_and_order_are_applied() -> None:
     mean = list(rng.normal(size=N_FEATURES))
     std = list(rng.uniform(0.5, 2.0, size=N_FEATURES))
     model = linear_onnx(coef, 1.0, metadata=contract_metadata(mean=mean, std=std))
-    p = DriftPredictor(model)
+    p = DriftPredictor(model, RAW)
     hist = [feats(k) for k in range(W + 3)]
     for f in hist:
         b = p.step(f)
@@ -65,25 +66,44 @@ def test_normalisation_and_order_are_applied() -> None:
 def test_output_is_clipped() -> None:
     coef = np.zeros((W, N_FEATURES), np.float32)
     for bias, want in ((50.0, 2.0), (-3.0, 0.3), (1.2, 1.2)):
-        p = DriftPredictor(linear_onnx(coef, bias))
+        p = DriftPredictor(linear_onnx(coef, bias), RAW)
         for k in range(W):
             b = p.step(feats(k))
         assert b.value == pytest.approx(want) and b.source == "model"
 
 
 def test_nan_output_falls_back() -> None:
-    p = DriftPredictor(linear_onnx(np.zeros((W, N_FEATURES), np.float32), math.nan))
+    p = DriftPredictor(linear_onnx(np.zeros((W, N_FEATURES), np.float32), math.nan), RAW)
     for k in range(W):
         b = p.step(feats(k))
     assert (b.value, b.source) == (1.0, "fallback:nan_output")
 
 
 def test_nan_input_falls_back() -> None:
-    p = DriftPredictor(linear_onnx(np.zeros((W, N_FEATURES), np.float32), 1.0))
+    p = DriftPredictor(linear_onnx(np.zeros((W, N_FEATURES), np.float32), 1.0), RAW)
     for k in range(W):
         p.push(feats(k))
     p.push([math.nan] * N_FEATURES)
     assert p.predict().source == "fallback:nan_input"
+
+
+def test_inputs_far_outside_the_training_set_fall_back() -> None:
+    model = linear_onnx(np.zeros((W, N_FEATURES), np.float32), 1.5)  # mean 0, std 1
+    p = DriftPredictor(model)  # the default guard: 4 standard deviations
+    for _ in range(W):
+        p.push([0.5] * N_FEATURES)
+    assert p.predict() == p.predict() and p.predict().source == "model"
+    p.push([0.5] * (N_FEATURES - 1) + [4.5])  # one feature of the newest cycle out of range
+    assert (p.predict().value, p.predict().source) == (1.0, "fallback:out_of_range")
+    for _ in range(W - 1):
+        p.push([0.5] * N_FEATURES)
+    assert p.predict().source == "fallback:out_of_range"  # still inside the window
+    p.push([0.5] * N_FEATURES)
+    assert p.predict().value == pytest.approx(1.5)  # it left the window
+    off = DriftPredictor(model, RAW)
+    for _ in range(W):
+        off.push([40.0] * N_FEATURES)
+    assert off.predict().source == "model"
 
 
 def test_missing_model_falls_back(tmp_path: Path) -> None:
@@ -96,7 +116,7 @@ def test_missing_model_falls_back(tmp_path: Path) -> None:
 
 
 def test_reset_and_bad_length() -> None:
-    p = DriftPredictor(linear_onnx(np.zeros((W, N_FEATURES), np.float32), 1.0))
+    p = DriftPredictor(linear_onnx(np.zeros((W, N_FEATURES), np.float32), 1.0), RAW)
     for k in range(W):
         p.push(feats(k))
     p.reset()
@@ -157,7 +177,7 @@ def test_metadata_is_json_lists() -> None:
 
 
 def test_fusion_ai_mode_uses_model(lstm_model: bytes) -> None:
-    s = site()
+    s = site(ai_max_abs_z=0.0)  # the test model's statistics are not these features
     fc = FusionCycle(s, "ai", DriftPredictor(lstm_model, s.fusion))
     for k in range(12):
         x = 10.0 + 0.05 * k

@@ -20,7 +20,8 @@ CARD = REPO / "companion" / "models" / "drift_predictor.md"
 @pytest.fixture(scope="module")
 def predictor() -> DriftPredictor:
     assert MODEL_PATH.is_file(), "companion/models/drift_predictor.onnx must be shipped"
-    p = DriftPredictor(MODEL_PATH)
+    # The network itself, without the runtime's out-of-range guard (tested below).
+    p = DriftPredictor(MODEL_PATH, FusionConfig(ai_max_abs_z=0.0))
     assert p.available and p.fallback_reason is None
     return p
 
@@ -74,6 +75,17 @@ def test_outputs_bounded_under_random_and_extreme_inputs(predictor: DriftPredict
         assert src == "model" and 0.3 <= v <= 2.0, (v, src)
         values.append(v)
     assert max(values) - min(values) > 1e-3  # it actually responds to its input
+
+
+def test_the_default_guard_refuses_inputs_far_from_the_training_set() -> None:
+    guarded = DriftPredictor(MODEL_PATH)
+    info = guarded.info
+    assert info is not None
+    mean, std = np.array(info.mean), np.array(info.std)
+    assert _run(guarded, mean + std * np.full((10, N_FEATURES), 0.5))[1] == "model"
+    far = mean + std * np.full((10, N_FEATURES), 0.5)
+    far[9, 0] = mean[0] + 6.0 * std[0]  # an anchor 6 standard deviations away
+    assert _run(guarded, far) == (1.0, "fallback:out_of_range")
 
 
 def test_non_finite_inputs_fall_back_to_one(predictor: DriftPredictor) -> None:
