@@ -59,7 +59,10 @@ weight; the other entries take ai_boost = 1 (their ``uwb`` weight): the model ne
 another anchor's features. The status record describes one entry (``anchor``, ``weight``,
 ``factors``, ``drift_m``, ``horizontal_range_m``, ``range_age_ms``): the zone anchor's
 when it is in the list, else the heaviest; ``landmarks`` counts every entry. With no entry
-at all the status is the zone anchor's, exactly as in ``zone`` mode.
+at all the status is the zone anchor's, exactly as in ``zone`` mode. Measured (README,
+"Beyond the paper"): with the paper's distance factor (``1 − r/20 m``) the far anchors
+enter at the floor weight and only add lateral error; with ``distance_scale_m = 1000``
+``all`` beats ``zone`` on the paper corridor and the generated corridors.
 
 Open sites (``layout = "open"``). There is no corridor axis, so there is no along-axis
 mirror image to resolve: the bearing is predicted from the pose (the paper's rule), the
