@@ -75,10 +75,15 @@ CORRIDOR_OVERRIDES: dict[str, OptionValue] = {
     # Measured on paper-corridor (tools/evaluate/realtable.py, see tools/sim/README.md):
     # at Cartographer's defaults the fusion's landmarks change nothing. What the pose
     # graph needs before landmark observations can move it in a featureless corridor:
-    # a Huber scale above the landmark residuals (w·e of hundreds), no loop-closure
-    # search (in a degenerate corridor it finds matches at wrong along-corridor offsets,
-    # which a large Huber scale no longer discounts), and soft node-to-submap constraints.
-    "POSE_GRAPH.optimization_problem.huber_scale": 1000.0,
+    # softer chain constraints (CORRIDOR_CHAIN_WEIGHT) and landmark weights ×100, no
+    # loop-closure search (in a degenerate corridor it finds matches at wrong
+    # along-corridor offsets), and soft node-to-submap constraints. The Huber scale stays
+    # at Cartographer's 10: with landmark weights of ~1000 every residual above 1 cm is
+    # in its linear part, which bounds the pull of an NLOS-biased range (heavy-nlos: a
+    # 4 m bias dragged the pose 5 m at 1e3); on tuning seeds 100-101 Huber 10 / 30 / 100 /
+    # 1e3 gave 0.458 / 0.439 / 0.443 / 0.480 m (paper corridor) and 0.612 / 0.691 / 0.832
+    # / 0.901 m (heavy-nlos).
+    "POSE_GRAPH.optimization_problem.huber_scale": 10.0,
     "POSE_GRAPH.constraint_builder.sampling_ratio": 0.0,
     "POSE_GRAPH.matcher_translation_weight": 50.0,
     # Small submaps. The published pose is the local pose through the trajectory's
