@@ -257,6 +257,25 @@ class _Common(TypedDict):
 
 
 @dataclass(frozen=True)
+class _CorridorFix:
+    """Where one corridor range puts the robot along the corridor (``FusionCycle._corridor_fix``).
+
+    Attributes:
+        along_m: The UWB fix: the along position the range and its side give.
+        inconsistency_m: The fix minus the side tracker's prediction.
+        uncertainty_m: The side tracker's uncertainty of that prediction.
+        geometry: The geometry factor (1 when the side is known from the range's slope).
+        flipped: The fix is on the other side of the anchor than the pose.
+    """
+
+    along_m: float
+    inconsistency_m: float
+    uncertainty_m: float
+    geometry: float
+    flipped: bool
+
+
+@dataclass(frozen=True)
 class _Entry:
     """One anchor's observation this cycle, or why it gave none (``FusionCycle._entry``)."""
 
@@ -798,22 +817,45 @@ class FusionCycle:
         (the zone anchor's only, as in the paper's one-anchor rule).
         """
         cfg = self._cfg
-        if pred is None:
-            w, factors = compute_weight(
-                cfg,
-                turnaround=zs.turnaround,
-                confidence=confidence,
-                drift_m=drift_m,
-                distance_m=r_h,
-                cycles_since_switch=ramp_cycles,
-                ai_boost=boost,
+        fix = None if pred is None else self._corridor_fix(anchor, pose, along, pred, r_h)
+        w, factors = compute_weight(
+            cfg,
+            turnaround=zs.turnaround,
+            confidence=confidence,
+            drift_m=drift_m,
+            distance_m=r_h,
+            cycles_since_switch=ramp_cycles,
+            ai_boost=boost,
+            geometry=1.0 if fix is None else fix.geometry,
+            inconsistency_m=None if fix is None else fix.inconsistency_m,
+            uncertainty_m=None if fix is None else fix.uncertainty_m,
+        )
+        if fix is not None:
+            if (
+                fix_side
+                and fix.geometry >= 1.0
+                and abs(fix.inconsistency_m) <= fix.uncertainty_m + cfg.drift_bound_m
+            ):
+                self._side.fix(along, fix.along_m)
+            if not w > 0.0 and fix.geometry <= 0.0:
+                return _Entry(anchor.id, None, w, factors, Reason.AMBIGUOUS_GEOMETRY)
+        if fix is not None and fix.flipped:
+            lm = mirrored_observation(
+                anchor, pose, self._zmap.axis, fix.along_m, self._tag_h, r_h, w, self._tag_off
             )
+        else:
             lm = landmark_observation(
                 anchor, pose, self._tag_h, r_h, w, cfg.min_bearing_distance_m, self._tag_off
             )
-            return _Entry(
-                anchor.id, lm, w, factors, None if lm is not None else Reason.DEGENERATE_GEOMETRY
-            )
+        return _Entry(
+            anchor.id, lm, w, factors, None if lm is not None else Reason.DEGENERATE_GEOMETRY
+        )
+
+    def _corridor_fix(
+        self, anchor: AnchorConfig, pose: Pose2D, along: float, pred: SidePrediction, r_h: float
+    ) -> _CorridorFix:
+        """Where along the corridor this range puts the robot, and how far to trust it."""
+        cfg = self._cfg
         zmap = self._zmap
         # The two along-corridor positions the range allows, and which one to trust.
         a_along = zmap.along(anchor.x, anchor.y)
@@ -825,7 +867,6 @@ class FusionCycle:
             # The side from the range's slope against travel (companion.core.rangeside),
             # not from the pose: the pose is on the wrong side exactly when it drifted.
             side = float(est.side)
-            ref_off = side * max(meas_off, abs(pose_off))
             geometry = 1.0
         else:
             # No slope-based side (too little travel yet, standing still, a noisy
@@ -840,38 +881,12 @@ class FusionCycle:
                 measured_offset_m=meas_off,
             )
         fix_along = a_along + side * meas_off
-        inconsistency = fix_along - pred.along_m
-        w, factors = compute_weight(
-            cfg,
-            turnaround=zs.turnaround,
-            confidence=confidence,
-            drift_m=drift_m,
-            distance_m=r_h,
-            cycles_since_switch=ramp_cycles,
-            ai_boost=boost,
-            geometry=geometry,
-            inconsistency_m=inconsistency,
+        return _CorridorFix(
+            along_m=fix_along,
+            inconsistency_m=fix_along - pred.along_m,
             uncertainty_m=pred.uncertainty_m,
-        )
-        if (
-            fix_side
-            and geometry >= 1.0
-            and abs(inconsistency) <= pred.uncertainty_m + cfg.drift_bound_m
-        ):
-            self._side.fix(along, fix_along)
-        if not w > 0.0 and geometry <= 0.0:
-            return _Entry(anchor.id, None, w, factors, Reason.AMBIGUOUS_GEOMETRY)
-        flipped = side * pose_off < 0.0 and meas_off > 0.0
-        if flipped:
-            lm = mirrored_observation(
-                anchor, pose, zmap.axis, fix_along, self._tag_h, r_h, w, self._tag_off
-            )
-        else:
-            lm = landmark_observation(
-                anchor, pose, self._tag_h, r_h, w, cfg.min_bearing_distance_m, self._tag_off
-            )
-        return _Entry(
-            anchor.id, lm, w, factors, None if lm is not None else Reason.DEGENERATE_GEOMETRY
+            geometry=geometry,
+            flipped=side * pose_off < 0.0 and meas_off > 0.0,
         )
 
     # ------------------------------------------------------- fusion.anchors = "all"

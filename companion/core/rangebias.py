@@ -61,6 +61,9 @@ class _AnchorState:
     samples: deque[tuple[float, float, float]] = field(
         default_factory=lambda: deque(maxlen=400)
     )
+    # The sample with the smallest range excess over ``h`` (kept up to date as samples come
+    # and go, so a new range costs O(1) instead of a scan of the pass).
+    lowest: tuple[float, float, float] | None = None
     direction: int = 0
     turn_from: float = math.nan  # along coordinate of the extreme before a reversal
     fits: list[float] = field(default_factory=list)
@@ -145,21 +148,26 @@ class RangeBias:
                     st.turn_from = along_m
                 elif abs(along_m - st.turn_from) > self._reverse:
                     # The robot turned round: what was collected is not one pass.
-                    st.samples.clear()
+                    _clear(st)
                     st.direction = -st.direction
                     st.turn_from = along_m
-        st.samples.append((along_m, range_m, closest_m))
+        if len(st.samples) == st.samples.maxlen:
+            _drop_oldest(st)
+        sample = (along_m, range_m, closest_m)
+        st.samples.append(sample)
+        if st.lowest is None or range_m - closest_m < st.lowest[1] - st.lowest[2]:
+            st.lowest = sample
         # Drop samples that fell behind the window of the current pass.
         while st.samples and abs(st.samples[0][0] - along_m) > 2.0 * self._window:
-            st.samples.popleft()
+            _drop_oldest(st)
         return self._try_fit(st)
 
     def _try_fit(self, st: _AnchorState) -> PassFit | None:
         pts = st.samples
         if len(pts) < _MIN_SAMPLES:
             return None
-        i_min = min(range(len(pts)), key=lambda i: pts[i][1] - pts[i][2])
-        s_min = pts[i_min][0]
+        assert st.lowest is not None  # set by every append
+        s_min = st.lowest[0]
         s_now = pts[-1][0]
         if abs(s_now - s_min) < self._min_side:
             return None  # not yet far enough past the minimum
@@ -167,7 +175,7 @@ class RangeBias:
         if abs(s_min - s_first) < self._min_side:
             return None  # the pass started at its minimum: no approach seen
         sel = [p for p in pts if abs(p[0] - s_min) <= self._window]
-        st.samples.clear()  # this pass is used up, whatever the fit says
+        _clear(st)  # this pass is used up, whatever the fit says
         fit = _fit_pass(sel, s_min)
         if fit is None or fit.residual_m > self._max_res or abs(fit.scale - 1.0) > self._max_k \
                 or abs(fit.bias_m) > self._max_bias:
@@ -175,6 +183,17 @@ class RangeBias:
             return None
         st.fits.append(fit.bias_m)
         return fit
+
+
+def _clear(st: _AnchorState) -> None:
+    st.samples.clear()
+    st.lowest = None
+
+
+def _drop_oldest(st: _AnchorState) -> None:
+    gone = st.samples.popleft()
+    if gone is st.lowest:
+        st.lowest = min(st.samples, key=lambda p: p[1] - p[2]) if st.samples else None
 
 
 def _fit_pass(pts: list[tuple[float, float, float]], s_min: float) -> PassFit | None:

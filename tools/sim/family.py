@@ -186,6 +186,11 @@ def spec(family: str, index: int) -> str:
     return f"{SPEC_PREFIX}{family}:{index}"
 
 
+def is_member_spec(name: str | Path) -> bool:
+    """Whether ``name`` is a family member spec (``family:NAME:INDEX``), not a file."""
+    return str(name).startswith(SPEC_PREFIX)
+
+
 def load_any(name: str | Path) -> LoadedScenario:
     """A scenario file, a shipped scenario's name, or a family member spec.
 
@@ -193,7 +198,7 @@ def load_any(name: str | Path) -> LoadedScenario:
         ConfigError: as ``load_scenario`` / ``generate``, or a malformed spec.
     """
     text = str(name)
-    if not text.startswith(SPEC_PREFIX):
+    if not is_member_spec(text):
         return load_scenario(name)
     parts = text[len(SPEC_PREFIX):].split(":")
     if len(parts) != 2 or not parts[1].isdigit():

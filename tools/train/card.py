@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from companion.core.features import FEATURE_NAMES, FEATURE_SCHEMA
+from tools.sim.family import is_member_spec
 
 _FEATURE_TEXT = {
     "dist_0_m": "horizontal distance to the 1st anchor of the 4-zone window (m)",
@@ -120,8 +121,8 @@ def render(rep: dict[str, Any]) -> str:
     a("")
     a("## Data")
     a("")
-    fam = [s for s in cfg["scenarios"] if s.startswith("family:")]
-    shipped = [s for s in cfg["scenarios"] if not s.startswith("family:")]
+    fam = [s for s in cfg["scenarios"] if is_member_spec(s)]
+    shipped = [s for s in cfg["scenarios"] if not is_member_spec(s)]
     a(f"Scenarios: {', '.join(f'`{s}`' for s in shipped)} (the correctly configured files of "
       "`tools/sim/scenarios/`)" + (
           f" and {len(fam)} generated corridors `{fam[0]}` .. `{fam[-1]}` (family members at "

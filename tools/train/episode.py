@@ -42,11 +42,11 @@ class Job:
 
     def key(self) -> str:
         """A stable identity for caching and sorting."""
-        h = hashlib.sha256()
-        if self.scenario.startswith("family:"):
-            # A generated member: its identity is the spec and the generator's code.
-            from tools.sim import family
+        from tools.sim import family
 
+        h = hashlib.sha256()
+        if family.is_member_spec(self.scenario):
+            # A generated member: its identity is the spec and the generator's code.
             h.update(self.scenario.encode())
             h.update(Path(family.__file__).read_bytes())
             stem = self.scenario.replace(":", "-")

@@ -34,6 +34,8 @@ from typing import Literal
 
 import numpy as np
 
+from tools.sim.family import is_member_spec
+
 REPO = Path(__file__).resolve().parents[2]
 MODEL_OUT = REPO / "companion" / "models" / "drift_predictor.onnx"
 CARD_OUT = REPO / "companion" / "models" / "drift_predictor.md"
@@ -132,7 +134,7 @@ def family_members(family: str, count: int) -> list[str]:
 
 def _name(path: str) -> str:
     # A family member spec is its own name; a file is named by its stem.
-    return path if path.startswith("family:") else Path(path).stem
+    return path if is_member_spec(path) else Path(path).stem
 
 
 def summarise(episodes: Sequence[object]) -> dict[str, dict[str, float]]:
@@ -409,7 +411,7 @@ def parse_args(argv: Sequence[str] | None = None) -> PipelineConfig:
     if a.family_count < 0 or (a.family_count and not a.family):
         p.error("--family-count needs --family NAME and must be >= 0")
     return PipelineConfig(
-        scenarios=[s if s.startswith("family:") else str(Path(s).resolve()) for s in a.scenario],
+        scenarios=[s if is_member_spec(s) else str(Path(s).resolve()) for s in a.scenario],
         family=a.family,
         family_count=a.family_count,
         search_seeds=a.search_seeds,
