@@ -198,7 +198,8 @@ def report(fits: Iterable[AnchorFit]) -> list[str]:
 # ------------------------------------------------------------------ pairs from geometry
 def true_slant(anchor: AnchorConfig, x: np.ndarray, y: np.ndarray, z: np.ndarray) -> np.ndarray:
     """Slant ranges from tag positions (site frame, z = tag height) to an anchor."""
-    return np.sqrt((anchor.x - x) ** 2 + (anchor.y - y) ** 2 + (anchor.z - z) ** 2)
+    out: np.ndarray = np.sqrt((anchor.x - x) ** 2 + (anchor.y - y) ** 2 + (anchor.z - z) ** 2)
+    return out
 
 
 class Point(msgspec.Struct, frozen=True, forbid_unknown_fields=True):

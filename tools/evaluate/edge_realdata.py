@@ -316,7 +316,8 @@ def evaluate_trolley(
     chosen = list(range(24)) if pairs is None else list(pairs)
     site = _site(
         "trolley",
-        [(names[k], *TROLLEY_ANCHORS[k // 3]) for k in chosen],
+        [(names[k], float(TROLLEY_ANCHORS[k // 3, 0]), float(TROLLEY_ANCHORS[k // 3, 1]),
+          float(TROLLEY_ANCHORS[k // 3, 2])) for k in chosen],
         15.0, max_speed_mps, edge,
     )
     pipeline = RangePipeline(site)
