@@ -258,6 +258,10 @@ class FusionConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         range_bias: ``estimate``: subtract each anchor's constant range offset, estimated
             online from the range minimum at every pass (``companion.core.rangebias``);
             ``off``: use the ranges as the edge calibrated them.
+        odometry_scale: ``estimate``: estimate the wheel odometry's distance scale from
+            the ranges and relay the odometry to Cartographer with it applied
+            (``companion.core.odomscale``; needs Cartographer to take its odometry from
+            the companion's relay); ``off``: the odometry is not touched.
     """
 
     max_range_age_s: _Positive = 0.5
@@ -289,6 +293,7 @@ class FusionConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     geometry_margin_m: _Positive = 0.5
     anchors: Literal["zone", "all"] = "zone"
     range_bias: Literal["off", "estimate"] = "off"
+    odometry_scale: Literal["off", "estimate"] = "off"
     ai_max_abs_z: _NonNegative = 4.0
 
 

@@ -44,12 +44,14 @@ once, on ``shared.records.CompanionStatus``; the reasons on ``shared.records.Rea
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from typing import TYPE_CHECKING, Final, Literal
 
 import msgspec
 
 from companion.core.fusion import FusionCycle, LandmarkObservation, Pose2D, make_status
+from companion.core.odomscale import OdometryRelay
 from companion.errors import CompanionError
 from companion.ros.messages import RosCodec, get_codec
 from companion.ros.tf import TfBuffer, pose_from_tracked_pose
@@ -215,6 +217,43 @@ class CompanionLoop:
         self._site_warning = ""
         self._site_warnings_seen: list[str] = []
         self._reasons: dict[str, int] = {}
+        self.relay: OdometryRelay | None = (
+            OdometryRelay() if site.fusion.odometry_scale == "estimate"
+            and self.mode != "baseline" else None)
+        """The odometry relay (``fusion.odometry_scale = "estimate"``), None when off."""
+        self._anchor_y = {a.id: a.y for a in site.anchors}
+
+    @property
+    def odometry_scale(self) -> float:
+        """The scale the odometry relay applies now (1 when the relay is off)."""
+        return self.relay.estimator.scale if self.relay is not None else 1.0
+
+    def on_odometry(self, x: float, y: float, yaw: float) -> tuple[float, float, float]:
+        """One raw wheel-odometry pose (odom frame); the pose to hand to Cartographer.
+
+        With ``fusion.odometry_scale = "off"`` (or in ``baseline`` mode) it is returned as is.
+
+        Raises:
+            CompanionError: a non-finite odometry pose.
+        """
+        if self.relay is None:
+            return (x, y, yaw)
+        try:
+            return self.relay.relay(x, y, yaw)
+        except ValueError as e:
+            raise CompanionError(str(e)) from e
+
+    def _feed_scale(self, status: CompanionStatus) -> None:
+        relay = self.relay
+        if relay is None:
+            return
+        along = None
+        anchor = status.anchor if status.reason is None else None
+        if anchor is not None and anchor in self._anchor_y:
+            c = status.y - self._anchor_y[anchor]
+            r2 = status.horizontal_range_m**2 - c * c
+            along = math.sqrt(r2) if r2 > 0.0 else None
+        relay.estimator.add(relay.travel_m, relay.yaw, anchor, along)
 
     def counters(self) -> dict[str, int]:
         """A copy of the counters (``COUNTERS``)."""
@@ -464,6 +503,7 @@ class CompanionLoop:
             status = msgspec.structs.replace(
                 status, reason=degraded, anchor=None, weight=0.0, factors=None, landmarks=0
             )
+        self._feed_scale(status)
         out.append(self._publish(pose.stamp_ns, landmarks, status, now_ns, res.features))
         return out
 

@@ -22,6 +22,7 @@ from typing import Literal, Protocol
 
 import msgspec
 
+from companion.core.odomscale import scale_increment
 from tools.sim.cartographer import Observation, VirtualCartographer, frozen_anchor_positions
 from tools.sim.scenario import LoadedScenario
 from tools.sim.world import Odometry, Truth
@@ -50,8 +51,12 @@ class Backend(Protocol):
     kind: Kind
     upstream_commit: str | None
 
-    def advance(self, k: int, t: float) -> None:
-        """Feed everything up to cycle ``k`` (sim time ``t``)."""
+    def advance(self, k: int, t: float, odometry_scale: float = 1.0) -> None:
+        """Feed everything up to cycle ``k`` (sim time ``t``).
+
+        ``odometry_scale`` is the companion's relay's factor on the translation of this
+        cycle's odometry increment (``fusion.odometry_scale``).
+        """
 
     def published_pose(self) -> tuple[float, float, float]:
         """The pose a ROS user reads now (x, y, yaw in Cartographer's map frame)."""
@@ -92,14 +97,26 @@ class VirtualBackend:
         """Build the pose graph from the scenario's ``[cartographer]`` table."""
         del truth  # the modelled local SLAM already holds what the truth contributes
         self._odo = odometry
+        self._prev: tuple[float, float, float] | None = None
+        self._out: tuple[float, float, float] = (0.0, 0.0, 0.0)
         self.carto = VirtualCartographer(loaded.scenario.cartographer,
                                          frozen_anchor_positions(loaded.site))
 
-    def advance(self, k: int, t: float) -> None:
-        """Cycle ``k``'s local-SLAM pose (motion filter, nodes, optimizations)."""
+    def advance(self, k: int, t: float, odometry_scale: float = 1.0) -> None:
+        """Cycle ``k``'s local-SLAM pose (motion filter, nodes, optimizations).
+
+        ``odometry_scale`` (the companion's odometry relay) multiplies the translation of
+        this cycle's local-SLAM increment: the virtual local SLAM follows the wheel
+        odometry along the corridor, so scaling the odometry scales its increments.
+        """
         o = self._odo
-        self.carto.add_local_pose(t, float(o.local_x[k]), float(o.local_y[k]),
-                                  float(o.local_yaw[k]))
+        cur = (float(o.local_x[k]), float(o.local_y[k]), float(o.local_yaw[k]))
+        if self._prev is None or (odometry_scale == 1.0 and self._out == self._prev):
+            out = cur
+        else:
+            out = scale_increment(self._prev, cur, self._out, odometry_scale)
+        self._prev, self._out = cur, out
+        self.carto.add_local_pose(t, *out)
 
     def published_pose(self) -> tuple[float, float, float]:
         """map→odom ⊕ the latest local pose (map frame)."""

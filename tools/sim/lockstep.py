@@ -553,7 +553,11 @@ def run_episode(
                         nlos[j] = bool(radio.nlos[u, j])
                         last_t[j] = float(radio.t[u])
             u += 1
-        backend.advance(k, t)
+        # The companion's odometry relay (fusion.odometry_scale) sees the raw wheel
+        # odometry first; Cartographer gets it with the relay's current scale.
+        scale = loop.odometry_scale
+        loop.on_odometry(float(odo.x[k]), float(odo.y[k]), float(odo.yaw[k]))
+        backend.advance(k, t, scale)
         mx, my, myaw = backend.published_pose()
         ex, ey, eyaw = frames.pose_to_site(mx, my, myaw)
         ctx = CycleTruth(

@@ -44,6 +44,7 @@ from typing import TYPE_CHECKING, Any
 import msgspec
 import numpy as np
 
+from companion.core.odomscale import scale_increment
 from shared.errors import UwbCartoError
 
 # Pure pose algebra of the driver's package: importing it needs no built library.
@@ -282,6 +283,8 @@ class RealBackend:
             _compose(inv0, (float(x), float(y), float(th)))
             for x, y, th in zip(odometry.x, odometry.y, odometry.yaw, strict=True)
         ]
+        # The raw odometry; ``_odom`` becomes the relayed one as the run advances.
+        self._raw = list(self._odom)
         self._t = truth.t
         self._want_map = want_map
         self.grid: OccupancyGrid | None = None
@@ -325,9 +328,17 @@ class RealBackend:
         i = min(max(i, 0), len(self._odom) - 1)
         return self._odom[i]
 
-    def advance(self, k: int, t: float) -> None:
-        """Feed cycle ``k``'s odometry and the scans that ended by ``t``; read /tf."""
+    def advance(self, k: int, t: float, odometry_scale: float = 1.0) -> None:
+        """Feed cycle ``k``'s odometry and the scans that ended by ``t``; read /tf.
+
+        ``odometry_scale`` (the companion's odometry relay) multiplies the translation of
+        this cycle's odometry increment; the relayed odometry is what Cartographer gets and
+        what the published pose is composed with.
+        """
         c = self._carto
+        if k > 0 and (odometry_scale != 1.0 or self._odom[k - 1] != self._raw[k - 1]):
+            self._odom[k] = scale_increment(self._raw[k - 1], self._raw[k], self._odom[k - 1],
+                                            odometry_scale)
         self._k = k
         odom = self._odom[k]
         c.add_odometry(t, *odom)

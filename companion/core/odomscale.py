@@ -1,0 +1,270 @@
+"""Wheel-odometry scale from the UWB ranges, and the relay that applies it (odometry_scale).
+
+Why. The real-library error budget (README, "Error budget on the real library") puts the
+wheel odometry's drift first: with perfect odometry the paper corridor's error falls by two
+thirds, and the simulator shows most of that is the distance *scale* error (−13 % on the
+paper's robot). Landmarks only correct the pose after the fact; between corrections the
+published pose runs on the odometry, so a scale error keeps coming back. Correcting the
+scale at its source removes it from every cycle.
+
+What is measured. Away from an anchor (horizontal along offset ``u = sqrt(r_h² − c²)``
+above ``min_along_m``, ``c`` the across distance from the pose to the anchor), ``u`` is a
+linear function of the distance the wheels report, ``u = u0 ± k·D``, inside one *segment*:
+one anchor, one direction of travel, one side of the anchor. Its slope ``k`` is the ratio
+of true to reported distance, whatever the pose's absolute error, so it needs neither the
+pose's along coordinate nor the side of the anchor, and it is independent of any correction
+the relay already applies (``D`` is the *raw* odometry). A segment is fitted by least
+squares with one pass of outlier rejection (NLOS bias, spikes), and kept only when it spans
+``min_span_m`` of travel, fits within ``max_rms_m`` and gives a plausible ``k``.
+
+The estimate. Each kept segment is one measurement of ``k`` with a floor on its variance
+(``sigma_segment``: slip, lag and the across error make segments disagree more than their
+fit says). They are combined with a prior of 1 (``sigma_prior``); once three are in, a
+segment more than ``outlier`` from the median of the others is left out. The relay uses the
+estimate only once ``min_segments`` segments are in.
+
+The relay. ``OdometryRelay`` re-integrates the raw odometry with the translation of each
+increment multiplied by the current scale (rotation untouched), so the odometry
+Cartographer receives is continuous when the scale changes: only later motion is rescaled.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = ["OdometryRelay", "ScaleConfig", "ScaleEstimator", "Segment", "scale_increment"]
+
+
+@dataclass(frozen=True)
+class ScaleConfig:
+    """Knobs of the scale estimator (defaults chosen on tuning seeds 100–108, virtual).
+
+    Attributes:
+        min_along_m: Samples with a smaller along offset are not used (poor geometry near
+            the anchor) and end the segment.
+        min_span_m: A segment must span this much raw odometry travel.
+        min_samples: ... and hold this many samples after outlier rejection.
+        max_rms_m: ... and fit within this RMS residual.
+        max_gap_m: Raw travel without a sample that ends a segment (an outage).
+        max_turn_rad: Heading change since the segment's start that ends it (a turn).
+        k_min: Smallest plausible scale.
+        k_max: Largest plausible scale.
+        sigma_segment: Floor on one segment's standard deviation of ``k``.
+        sigma_prior: Standard deviation of the prior ``k = 1``.
+        outlier: A segment farther than this from the others' median is left out.
+        min_segments: Segments needed before the relay applies the estimate.
+    """
+
+    min_along_m: float = 2.0
+    min_span_m: float = 4.0
+    min_samples: int = 20
+    max_rms_m: float = 0.15
+    max_gap_m: float = 1.0
+    max_turn_rad: float = 0.35
+    k_min: float = 0.6
+    k_max: float = 1.6
+    sigma_segment: float = 0.02
+    sigma_prior: float = 0.1
+    outlier: float = 0.06
+    min_segments: int = 2
+
+
+@dataclass(frozen=True)
+class Segment:
+    """One kept segment.
+
+    Attributes:
+        anchor: The anchor ranged to.
+        k: Fitted scale (true / reported distance).
+        span_m: Raw odometry travel it spans.
+        samples: Samples kept after outlier rejection.
+        rms_m: RMS residual of the fit.
+    """
+
+    anchor: str
+    k: float
+    span_m: float
+    samples: int
+    rms_m: float
+
+
+def _fit(d: np.ndarray, u: np.ndarray) -> tuple[float, float, np.ndarray]:
+    a = np.vstack([d, np.ones_like(d)]).T
+    (m, b), *_ = np.linalg.lstsq(a, u, rcond=None)
+    return float(m), float(b), u - (m * d + b)
+
+
+@dataclass
+class ScaleEstimator:
+    """The odometry scale from segments of along offset against raw travel (module doc).
+
+    Args:
+        config: The knobs.
+    """
+
+    config: ScaleConfig = field(default_factory=ScaleConfig)
+    segments: list[Segment] = field(default_factory=list)
+    rejected: int = 0
+    _anchor: str | None = None
+    _d: list[float] = field(default_factory=list)
+    _u: list[float] = field(default_factory=list)
+    _yaw0: float = 0.0
+    _slope_sign: int = 0
+
+    def add(self, travel_m: float, yaw: float, anchor: str | None, along_m: float | None) -> None:
+        """One cycle.
+
+        Args:
+            travel_m: Cumulative raw odometry travel (m, forward distance, never decreasing
+                while driving forward; reversing counts negative).
+            yaw: Raw odometry heading (rad), to cut the segment at a turn.
+            anchor: The anchor whose range is used this cycle, None if none.
+            along_m: Its horizontal along offset ``sqrt(r_h² − c²)`` (m), None if unknown.
+        """
+        cfg = self.config
+        if anchor is None or along_m is None or not math.isfinite(along_m) \
+                or along_m < cfg.min_along_m:
+            self._close()
+            return
+        if anchor != self._anchor or (self._d and (
+                abs(travel_m - self._d[-1]) > cfg.max_gap_m
+                or abs(math.remainder(yaw - self._yaw0, math.tau)) > cfg.max_turn_rad)):
+            self._close()
+        if not self._d:
+            self._anchor, self._yaw0, self._slope_sign = anchor, yaw, 0
+        elif abs(travel_m - self._d[0]) > 1.0:
+            # The side of the anchor is fixed inside a segment: once the slope's sign is
+            # known, a sample that reverses it (passing the anchor without going under
+            # min_along_m, on a wide corridor) starts a new segment.
+            sign = 1 if along_m > self._u[0] else -1
+            if self._slope_sign == 0:
+                self._slope_sign = sign
+            elif sign != self._slope_sign and abs(along_m - self._u[0]) > 0.5:
+                self._close()
+                self._anchor, self._yaw0, self._slope_sign = anchor, yaw, 0
+        self._d.append(travel_m)
+        self._u.append(along_m)
+
+    def finish(self) -> None:
+        """Fit the open segment (at the end of a run)."""
+        self._close()
+
+    def _close(self) -> None:
+        cfg = self.config
+        d, u, anchor = np.asarray(self._d), np.asarray(self._u), self._anchor
+        self._d, self._u, self._anchor, self._slope_sign = [], [], None, 0
+        if anchor is None or d.size < cfg.min_samples or np.ptp(d) < cfg.min_span_m:
+            return
+        m, _, res = _fit(d, u)
+        mad = float(np.median(np.abs(res - np.median(res))))
+        keep = np.abs(res) <= max(3.0 * 1.4826 * mad, 0.05)
+        if int(keep.sum()) < cfg.min_samples or np.ptp(d[keep]) < cfg.min_span_m:
+            self.rejected += 1
+            return
+        m, _, res = _fit(d[keep], u[keep])
+        rms = float(np.sqrt(np.mean(res**2)))
+        k = abs(m)
+        if rms > cfg.max_rms_m or not cfg.k_min <= k <= cfg.k_max:
+            self.rejected += 1
+            return
+        self.segments.append(Segment(anchor, k, float(np.ptp(d[keep])), int(keep.sum()), rms))
+
+    def _kept(self) -> list[Segment]:
+        segs = self.segments
+        if len(segs) < 3:
+            return segs
+        out = []
+        for i, s in enumerate(segs):
+            others = [o.k for j, o in enumerate(segs) if j != i]
+            if abs(s.k - float(np.median(others))) <= self.config.outlier:
+                out.append(s)
+        return out
+
+    @property
+    def estimate(self) -> float:
+        """The scale (true / reported distance); 1 with no segment."""
+        cfg = self.config
+        w0 = 1.0 / cfg.sigma_prior**2
+        num, den = w0, w0
+        for s in self._kept():
+            # A segment's own slope variance (residual² / (n·var(D))) plus its floor.
+            var = s.rms_m**2 * 12.0 / (s.samples * s.span_m**2) + cfg.sigma_segment**2
+            num += s.k / var
+            den += 1.0 / var
+        return num / den
+
+    @property
+    def ready(self) -> bool:
+        """Enough segments for the relay to use the estimate."""
+        return len(self._kept()) >= self.config.min_segments
+
+    @property
+    def scale(self) -> float:
+        """What the relay applies: ``estimate`` once ``ready``, else 1."""
+        return self.estimate if self.ready else 1.0
+
+
+def scale_increment(prev: tuple[float, float, float], cur: tuple[float, float, float],
+                    out_prev: tuple[float, float, float], scale: float
+                    ) -> tuple[float, float, float]:
+    """The relayed pose after one raw increment ``prev → cur`` with its translation scaled.
+
+    Args:
+        prev: Previous raw odometry pose (x, y, yaw).
+        cur: Current raw odometry pose.
+        out_prev: Previous relayed pose.
+        scale: Factor on the increment's translation (body frame of ``prev``).
+
+    Returns:
+        The current relayed pose.
+    """
+    c, s = math.cos(prev[2]), math.sin(prev[2])
+    dx, dy = cur[0] - prev[0], cur[1] - prev[1]
+    bx, by = c * dx + s * dy, -s * dx + c * dy
+    bx, by = bx * scale, by * scale
+    co, so = math.cos(out_prev[2]), math.sin(out_prev[2])
+    dyaw = math.remainder(cur[2] - prev[2], math.tau)
+    return (out_prev[0] + co * bx - so * by, out_prev[1] + so * bx + co * by,
+            math.remainder(out_prev[2] + dyaw, math.tau))
+
+
+@dataclass
+class OdometryRelay:
+    """Raw wheel odometry in, odometry with the estimated scale out (module doc).
+
+    Attributes:
+        estimator: The scale estimator the relay feeds and reads.
+        travel_m: Cumulative raw forward travel (m).
+    """
+
+    estimator: ScaleEstimator = field(default_factory=ScaleEstimator)
+    travel_m: float = 0.0
+    _raw: tuple[float, float, float] | None = None
+    _out: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    def relay(self, x: float, y: float, yaw: float) -> tuple[float, float, float]:
+        """One raw odometry pose; the relayed one (the first is passed through).
+
+        Raises:
+            ValueError: a non-finite pose (it would corrupt every later relayed pose).
+        """
+        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(yaw)):
+            raise ValueError(f"odometry pose ({x}, {y}, {yaw}) is not finite")
+        cur = (x, y, yaw)
+        if self._raw is None:
+            self._raw, self._out = cur, cur
+            return cur
+        prev = self._raw
+        c, s = math.cos(prev[2]), math.sin(prev[2])
+        self.travel_m += c * (x - prev[0]) + s * (y - prev[1])
+        self._out = scale_increment(prev, cur, self._out, self.estimator.scale)
+        self._raw = cur
+        return self._out
+
+    @property
+    def yaw(self) -> float:
+        """The latest raw heading (0 before the first pose)."""
+        return self._raw[2] if self._raw is not None else 0.0
