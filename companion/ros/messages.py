@@ -12,16 +12,20 @@ Public API (the virtual Cartographer of the simulator uses the same names):
   ``encode_pose_stamped(pose) -> bytes``, ``decode_pose_stamped(data) -> PoseStamped``,
   ``encode_landmark_list(stamp_ns, frame_id, observations) -> bytes``,
   ``decode_landmark_list(data) -> LandmarkList``, ``encode_string(text)`` /
-  ``decode_string(data)`` (``std_msgs/msg/String``), the generic ``serialize(msg, typename)``
-  / ``deserialize(data, typename)``, and ``type_hash(typename)`` (RIHS01 string).
+  ``decode_string(data)`` (``std_msgs/msg/String``), ``encode_odometry(odom)`` /
+  ``decode_odometry(data)`` (``nav_msgs/msg/Odometry``, for the odometry relay), the
+  generic ``serialize(msg, typename)`` / ``deserialize(data, typename)``, and
+  ``type_hash(typename)`` (RIHS01 string).
 * ``get_codec(distro)`` – a cached ``RosCodec`` per distro.
 * ``legacy_landmark_list_hash()`` – the RIHS01 hash of the pre-2018 definition (array
   named ``landmark``): same bytes, different hash.
-* Value types: ``Transform``, ``PoseStamped``, ``LandmarkEntry``, ``LandmarkList`` and the
-  ``Observation`` protocol that ``companion.core.fusion.LandmarkObservation`` satisfies.
+* Value types: ``Transform``, ``PoseStamped``, ``Odometry``, ``LandmarkEntry``,
+  ``LandmarkList`` and the ``Observation`` protocol that
+  ``companion.core.fusion.LandmarkObservation`` satisfies.
 * Converters between the value types and rosbags message objects: ``transform_to_ros``,
   ``transform_from_ros``, ``pose_stamped_to_ros``, ``pose_stamped_from_ros``,
-  ``landmark_list_from_ros``; ``stamp_to_ros`` / ``stamp_from_ros`` for times.
+  ``landmark_list_from_ros``, ``odometry_to_ros``, ``odometry_from_ros``;
+  ``stamp_to_ros`` / ``stamp_from_ros`` for times.
 
 Every rosbags or struct failure becomes ``RosMessageError`` naming the type.
 """
@@ -48,6 +52,10 @@ LANDMARK_ENTRY: Final = "cartographer_ros_msgs/msg/LandmarkEntry"
 LANDMARK_LIST: Final = "cartographer_ros_msgs/msg/LandmarkList"
 MARKER_ARRAY: Final = "visualization_msgs/msg/MarkerArray"
 """RViz/Foxglove markers (``companion.ros.markers`` builds them)."""
+ODOMETRY: Final = "nav_msgs/msg/Odometry"
+"""The robot's wheel odometry, and the relayed one Cartographer takes (odometry relay)."""
+COVARIANCE_SIZE: Final = 36
+"""Entries of a ``float64[36]`` pose or twist covariance (row-major 6×6)."""
 
 MSG_DIR: Final = Path(__file__).resolve().parent / "msg"
 """Folder of the shipped ``.msg`` definitions (Cartographer's, not built into rosbags)."""
@@ -108,6 +116,50 @@ class PoseStamped(msgspec.Struct, frozen=True):
     qy: float
     qz: float
     qw: float
+
+
+class Odometry(msgspec.Struct, frozen=True):
+    """A ``nav_msgs/Odometry``: the pose of ``child_frame_id`` in ``frame_id``, and its twist.
+
+    Attributes:
+        stamp_ns: Header stamp (ns).
+        frame_id: Header frame id (the odometry frame, ``odom``).
+        child_frame_id: The frame whose pose this is (``base_link``, ``base_footprint``).
+        x: Position x (m).
+        y: Position y (m).
+        z: Position z (m).
+        qx: Orientation quaternion x.
+        qy: Orientation quaternion y.
+        qz: Orientation quaternion z.
+        qw: Orientation quaternion w.
+        pose_covariance: The 36 entries of the pose covariance.
+        vx: Linear velocity x (m/s, in ``child_frame_id``).
+        vy: Linear velocity y (m/s).
+        vz: Linear velocity z (m/s).
+        wx: Angular velocity x (rad/s, in ``child_frame_id``).
+        wy: Angular velocity y (rad/s).
+        wz: Angular velocity z (rad/s).
+        twist_covariance: The 36 entries of the twist covariance.
+    """
+
+    stamp_ns: int
+    frame_id: str
+    child_frame_id: str
+    x: float
+    y: float
+    z: float
+    qx: float
+    qy: float
+    qz: float
+    qw: float
+    pose_covariance: tuple[float, ...] = (0.0,) * COVARIANCE_SIZE
+    vx: float = 0.0
+    vy: float = 0.0
+    vz: float = 0.0
+    wx: float = 0.0
+    wy: float = 0.0
+    wz: float = 0.0
+    twist_covariance: tuple[float, ...] = (0.0,) * COVARIANCE_SIZE
 
 
 class LandmarkEntry(msgspec.Struct, frozen=True):
@@ -255,6 +307,10 @@ class RosCodec:
         self._Point = t["geometry_msgs/msg/Point"]
         self._Quaternion = t["geometry_msgs/msg/Quaternion"]
         self._Pose = t["geometry_msgs/msg/Pose"]
+        self._PoseCov = t["geometry_msgs/msg/PoseWithCovariance"]
+        self._Twist = t["geometry_msgs/msg/Twist"]
+        self._TwistCov = t["geometry_msgs/msg/TwistWithCovariance"]
+        self._Odometry = t[ODOMETRY]
         self._Tf = t["geometry_msgs/msg/Transform"]
         self._TfStamped = t["geometry_msgs/msg/TransformStamped"]
         self._TFMessage = t[TF_MESSAGE]
@@ -331,6 +387,37 @@ class RosCodec:
             ),
         )
 
+    def odometry_to_ros(self, o: Odometry) -> Any:
+        """A ``nav_msgs/Odometry`` object from an ``Odometry``.
+
+        Raises:
+            RosMessageError: a covariance that does not have 36 entries.
+        """
+        import numpy as np
+
+        for name, cov in (("pose", o.pose_covariance), ("twist", o.twist_covariance)):
+            if len(cov) != COVARIANCE_SIZE:
+                raise RosMessageError(
+                    f"{ODOMETRY} {name} covariance has {len(cov)} entries, not {COVARIANCE_SIZE}")
+        return self._Odometry(
+            header=self._header(o.stamp_ns, o.frame_id),
+            child_frame_id=o.child_frame_id,
+            pose=self._PoseCov(
+                pose=self._Pose(
+                    position=self._Point(x=o.x, y=o.y, z=o.z),
+                    orientation=self._Quaternion(x=o.qx, y=o.qy, z=o.qz, w=o.qw),
+                ),
+                covariance=np.array(o.pose_covariance, dtype=np.float64),
+            ),
+            twist=self._TwistCov(
+                twist=self._Twist(
+                    linear=self._Vector3(x=o.vx, y=o.vy, z=o.vz),
+                    angular=self._Vector3(x=o.wx, y=o.wy, z=o.wz),
+                ),
+                covariance=np.array(o.twist_covariance, dtype=np.float64),
+            ),
+        )
+
     def landmark_list_to_ros(self, lst: LandmarkList) -> Any:
         """A ``cartographer_ros_msgs/LandmarkList`` object from a ``LandmarkList``."""
         return self._List(
@@ -372,6 +459,23 @@ class RosCodec:
     def decode_pose_stamped(self, data: bytes | memoryview) -> PoseStamped:
         """A ``PoseStamped`` from CDR."""
         return pose_stamped_from_ros(self.deserialize(data, POSE_STAMPED))
+
+    # -- Odometry -----------------------------------------------------------------
+    def encode_odometry(self, odom: Odometry) -> bytes:
+        """CDR of a ``nav_msgs/Odometry``.
+
+        Raises:
+            RosMessageError: bad stamp, or a covariance without 36 entries.
+        """
+        return self.serialize(self.odometry_to_ros(odom), ODOMETRY)
+
+    def decode_odometry(self, data: bytes | memoryview) -> Odometry:
+        """An ``Odometry`` from CDR.
+
+        Raises:
+            RosMessageError: the bytes are not a ``nav_msgs/Odometry``.
+        """
+        return odometry_from_ros(self.deserialize(data, ODOMETRY))
 
     # -- LandmarkList -------------------------------------------------------------
     def encode_landmark_list(
@@ -474,6 +578,34 @@ def pose_stamped_from_ros(msg: Any) -> PoseStamped:
     )
 
 
+def odometry_from_ros(msg: Any) -> Odometry:
+    """An ``Odometry`` from a ``nav_msgs/Odometry`` object."""
+    p = msg.pose.pose.position
+    q = msg.pose.pose.orientation
+    v = msg.twist.twist.linear
+    w = msg.twist.twist.angular
+    return Odometry(
+        stamp_ns=stamp_from_ros(msg.header.stamp),
+        frame_id=str(msg.header.frame_id),
+        child_frame_id=str(msg.child_frame_id),
+        x=float(p.x),
+        y=float(p.y),
+        z=float(p.z),
+        qx=float(q.x),
+        qy=float(q.y),
+        qz=float(q.z),
+        qw=float(q.w),
+        pose_covariance=tuple(float(c) for c in msg.pose.covariance),
+        vx=float(v.x),
+        vy=float(v.y),
+        vz=float(v.z),
+        wx=float(w.x),
+        wy=float(w.y),
+        wz=float(w.z),
+        twist_covariance=tuple(float(c) for c in msg.twist.covariance),
+    )
+
+
 def landmark_list_from_ros(msg: Any) -> LandmarkList:
     """A ``LandmarkList`` from a ``cartographer_ros_msgs/LandmarkList`` object."""
     entries = []
@@ -531,9 +663,11 @@ def get_codec(distro: Distro = "jazzy") -> RosCodec:
 
 
 __all__ = [
+    "COVARIANCE_SIZE",
     "LANDMARK_ENTRY",
     "LANDMARK_LIST",
     "MARKER_ARRAY",
+    "ODOMETRY",
     "POSE_STAMPED",
     "STRING",
     "TF_MESSAGE",
@@ -541,12 +675,14 @@ __all__ = [
     "LandmarkEntry",
     "LandmarkList",
     "Observation",
+    "Odometry",
     "PoseStamped",
     "RosCodec",
     "Transform",
     "get_codec",
     "landmark_list_from_ros",
     "legacy_landmark_list_hash",
+    "odometry_from_ros",
     "pose_stamped_from_ros",
     "stamp_from_ros",
     "stamp_to_ros",

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import struct
 from pathlib import Path
+from typing import Any
 
 import pytest
 from hypothesis import given, settings
@@ -12,10 +14,12 @@ from companion.core.fusion import LandmarkObservation as Obs
 from companion.errors import RosMessageError
 from companion.ros.messages import (
     LANDMARK_LIST,
+    ODOMETRY,
     POSE_STAMPED,
     TF_MESSAGE,
     LandmarkEntry,
     LandmarkList,
+    Odometry,
     PoseStamped,
     RosCodec,
     Transform,
@@ -196,3 +200,90 @@ def test_old_landmark_field_name_same_bytes_different_hash() -> None:
     legacy = "RIHS01_a800ee2bd9dd4ddbfafcddc1d77b18e3423dc1f74cd850ae18cdd36d03336424"
     assert old.hash_rihs01(LANDMARK_LIST) == legacy == legacy_landmark_list_hash()
     assert legacy != get_codec("jazzy").type_hash(LANDMARK_LIST)
+
+
+# -- nav_msgs/Odometry (the odometry relay) ----------------------------------------
+def _rosbags_odometry(codec: RosCodec) -> tuple[bytes, Any]:
+    """A nav_msgs/Odometry built and serialized by rosbags alone (not our converters)."""
+    import numpy as np
+
+    t = codec.typestore.types
+    msg = t[ODOMETRY](
+        header=t["std_msgs/msg/Header"](
+            stamp=t["builtin_interfaces/msg/Time"](sec=1_700_000_000, nanosec=123_456_789),
+            frame_id="odom",
+        ),
+        child_frame_id="base_link",
+        pose=t["geometry_msgs/msg/PoseWithCovariance"](
+            pose=t["geometry_msgs/msg/Pose"](
+                position=t["geometry_msgs/msg/Point"](x=12.5, y=-3.25, z=0.125),
+                orientation=t["geometry_msgs/msg/Quaternion"](x=0.01, y=-0.02, z=0.3, w=0.95),
+            ),
+            covariance=np.arange(36, dtype=np.float64) * 0.5,
+        ),
+        twist=t["geometry_msgs/msg/TwistWithCovariance"](
+            twist=t["geometry_msgs/msg/Twist"](
+                linear=t["geometry_msgs/msg/Vector3"](x=0.8, y=-0.05, z=0.0),
+                angular=t["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.4),
+            ),
+            covariance=np.arange(36, dtype=np.float64) * -0.25,
+        ),
+    )
+    return bytes(codec.typestore.serialize_cdr(msg, ODOMETRY)), msg
+
+
+@pytest.mark.parametrize("distro", ["humble", "jazzy"])
+def test_odometry_round_trips_rosbags_own_bytes(distro: str) -> None:
+    codec = get_codec(distro)  # type: ignore[arg-type]
+    raw, _ = _rosbags_odometry(codec)
+    o = codec.decode_odometry(raw)
+    assert o == Odometry(
+        stamp_ns=1_700_000_000_123_456_789, frame_id="odom", child_frame_id="base_link",
+        x=12.5, y=-3.25, z=0.125, qx=0.01, qy=-0.02, qz=0.3, qw=0.95,
+        pose_covariance=tuple(i * 0.5 for i in range(36)),
+        vx=0.8, vy=-0.05, vz=0.0, wx=0.0, wy=0.0, wz=0.4,
+        twist_covariance=tuple(i * -0.25 for i in range(36)),
+    )
+    assert codec.encode_odometry(o) == raw
+
+
+def test_odometry_bytes_match_a_hand_built_cdr() -> None:
+    """The layout written out with struct, independent of rosbags (CDR v1, little endian)."""
+    raw, _ = _rosbags_odometry(CODEC)
+    cov_p = [i * 0.5 for i in range(36)]
+    cov_t = [i * -0.25 for i in range(36)]
+    body = struct.pack("<iI", 1_700_000_000, 123_456_789)
+    body += struct.pack("<I", 5) + b"odom\0" + b"\0" * 3  # string, then align 4
+    body += struct.pack("<I", 10) + b"base_link\0"
+    body += b"\0" * (-len(body) % 8)  # doubles align to 8 (offsets after the header)
+    body += struct.pack("<7d", 12.5, -3.25, 0.125, 0.01, -0.02, 0.3, 0.95)
+    body += struct.pack("<36d", *cov_p)
+    body += struct.pack("<6d", 0.8, -0.05, 0.0, 0.0, 0.0, 0.4)
+    body += struct.pack("<36d", *cov_t)
+    assert raw == b"\x00\x01\x00\x00" + body
+    assert len(raw) == 4 + 40 + 8 * (7 + 36 + 6 + 36)
+
+
+def test_odometry_type_hash_is_the_known_one() -> None:
+    # The value rmw_zenoh on Jazzy puts in nav_msgs/Odometry keys and tokens.
+    want = "RIHS01_3cc97dc7fb7502f8714462c526d369e35b603cfc34d946e3f2eda2766dfec6e0"
+    assert CODEC.type_hash(ODOMETRY) == want
+    assert RosCodec("humble").type_hash(ODOMETRY) == want
+
+
+@pytest.mark.parametrize(
+    "data", [b"", b"\x00\x01\x00\x00" + bytes(30), b"garbage-garbage-garbage"])
+def test_bad_odometry_bytes_raise_ros_message_error(data: bytes) -> None:
+    with pytest.raises(RosMessageError, match="Odometry"):
+        CODEC.decode_odometry(data)
+    raw, _ = _rosbags_odometry(CODEC)
+    with pytest.raises(RosMessageError, match="Odometry"):
+        CODEC.decode_odometry(raw[:-1])
+    with pytest.raises(RosMessageError, match="Odometry"):
+        CODEC.decode_odometry(CODEC.encode_tf([]))
+
+
+def test_odometry_covariance_must_have_36_entries() -> None:
+    o = Odometry(1, "odom", "base_link", 0, 0, 0, 0, 0, 0, 1, pose_covariance=(0.0,) * 9)
+    with pytest.raises(RosMessageError, match="36"):
+        CODEC.encode_odometry(o)
