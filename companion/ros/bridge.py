@@ -23,7 +23,10 @@ Pure helpers (no Zenoh): ``BridgeConfig``, ``dds_type_name``, ``fully_qualified`
 I/O shell: ``ZenohBridge(session, config, codec, on_tf=..., on_tracked_pose=...)`` with
 ``start(discover_timeout_s)``, ``publish_landmarks(cdr)``, ``publish_markers(cdr)``
 (with ``markers=True``; key ``BridgePlan.markers_key``), ``landmark_key``,
-``hash_source`` and ``close()``.
+``hash_source`` and ``close()``. The odometry relay (``fusion.odometry_scale =
+"estimate"``): with ``on_odometry=...`` the bridge also subscribes to the robot's raw
+``nav_msgs/Odometry`` (``BridgePlan.odom_in_key``) and declares the publisher of the
+relayed one, ``publish_odometry(cdr)`` (``BridgePlan.odom_out_key``).
 """
 
 from __future__ import annotations
@@ -43,6 +46,7 @@ from companion.errors import CompanionError, RosMessageError
 from companion.ros.messages import (
     LANDMARK_LIST,
     MARKER_ARRAY,
+    ODOMETRY,
     POSE_STAMPED,
     TF_MESSAGE,
     Distro,
@@ -83,6 +87,10 @@ class BridgeConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         node_name: ROS node name the companion announces (rmw_zenoh tokens).
         markers_topic: The RViz/Foxglove ``visualization_msgs/MarkerArray`` topic
             (relative, so it follows the namespace like ``landmark``).
+        odom_in_topic: The robot's raw wheel odometry (``nav_msgs/Odometry``), read by
+            the odometry relay (relative, as cartographer_ros's ``odom``).
+        odom_out_topic: Where the relay publishes the rescaled odometry; Cartographer's
+            ``odom`` is remapped to it. Must differ from ``odom_in_topic``.
     """
 
     kind: BridgeKind = "ros2dds"
@@ -94,6 +102,8 @@ class BridgeConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     tracked_pose_topic: str = "tracked_pose"
     node_name: str = "uwb_carto"
     markers_topic: str = "uwb_carto/markers"
+    odom_in_topic: str = "odom"
+    odom_out_topic: str = "odom_scaled"
 
 
 def _check_name(what: str, name: str) -> str:
@@ -338,6 +348,11 @@ class BridgePlan(msgspec.Struct, frozen=True):
         markers_key: Key the MarkerArrays are put on.
         markers_fqn: Fully qualified markers topic (rmw_zenoh token).
         markers_hash: Type hash chunk of ``markers_key`` ("" for ros2dds).
+        odom_in_key: Key (or wildcard) subscribed for the raw odometry.
+        odom_out_key: Key the relayed odometry is put on.
+        odom_in_fqn: Fully qualified raw odometry topic (rmw_zenoh token).
+        odom_out_fqn: Fully qualified relayed odometry topic (rmw_zenoh token).
+        odom_hash: Type hash chunk of ``nav_msgs/Odometry`` ("" for ros2dds).
     """
 
     kind: BridgeKind
@@ -350,6 +365,11 @@ class BridgePlan(msgspec.Struct, frozen=True):
     markers_key: str = ""
     markers_fqn: str = ""
     markers_hash: str = ""
+    odom_in_key: str = ""
+    odom_out_key: str = ""
+    odom_in_fqn: str = ""
+    odom_out_fqn: str = ""
+    odom_hash: str = ""
 
 
 def plan(config: BridgeConfig, codec: RosCodec, landmark_hash: str | None = None) -> BridgePlan:
@@ -360,8 +380,21 @@ def plan(config: BridgeConfig, codec: RosCodec, landmark_hash: str | None = None
         codec: Supplies RIHS01 hashes (Jazzy).
         landmark_hash: A hash read from Cartographer's liveliness token, overriding
             the computed one (rmw_zenoh only).
+
+    Raises:
+        BridgeError: a bad name, or the relay's output topic is its input topic (the
+            companion would read back what it publishes and rescale it again).
     """
     ns = normalize_namespace(config.namespace)
+    if config.kind == "ros2dds":
+        same = ros2dds_key(config.odom_in_topic, ns) == ros2dds_key(config.odom_out_topic, ns)
+    else:
+        same = fully_qualified(config.odom_in_topic, ns) == fully_qualified(
+            config.odom_out_topic, ns)
+    if same:
+        raise BridgeError(
+            f"odom_out_topic {config.odom_out_topic!r} is the odometry input topic "
+            f"{config.odom_in_topic!r}: the relay would read back its own output")
     if config.kind == "ros2dds":
         return BridgePlan(
             kind="ros2dds",
@@ -372,6 +405,10 @@ def plan(config: BridgeConfig, codec: RosCodec, landmark_hash: str | None = None
             landmark_fqn=fully_qualified(config.landmark_topic, ""),
             markers_key=ros2dds_key(config.markers_topic, ns),
             markers_fqn=fully_qualified(config.markers_topic, ""),
+            odom_in_key=ros2dds_key(config.odom_in_topic, ns),
+            odom_out_key=ros2dds_key(config.odom_out_topic, ns),
+            odom_in_fqn=fully_qualified(config.odom_in_topic, ""),
+            odom_out_fqn=fully_qualified(config.odom_out_topic, ""),
         )
     lm_fqn = fully_qualified(config.landmark_topic, ns)
     h = landmark_hash or type_hash(codec, LANDMARK_LIST, config.distro)
@@ -381,6 +418,9 @@ def plan(config: BridgeConfig, codec: RosCodec, landmark_hash: str | None = None
     tp_fqn = fully_qualified(config.tracked_pose_topic, ns)
     mk_fqn = fully_qualified(config.markers_topic, ns)
     mk_hash = type_hash(codec, MARKER_ARRAY, config.distro)
+    od_in_fqn = fully_qualified(config.odom_in_topic, ns)
+    od_out_fqn = fully_qualified(config.odom_out_topic, ns)
+    od_hash = type_hash(codec, ODOMETRY, config.distro)
     return BridgePlan(
         kind="rmw_zenoh",
         landmark_key=rmw_zenoh_key(config.domain, lm_fqn, LANDMARK_LIST, h),
@@ -392,6 +432,13 @@ def plan(config: BridgeConfig, codec: RosCodec, landmark_hash: str | None = None
         markers_key=rmw_zenoh_key(config.domain, mk_fqn, MARKER_ARRAY, mk_hash),
         markers_fqn=mk_fqn,
         markers_hash=mk_hash,
+        # The raw odometry is heard whatever type hash its publisher's distro puts in
+        # the key, like /tf; the relayed one carries this distro's own hash.
+        odom_in_key=f"{config.domain}/{od_in_fqn.strip('/')}/*/*",
+        odom_out_key=rmw_zenoh_key(config.domain, od_out_fqn, ODOMETRY, od_hash),
+        odom_in_fqn=od_in_fqn,
+        odom_out_fqn=od_out_fqn,
+        odom_hash=od_hash,
     )
 
 
@@ -413,7 +460,9 @@ def find_landmark_hash(keys: list[str], landmark_fqn: str, domain: int) -> str |
 
 # -- I/O shell -------------------------------------------------------------------------
 class ZenohBridge:
-    """Publishes LandmarkLists and receives ``/tf`` / ``tracked_pose`` over one Zenoh session.
+    """Publishes LandmarkLists, receives ``/tf`` / ``tracked_pose`` over one Zenoh session.
+
+    With ``on_odometry`` it also receives the raw odometry and publishes the relayed one.
 
     Callbacks run on Zenoh threads; they receive the raw CDR bytes and must be quick
     (the app decodes under its own lock).
@@ -426,6 +475,8 @@ class ZenohBridge:
         on_tracked_pose: Called with the CDR bytes of each ``tracked_pose`` sample.
         clock: ns wall clock for the attachment's source timestamp.
         markers: Also declare the MarkerArray publisher (``publish_markers``).
+        on_odometry: Called with the CDR bytes of each raw odometry sample; given, the
+            bridge also declares the relayed odometry's publisher (``publish_odometry``).
     """
 
     def __init__(
@@ -437,6 +488,7 @@ class ZenohBridge:
         on_tracked_pose: Callable[[bytes], None] | None = None,
         clock: Callable[[], int] = time.time_ns,
         markers: bool = False,
+        on_odometry: Callable[[bytes], None] | None = None,
     ) -> None:
         self._session = session
         self._markers = markers
@@ -446,6 +498,9 @@ class ZenohBridge:
         self._codec = codec
         self._on_tf = on_tf
         self._on_tracked_pose = on_tracked_pose
+        self._on_odometry = on_odometry
+        self._odom_pub: Any = None
+        self._odom_seq = 0
         self._clock = clock
         self._lock = threading.Lock()
         self._seq = 0
@@ -486,6 +541,15 @@ class ZenohBridge:
         self._declare_publisher()
         if self._markers:
             self._markers_pub = self._session.declare_publisher(self.plan.markers_key)
+        if self._on_odometry is not None:
+            # The publisher first, so the first relayed message has somewhere to go.
+            self._odom_pub = self._session.declare_publisher(self.plan.odom_out_key)
+            cb_od = self._on_odometry
+            self._handles.append(
+                self._session.declare_subscriber(
+                    self.plan.odom_in_key, lambda s: cb_od(bytes(s.payload.to_bytes()))
+                )
+            )
         if self._on_tf is not None:
             cb_tf = self._on_tf
             self._handles.append(
@@ -604,6 +668,21 @@ class ZenohBridge:
                     MARKER_ARRAY, self.plan.markers_hash, qos_keyexpr("reliable", 1),
                 )
             )
+        if self._on_odometry is not None:
+            # Subscription best effort (compatible with any publisher's QoS); publisher
+            # reliable (compatible with any subscription, Cartographer's SensorDataQoS too).
+            keys.append(
+                entity_token(
+                    c.domain, zid, 0, 5, "MS", ns, c.node_name, self.plan.odom_in_fqn,
+                    ODOMETRY, self.plan.odom_hash, qos_keyexpr("best_effort", 5),
+                )
+            )
+            keys.append(
+                entity_token(
+                    c.domain, zid, 0, 6, "MP", ns, c.node_name, self.plan.odom_out_fqn,
+                    ODOMETRY, self.plan.odom_hash, qos_keyexpr("reliable", 10),
+                )
+            )
         liveliness = self._session.liveliness()
         for k in keys:
             self._tokens[k] = liveliness.declare_token(k)
@@ -660,6 +739,32 @@ class ZenohBridge:
         """MarkerArrays put so far."""
         return self._markers_seq
 
+    def publish_odometry(self, cdr: bytes) -> None:
+        """Put one relayed ``nav_msgs/Odometry`` (CDR); failures counted, never raised.
+
+        Raises:
+            BridgeError: the bridge was not started with ``on_odometry``.
+        """
+        with self._lock:
+            pub = self._odom_pub
+            if pub is None:
+                raise BridgeError("bridge not started with on_odometry")
+            self._odom_seq += 1
+            try:
+                if self.plan.attachment:
+                    pub.put(cdr, attachment=encode_attachment(
+                        self._odom_seq, self._clock(), gid_for(self.plan.odom_out_key)))
+                else:
+                    pub.put(cdr)
+            except Exception as err:
+                self.publish_errors += 1
+                log.warning("bridge: publishing on %s failed: %s", self.plan.odom_out_key, err)
+
+    @property
+    def odometry_published(self) -> int:
+        """Relayed odometry messages put so far."""
+        return self._odom_seq
+
     def close(self) -> None:
         """Undeclare everything (tokens first, so ``ros2 topic list`` updates at once)."""
         with self._lock:
@@ -675,3 +780,6 @@ class ZenohBridge:
             if self._markers_pub is not None:
                 self._markers_pub.undeclare()
                 self._markers_pub = None
+            if self._odom_pub is not None:
+                self._odom_pub.undeclare()
+                self._odom_pub = None

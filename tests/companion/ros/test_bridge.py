@@ -239,3 +239,129 @@ def test_ros2dds_bridge_plain_put_and_tf_subscription() -> None:
     finally:
         comp.close()
         robot.close()
+
+
+# -- the odometry relay's keys and I/O ---------------------------------------------
+ODOM_TYPE = "nav_msgs::msg::dds_::Odometry_"
+JAZZY_ODOM = "RIHS01_3cc97dc7fb7502f8714462c526d369e35b603cfc34d946e3f2eda2766dfec6e0"
+
+
+def test_odometry_keys_are_pinned_for_both_mappings() -> None:
+    codec = get_codec("jazzy")
+    p = plan(BridgeConfig(kind="ros2dds"), codec)
+    assert (p.odom_in_key, p.odom_out_key) == ("odom", "odom_scaled")
+    assert p.odom_hash == ""
+    p = plan(BridgeConfig(kind="ros2dds", namespace="/bot1"), codec)
+    assert (p.odom_in_key, p.odom_out_key) == ("bot1/odom", "bot1/odom_scaled")
+    p = plan(BridgeConfig(kind="rmw_zenoh", distro="jazzy"), codec)
+    assert p.odom_in_key == "0/odom/*/*"
+    assert p.odom_out_key == f"0/odom_scaled/{ODOM_TYPE}/{JAZZY_ODOM}"
+    assert (p.odom_in_fqn, p.odom_out_fqn, p.odom_hash) == ("/odom", "/odom_scaled", JAZZY_ODOM)
+    p = plan(BridgeConfig(kind="rmw_zenoh", distro="humble", domain=7, namespace="bot1",
+                          odom_in_topic="wheel/odom", odom_out_topic="/odom_uwb"),
+             get_codec("humble"))
+    assert p.odom_in_key == "7/bot1/wheel/odom/*/*"
+    assert p.odom_out_key == f"7/odom_uwb/{ODOM_TYPE}/TypeHashNotSupported"
+
+
+@pytest.mark.parametrize("kind", ["ros2dds", "rmw_zenoh"])
+def test_odometry_output_topic_must_not_be_the_input(kind: str) -> None:
+    codec = get_codec("jazzy")
+    with pytest.raises(CompanionError, match="read back its own output"):
+        plan(BridgeConfig(kind=kind, odom_out_topic="odom"), codec)  # type: ignore[arg-type]
+    # The same topic spelled differently (leading slash, namespace) is still the same.
+    with pytest.raises(CompanionError, match="read back"):
+        plan(BridgeConfig(kind=kind, odom_in_topic="/odom_scaled/"), codec)  # type: ignore[arg-type]
+    if kind == "rmw_zenoh":  # ros2dds prefixes absolute names too: these differ there
+        with pytest.raises(CompanionError, match="read back"):
+            plan(BridgeConfig(kind=kind, namespace="bot1", odom_in_topic="/bot1/odom_scaled"),
+                 codec)
+    else:
+        p = plan(BridgeConfig(kind=kind, namespace="bot1", odom_in_topic="/bot1/odom_scaled"),
+                 codec)
+        assert (p.odom_in_key, p.odom_out_key) == ("bot1/bot1/odom_scaled", "bot1/odom_scaled")
+
+
+def test_ros2dds_bridge_relays_odometry_keys_without_attachment() -> None:
+    codec = get_codec("jazzy")
+    robot, comp, _ = pair()
+    try:
+        rx = _Rx()
+        sub = robot.declare_subscriber("bot1/odom_scaled", rx)
+        raw: list[bytes] = []
+        bridge = ZenohBridge(comp, BridgeConfig(kind="ros2dds", namespace="bot1"), codec,
+                             on_odometry=raw.append)
+        bridge.start()
+        assert wait_for(lambda: robot.put("bot1/odom", b"raw-odom") or bool(raw))
+        assert raw[0] == b"raw-odom"
+
+        def sent() -> bool:
+            bridge.publish_odometry(b"relayed")
+            return bool(rx.samples)
+
+        assert wait_for(sent)
+        assert rx.samples[0][1:] == (b"relayed", None)
+        assert bridge.odometry_published >= 1
+        bridge.close()
+        sub.undeclare()
+    finally:
+        comp.close()
+        robot.close()
+
+
+def test_odometry_publish_needs_on_odometry() -> None:
+    codec = get_codec("jazzy")
+    robot, comp, _ = pair()
+    try:
+        bridge = ZenohBridge(comp, BridgeConfig(), codec)
+        bridge.start()
+        with pytest.raises(CompanionError, match="on_odometry"):
+            bridge.publish_odometry(b"x")
+        bridge.close()
+    finally:
+        comp.close()
+        robot.close()
+
+
+def test_rmw_zenoh_bridge_relays_odometry_with_attachment_and_tokens() -> None:
+    codec = get_codec("jazzy")
+    robot, comp, _ = pair()
+    try:
+        rx = _Rx()
+        sub = robot.declare_subscriber(f"0/odom_scaled/{ODOM_TYPE}/{JAZZY_ODOM}", rx)
+        tokens_seen = _Rx()
+        lsub = robot.liveliness().declare_subscriber("@ros2_lv/0/**", tokens_seen, history=True)
+        raw: list[bytes] = []
+        bridge = ZenohBridge(comp, BridgeConfig(kind="rmw_zenoh"), codec, on_odometry=raw.append,
+                             clock=lambda: 77)
+        bridge.start(discover_timeout_s=0.2)
+        # A Humble robot's odometry (no hash in its key) reaches the relay too.
+        humble_key = f"0/odom/{ODOM_TYPE}/TypeHashNotSupported"
+        assert wait_for(lambda: robot.put(humble_key, b"raw") or bool(raw))
+
+        def sent() -> bool:
+            bridge.publish_odometry(b"relayed")
+            return bool(rx.samples)
+
+        assert wait_for(sent)
+        _key, data, att = rx.samples[0]
+        assert data == b"relayed" and att is not None
+        a = decode_attachment(att)
+        assert (a.seq, a.ts_ns) == (1, 77)
+        assert wait_for(lambda: len({
+            k for k, _, _ in tokens_seen.samples if "odom" in k and "uwb_carto" in k}) >= 2)
+        odom_tokens = {
+            (e.kind, e.topic, e.dds_type, e.type_hash)
+            for k, _, _ in tokens_seen.samples
+            if (e := parse_token(k)) is not None and e.node == "uwb_carto" and "odom" in e.topic
+        }
+        assert odom_tokens == {
+            ("MS", "/odom", ODOM_TYPE, JAZZY_ODOM),
+            ("MP", "/odom_scaled", ODOM_TYPE, JAZZY_ODOM),
+        }
+        bridge.close()
+        for h in (sub, lsub):
+            h.undeclare()
+    finally:
+        comp.close()
+        robot.close()
