@@ -10,6 +10,13 @@ RViz/Foxglove MarkerArray (``companion.ros.markers.MarkerStream``) on the bridge
 ``uwb_carto/markers`` topic. Every rule (rate gate, degraded mode, gap
 and clock accounting, the status record) is the loop's; see ``companion.core.loop``.
 
+Odometry relay (``fusion.odometry_scale = "estimate"``, not in ``baseline`` mode): the app
+also subscribes to the robot's raw ``nav_msgs/Odometry`` (``BridgeConfig.odom_in_topic``)
+and publishes each message relayed through ``CompanionLoop.on_odometry`` on
+``BridgeConfig.odom_out_topic`` (``companion.ros.odometry.relay_odometry``), counting
+``odom_relayed``; a message that does not decode or has a non-finite pose is counted
+(``odom_errors``), logged, and not published.
+
 Threading: Zenoh callbacks only enqueue (bytes, arrival time); one worker thread decodes,
 runs the loop and publishes, so the loop needs no lock. A full queue drops the newest
 item and counts it (``queue_drops``); an exception while handling one message is logged
@@ -37,6 +44,7 @@ from companion.errors import CompanionError
 from companion.ros.bridge import BridgeConfig, ZenohBridge
 from companion.ros.markers import MarkerStream
 from companion.ros.messages import RosCodec, get_codec
+from companion.ros.odometry import relay_odometry
 from shared import keys
 from shared.config import SiteConfig
 from shared.errors import RecordError
@@ -108,7 +116,9 @@ class CompanionApp:
         self._bridge: ZenohBridge | None = None
         self._status_pub: Any = None
         self._lock = threading.Lock()  # guards the shell's counters read by other threads
-        self._counters = {"queue_drops": 0, "cycle_errors": 0}
+        self._counters = {"queue_drops": 0, "cycle_errors": 0, "odom_relayed": 0,
+                          "odom_errors": 0}
+        self._scale_said = 1.0  # the odometry scale last logged (worker only)
         self._last_now = 0
         cc = site.companion
         self.markers: MarkerStream | None = (
@@ -142,14 +152,22 @@ class CompanionApp:
             on_tf = self._raw_handler("tf")
         else:
             on_tp = self._raw_handler("pose")
+        # Odometry goes through the worker's queue like /tf, so the loop (whose relay
+        # the fusion cycles feed) stays single-threaded.
+        on_od = self._raw_handler("odom") if self.loop.relay is not None else None
         self._bridge = ZenohBridge(s, self.config.bridge, self._codec, on_tf=on_tf,
-                                   on_tracked_pose=on_tp, markers=self.markers is not None)
+                                   on_tracked_pose=on_tp, markers=self.markers is not None,
+                                   on_odometry=on_od)
         self._bridge.start(self.site.companion.discover_timeout_s)
         self._token = s.liveliness().declare_token(keys.companion_alive(robot))
         log.info(
             "companion %s: mode %s, pose from %s, %s", robot, self.loop.mode,
             self.site.companion.pose_source, self._bridge.status_text,
         )
+        if on_od is not None:
+            p = self._bridge.plan
+            log.info("companion %s: odometry relay %r -> %r", robot, p.odom_in_key,
+                     p.odom_out_key)
 
     def stop(self, timeout_s: float = 2.0) -> None:
         """Undeclare everything and stop the worker (the session stays open)."""
@@ -261,7 +279,30 @@ class CompanionApp:
             if rec is not None:
                 rec.write_tracked_pose(now, payload)
             return loop.on_tracked_pose(payload, now)
+        if kind == "odom":
+            return self._relay_odometry(payload)
         return loop.tick(now)
+
+    def _relay_odometry(self, payload: bytes) -> list[Output]:
+        try:
+            cdr = relay_odometry(self._codec, payload, self.loop)
+        except CompanionError as err:
+            with self._lock:
+                self._counters["odom_errors"] += 1
+                n = self._counters["odom_errors"]
+            # A robot sending garbage at 50 Hz must not flood the log: the first few,
+            # then one in a hundred (the counter has them all).
+            if n <= 5 or n % 100 == 0:
+                return [Notice("warning", f"odometry message dropped (#{n}): {err}")]
+            return []
+        if self._bridge is not None:
+            self._bridge.publish_odometry(cdr)
+        self._count("odom_relayed")
+        scale = self.loop.odometry_scale
+        if abs(scale - self._scale_said) > 0.005:
+            self._scale_said = scale
+            return [Notice("info", f"odometry relay: distance scale now {scale:.4f}")]
+        return []
 
     def _emit(self, outputs: list[Output]) -> None:
         for o in outputs:
