@@ -449,6 +449,11 @@ def _check_open(site: SiteConfig) -> None:
             "fusion.drift_factor: \"consistency\" needs layout = \"corridor\" (it compares "
             "along-corridor fixes)"
         )
+    if f.odometry_scale == "estimate":
+        raise SiteRuleError(
+            "fusion.odometry_scale: \"estimate\" needs layout = \"corridor\" (it measures "
+            "the along-corridor offset from the anchor against the wheels' travel)"
+        )
 
 
 def _check_corridor_zones(site: SiteConfig) -> None:

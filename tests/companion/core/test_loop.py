@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 import pytest
 
 from companion.core.fusion import Pose2D
@@ -173,3 +175,46 @@ def test_known_ids_raise_no_warning() -> None:
     assert not [o for o in outs if isinstance(o, Notice) and o.level == "warning"]
     assert loop.summary_warnings() == []
     assert any(isinstance(o, Published) and o.landmarks for o in outs)
+
+
+def _drive_with_odometry(loop: CompanionLoop, k_true: float, metres: float) -> list[float]:
+    """Drive along the corridor at 1 m/s; the wheels report distance / k_true."""
+    s = loop.site
+    relayed = []
+    for k in range(round(metres / 0.05)):
+        x = 0.5 + 0.05 * k  # true (and, here, Cartographer's) along position
+        relayed.append(loop.on_odometry((x - 0.5) / k_true, 0.0, 0.0)[0])
+        ranges: dict[str, float | None] = {a.id: true_range(s, a.id, x, 1.27) for a in s.anchors}
+        loop.on_ranges(update(stamp(k), ranges, seq=k + 1), stamp(k))
+        loop.on_pose(pose(k, x), stamp(k))
+    return relayed
+
+
+def test_odometry_relay_learns_the_scale_from_the_cycles_and_rescales_later_motion() -> None:
+    loop = CompanionLoop(with_companion(site(odometry_scale="estimate")), mode="uwb")
+    assert loop.relay is not None and loop.odometry_scale == 1.0
+    relayed = _drive_with_odometry(loop, 1.15, 60.0)
+    est = loop.relay.estimator
+    assert est.ready and loop.odometry_scale == pytest.approx(1.15, abs=0.01)
+    steps = [b - a for a, b in itertools.pairwise(relayed)]
+    assert steps[0] == pytest.approx(0.05 / 1.15)  # raw until the estimate is ready
+    assert steps[-1] == pytest.approx(0.05, rel=0.01)  # then the true distance
+
+
+@pytest.mark.parametrize(("scale", "mode"), [("off", "uwb"), ("estimate", "baseline")])
+def test_odometry_passes_through_when_the_relay_is_off(scale: str, mode: str) -> None:
+    loop = CompanionLoop(with_companion(site(odometry_scale=scale)), mode=mode)  # type: ignore[arg-type]
+    assert loop.relay is None
+    relayed = _drive_with_odometry(loop, 1.15, 30.0)
+    assert relayed[-1] == pytest.approx((0.5 + 0.05 * 599 - 0.5) / 1.15)
+    assert loop.odometry_scale == 1.0
+
+
+def test_a_non_finite_odometry_pose_is_a_companion_error_and_corrupts_nothing() -> None:
+    from companion.errors import CompanionError
+
+    loop = CompanionLoop(with_companion(site(odometry_scale="estimate")), mode="uwb")
+    loop.on_odometry(0.0, 0.0, 0.0)
+    with pytest.raises(CompanionError, match="not finite"):
+        loop.on_odometry(float("inf"), 0.0, 0.0)
+    assert loop.on_odometry(0.2, 0.0, 0.0) == (0.2, 0.0, 0.0)

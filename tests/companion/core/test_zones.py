@@ -215,6 +215,7 @@ def test_nearest_ties() -> None:
         (('anchor = "c"\n', 'anchor = "a"\n'), "anchor 'a' owns two zones"),
         (("[fusion]\n", '[fusion]\nside = "tracked"\n'), "fusion.side"),
         (("[fusion]\n", '[fusion]\ndrift_factor = "consistency"\n'), "fusion.drift_factor"),
+        (("[fusion]\n", '[fusion]\nodometry_scale = "estimate"\n'), "fusion.odometry_scale"),
         (("[fusion]\n", '[fusion]\nanchors = "every"\n'), "at `$.fusion.anchors`"),
         (("zone_hysteresis_m = 2.0", "zone_hysteresis_m = -1.0"),
          "at `$.fusion.zone_hysteresis_m`"),

@@ -104,6 +104,29 @@ def test_frozen_anchor_landmarks_lower_the_real_error_below_baseline() -> None:
 
 
 @needs_real
+def test_the_odometry_relay_scales_what_the_real_cartographer_gets() -> None:
+    # fusion.odometry_scale = "estimate": the companion's relay rescales the odometry the
+    # real library receives; the published pose is composed with the relayed odometry.
+    from tools.evaluate.corridor import with_fusion
+    from tools.sim.lockstep import make_world, run_episode
+    from tools.sim.real_backend import RealBackend, recommended
+    from tools.sim.scenario import with_overrides
+
+    plain = with_overrides(_short(), seed=2, frozen=True, optimize_every=10)  # type: ignore[arg-type]
+    tuned, overrides = recommended(plain)
+    world = make_world(plain)
+    kw = {"world": world, "with_smoother": False, "cartographer": "real", "overrides": overrides}
+    uwb = run_episode(tuned, "uwb", **kw)  # type: ignore[arg-type]
+    sc = run_episode(with_fusion(tuned, (("odometry_scale", "estimate"),)), "uwb", **kw)  # type: ignore[arg-type]
+    assert isinstance(sc.backend, RealBackend) and isinstance(uwb.backend, RealBackend)
+    # Same raw odometry in, a different odometry into Cartographer once the estimate is
+    # ready (the first cycles are identical: the relay passes them through).
+    assert sc.backend.odom_to_base != uwb.backend.odom_to_base
+    su, ss = uwb.summary(), sc.summary()
+    assert ss.error.mean < su.error.mean, (ss.error.mean, su.error.mean)
+
+
+@needs_real
 def test_the_same_seed_twice_gives_the_same_real_figures() -> None:
     # Tolerance 1 mm: the pose graph waits for its background work at every step, so the
     # sequence of computations is fixed; only thread scheduling inside Ceres could differ.
