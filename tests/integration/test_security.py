@@ -507,6 +507,17 @@ def test_acl_admits_the_companion_bridge_keys(
     _put_until_received(lambda: ros.put(tf_key, b"tf"), pose_in, b"tf")
     _put_until_received(lambda: ros.put(tp_key, b"pose"), pose_in, b"pose")
     _put_until_received(lambda: companion.put(p.landmark_key, b"lm"), lm_in, b"lm")
+    # The odometry relay (fusion.odometry_scale): raw odometry in, relayed odometry out,
+    # and the markers out to RViz/Foxglove.
+    odo_concrete = "nav_msgs::msg::dds_::Odometry_/RIHS01_" + "2" * 64
+    odom_in, out_in = Inbox(), Inbox()
+    companion.declare_subscriber(p.odom_in_key, odom_in)
+    ros.declare_subscriber(p.odom_out_key, out_in)
+    ros.declare_subscriber(p.markers_key, out_in)
+    _put_until_received(lambda: ros.put(p.odom_in_key.replace("*/*", odo_concrete), b"odo"),
+                        odom_in, b"odo")
+    _put_until_received(lambda: companion.put(p.odom_out_key, b"relayed"), out_in, b"relayed")
+    _put_until_received(lambda: companion.put(p.markers_key, b"markers"), out_in, b"markers")
     if kind == "rmw_zenoh":
         token_key = "@ros2_lv/0/abcdef/0/10/MS/%/%/cartographer_node/%landmark/x/y/z"
         token = ros.liveliness().declare_token(token_key)  # keep it: dropping undeclares
