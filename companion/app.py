@@ -409,6 +409,9 @@ def status_table(st: CompanionStatus, robot: str, age_s: float | None = None) ->
         t.add_row("site", f"[red]{st.site_warning}[/red]")
     t.add_row("drift", f"{f(st.drift_m, ' m', 3)}  velocity {f(st.drift_velocity_mps, ' m/s', 3)}")
     t.add_row("range", f"horizontal {f(st.horizontal_range_m, ' m')}  age {st.range_age_ms} ms")
+    if st.odometry_segments or st.odometry_scale != 1.0:
+        t.add_row("odometry", f"scale {st.odometry_scale:.4f} from {st.odometry_segments} "
+                  "segments (relayed)")
     t.add_row("weight", f(st.weight, "", 3))
     if st.factors is not None:
         fa = st.factors

@@ -293,6 +293,9 @@ class CompanionStatus(msgspec.Struct, array_like=True, frozen=True, tag="s", tag
             match no anchor for seconds ("set device_id"); "" when none.
         unknown_ids: The anchor ids the tag reports that match no anchor of the site
             (while ``site_warning`` names them).
+        odometry_scale: The distance scale the odometry relay applies
+            (``fusion.odometry_scale = "estimate"``; 1 while it is not ready or off).
+        odometry_segments: Range segments the scale estimate rests on (0 when off).
     """
 
     v: int
@@ -332,6 +335,8 @@ class CompanionStatus(msgspec.Struct, array_like=True, frozen=True, tag="s", tag
     frame_residual_m: float = math.nan
     site_warning: str = ""
     unknown_ids: tuple[str, ...] = ()
+    odometry_scale: float = 1.0
+    odometry_segments: int = 0
 
 
 Record = RangeUpdate | EdgeHealth | CompanionStatus

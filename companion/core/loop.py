@@ -533,6 +533,8 @@ class CompanionLoop:
             bridge=self.bridge_text,
             site_warning=self._site_warning,
             unknown_ids=tuple(sorted(self._unknown_ids)) if self._site_warning else (),
+            odometry_scale=self.odometry_scale,
+            odometry_segments=len(self.relay.estimator.segments) if self.relay else 0,
         )
         key = str(status.reason) if status.reason is not None else "landmark"
         self._reasons[key] = self._reasons.get(key, 0) + 1

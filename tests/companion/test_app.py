@@ -393,10 +393,12 @@ def test_status_table_renders_every_field() -> None:
         SCHEMA_VERSION, 1, 7, "ai", "A", "A", None, 30.0, 1.27, 0.12, -0.01, 8.5,
         WeightFactors(10.0, 0.95, 0.97, 0.9, 1.0, 1.1), "model", 1, clock_offset_ms=4.0,
         range_rate_hz=10.0, pose_rate_hz=20.0, bridge="ros2dds", pose_clock_offset_ms=2.0,
+        odometry_scale=1.1493, odometry_segments=12,
     )
     con = Console(width=120, record=True)
     con.print(status_table(st, "bot1", 0.2))
     text = con.export_text()
     for needle in ("A / A", "0.120 m", "8.500", "conf 0.95", "ai 1.10", "model", "10.0 Hz",
-                   "20.0 Hz", "edge 4 ms (ok), Cartographer 2 ms", "ros2dds", "0.2 s ago"):
+                   "20.0 Hz", "edge 4 ms (ok), Cartographer 2 ms", "ros2dds", "0.2 s ago",
+                   "scale 1.1493 from 12 segments"):
         assert needle in text, (needle, text)

@@ -199,6 +199,9 @@ def test_odometry_relay_learns_the_scale_from_the_cycles_and_rescales_later_moti
     steps = [b - a for a, b in itertools.pairwise(relayed)]
     assert steps[0] == pytest.approx(0.05 / 1.15)  # raw until the estimate is ready
     assert steps[-1] == pytest.approx(0.05, rel=0.01)  # then the true distance
+    st = loop.last_status
+    assert st is not None and st.odometry_scale == loop.odometry_scale
+    assert st.odometry_segments == len(est.segments) >= 2
 
 
 @pytest.mark.parametrize(("scale", "mode"), [("off", "uwb"), ("estimate", "baseline")])
