@@ -21,7 +21,9 @@ The estimate. Each kept segment is one measurement of ``k`` with a floor on its 
 (``sigma_segment``: slip, lag and the across error make segments disagree more than their
 fit says). They are combined with a prior of 1 (``sigma_prior``); once three are in, a
 segment more than ``outlier`` from the median of the others is left out. The relay uses the
-estimate only once ``min_segments`` segments are in.
+estimate only once ``min_segments`` segments are kept and the segments agree (their median
+absolute deviation at most ``max_spread``): early segments biased by NLOS episodes or slips
+would otherwise rescale the odometry wrongly for tens of metres (measured on heavy-nlos).
 
 The relay. ``OdometryRelay`` re-integrates the raw odometry with the translation of each
 increment multiplied by the current scale (rotation untouched), so the odometry
@@ -55,7 +57,9 @@ class ScaleConfig:
         sigma_segment: Floor on one segment's standard deviation of ``k``.
         sigma_prior: Standard deviation of the prior ``k = 1``.
         outlier: A segment farther than this from the others' median is left out.
-        min_segments: Segments needed before the relay applies the estimate.
+        min_segments: Kept segments needed before the relay applies the estimate.
+        max_spread: ... and the segments' median absolute deviation must be at most
+            this: segments that disagree (NLOS episodes, slips) are not applied yet.
     """
 
     min_along_m: float = 2.0
@@ -69,7 +73,8 @@ class ScaleConfig:
     sigma_segment: float = 0.02
     sigma_prior: float = 0.1
     outlier: float = 0.06
-    min_segments: int = 2
+    min_segments: int = 3
+    max_spread: float = 0.04
 
 
 @dataclass(frozen=True)
@@ -197,9 +202,18 @@ class ScaleEstimator:
         return num / den
 
     @property
+    def spread(self) -> float:
+        """Median absolute deviation of the segments' ``k`` (NaN with none)."""
+        if not self.segments:
+            return math.nan
+        ks = np.array([s.k for s in self.segments])
+        return float(np.median(np.abs(ks - np.median(ks))))
+
+    @property
     def ready(self) -> bool:
-        """Enough segments for the relay to use the estimate."""
-        return len(self._kept()) >= self.config.min_segments
+        """Enough segments, agreeing well enough, for the relay to use the estimate."""
+        cfg = self.config
+        return len(self._kept()) >= cfg.min_segments and self.spread <= cfg.max_spread
 
     @property
     def scale(self) -> float:

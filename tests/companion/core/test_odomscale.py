@@ -52,9 +52,26 @@ def test_no_segment_no_scale_and_the_prior_holds_one_segment_back() -> None:
     _drive(est, 0.0, 7.0, 1.15, {"B": 9.0} | {"far": 1e6})  # approaching B only
     est.finish()
     assert len(est.segments) == 1
-    assert not est.ready  # min_segments = 2
+    assert not est.ready  # min_segments = 3
     assert est.scale == 1.0
     assert 1.0 < est.estimate < 1.15  # shrunk toward the prior
+
+
+def test_segments_that_disagree_are_not_applied_until_more_agree() -> None:
+    # NLOS-biased early segments (k 0.87, 0.92, 0.76 where the truth is 1.0, measured on
+    # heavy-nlos): their spread holds the relay back until agreeing segments outvote them.
+    est = ScaleEstimator()
+    travel = 0.0
+    for k in (0.87, 0.92, 0.76):
+        travel = _drive(est, 11.0, 18.0, k, {"B": 9.0}, travel0=travel + 5.0)
+        est.finish()
+    assert len(est.segments) == 3 and est.spread > est.config.max_spread
+    assert not est.ready and est.scale == 1.0
+    for _ in range(6):
+        travel = _drive(est, 11.0, 18.0, 1.0, {"B": 9.0}, travel0=travel + 5.0)
+        est.finish()
+    assert est.ready and est.spread <= est.config.max_spread
+    assert est.scale == pytest.approx(1.0, abs=0.01)
 
 
 def test_a_short_or_near_anchor_stretch_is_not_a_segment() -> None:
