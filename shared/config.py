@@ -86,6 +86,8 @@ class CorridorConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         axis: Site-frame axis that runs along the corridor.
         origin_m: Axis coordinate of the corridor's start.
         turnaround_m: Length of the turnaround area at each end.
+        across_origin_m: Across coordinate of the first side wall (the other is at
+            ``across_origin_m + width_m``); used by ``fusion.across = "walls"``.
     """
 
     length_m: _Positive
@@ -93,6 +95,7 @@ class CorridorConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     axis: Literal["x", "y"] = "x"
     origin_m: _SiteM = 0.0
     turnaround_m: _NonNegative = 4.0
+    across_origin_m: _SiteM = 0.0
 
 
 _LeverM = Annotated[float, msgspec.Meta(ge=-10.0, le=10.0)]
@@ -258,6 +261,10 @@ class FusionConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         range_bias: ``estimate``: subtract each anchor's constant range offset, estimated
             online from the range minimum at every pass (``companion.core.rangebias``);
             ``off``: use the ranges as the edge calibrated them.
+        across: Where the landmark bearings take the robot's across-corridor position
+            from: ``pose`` (Cartographer's pose, the paper's rule) or ``walls`` (the side
+            walls in the latest 2D LiDAR scan, ``companion.core.walls``; the pose's while no
+            scan fits; needs the scans fed to the companion).
         odometry_scale: ``estimate``: estimate the wheel odometry's distance scale from
             the ranges and relay the odometry to Cartographer with it applied
             (``companion.core.odomscale``; needs Cartographer to take its odometry from
@@ -294,6 +301,7 @@ class FusionConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     anchors: Literal["zone", "all"] = "zone"
     range_bias: Literal["off", "estimate"] = "off"
     odometry_scale: Literal["off", "estimate"] = "off"
+    across: Literal["pose", "walls"] = "pose"
     ai_max_abs_z: _NonNegative = 4.0
 
 
@@ -448,6 +456,11 @@ def _check_open(site: SiteConfig) -> None:
         raise SiteRuleError(
             "fusion.drift_factor: \"consistency\" needs layout = \"corridor\" (it compares "
             "along-corridor fixes)"
+        )
+    if f.across == "walls":
+        raise SiteRuleError(
+            "fusion.across: \"walls\" needs layout = \"corridor\" (an open site has no side "
+            "walls)"
         )
     if f.odometry_scale == "estimate":
         raise SiteRuleError(

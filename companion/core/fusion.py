@@ -149,6 +149,7 @@ from companion.core.features import FeatureBuilder
 from companion.core.frames import FrameCheck, SiteFrames, drift_tolerant_residual, tag_position
 from companion.core.rangebias import RangeBias
 from companion.core.rangeside import RangeSide
+from companion.core.walls import WallFix, WallsConfig, across_from_scan
 from companion.core.weights import compute_weight, geometry_factor
 from companion.core.zones import ZoneMap, ZoneSelector, ZoneState, make_zone_selector
 from shared.config import AnchorConfig, SiteConfig
@@ -164,6 +165,8 @@ from shared.records import (
 )
 
 if TYPE_CHECKING:
+    import numpy as np
+
     from companion.core.predictor import DriftPredictor
 
 _log = logging.getLogger(__name__)
@@ -480,10 +483,50 @@ class FusionCycle:
         self.reported_ids: set[str] = set()
         """Site ids of the anchors that have reported at least once."""
         self._prev_pose: Pose2D | None = None
+        self._walls_cfg = WallsConfig()
+        self._wall_fix: tuple[int, float] | None = None  # (scan stamp, across), site frame
+        self.wall_fixes = 0
+        """Scans that gave an across position (``fusion.across = "walls"``)."""
         self._glitches = 0
         self._switches = 0
         self._since = -1
         self._turnaround = False
+
+    # ----------------------------------------------------------------- scans
+    def on_scan(self, stamp_ns: int, points: np.ndarray) -> WallFix | None:
+        """One 2D LiDAR scan (tracking frame): the across position from the walls.
+
+        Used only with ``fusion.across = "walls"`` on a corridor site, and only after a
+        pose: the scan is turned into the corridor's frame with the latest pose's heading
+        (``companion.core.walls``). The fix replaces the pose's across coordinate in the
+        bearing of the landmark entries while it is within ``max_range_age_s`` of the pose.
+        """
+        pose = self._prev_pose
+        if self._cfg.across != "walls" or self._open or pose is None:
+            return None
+        c = self.site.corridor
+        o, w = c.across_origin_m, c.width_m
+        if c.axis == "x":
+            fix = across_from_scan(points, pose.yaw, o, w, self._walls_cfg)
+            across = None if fix is None else fix.across_m
+        else:
+            # The lateral axis of a y corridor points to -x: walls at -(o + w) and -o.
+            fix = across_from_scan(points, pose.yaw - math.pi / 2, -(o + w), w,
+                                   self._walls_cfg)
+            across = None if fix is None else -fix.across_m
+        if across is not None:
+            self._wall_fix = (stamp_ns, across)
+            self.wall_fixes += 1
+        return fix
+
+    def _bearing_pose(self, pose: Pose2D) -> Pose2D:
+        """The pose the landmark bearings start from: the walls' across position if fresh."""
+        fix = self._wall_fix
+        if fix is None or abs(pose.stamp_ns - fix[0]) > self._max_age_ns:
+            return pose
+        if self.site.corridor.axis == "x":
+            return Pose2D(pose.stamp_ns, pose.x, fix[1], pose.yaw)
+        return Pose2D(pose.stamp_ns, fix[1], pose.y, pose.yaw)
 
     # ----------------------------------------------------------------- ranges
     def on_ranges(self, update: RangeUpdate) -> None:
@@ -759,7 +802,8 @@ class FusionCycle:
         if reason is None:
             assert confidence is not None and drift_m is not None
             zone_entry = self._entry(
-                anchor, pose, zs, along, pred, r_h, confidence, drift_m, ramp, boost,
+                anchor, self._bearing_pose(pose), zs, along, pred, r_h, confidence, drift_m,
+                ramp, boost,
                 fix_side=True,
             )
         others: list[tuple[_Entry, _Common]] = []
@@ -947,7 +991,8 @@ class FusionCycle:
             )
             d = compute_drift(a.x, a.y, tx, ty, r_h)
             e = self._entry(
-                a, pose, zs, along, pred, r_h, sel.range.confidence, d.drift_m,
+                a, self._bearing_pose(pose), zs, along, pred, r_h, sel.range.confidence,
+                d.drift_m,
                 self._ramp(a.id), 1.0, fix_side=False,
             )
             out.append((e, _Common(

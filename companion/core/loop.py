@@ -59,6 +59,8 @@ from shared.config import SiteConfig
 from shared.records import CompanionStatus, RangeUpdate, Reason
 
 if TYPE_CHECKING:
+    import numpy as np
+
     from companion.core.fusion import Mode
     from companion.core.predictor import DriftPredictor
     from companion.core.zones import ZoneSelector
@@ -242,6 +244,10 @@ class CompanionLoop:
             return self.relay.relay(x, y, yaw)
         except ValueError as e:
             raise CompanionError(str(e)) from e
+
+    def on_scan(self, stamp_ns: int, points: np.ndarray) -> None:
+        """One 2D LiDAR scan (tracking frame, m) for ``fusion.across = "walls"``."""
+        self.fusion.on_scan(stamp_ns, points)
 
     def _feed_scale(self, status: CompanionStatus) -> None:
         relay = self.relay

@@ -522,6 +522,17 @@ def run_episode(
     loop = CompanionLoop(site, predictor, mode=mode)
     frames = SiteFrames.of(site)
     backend = make_backend(cartographer, loaded, truth, odo, overrides, want_map)
+    # fusion.across = "walls": the companion sees the same LiDAR scans Cartographer does
+    # (the virtual Cartographer takes none, so they are simulated for the companion alone).
+    scans = None
+    if site.fusion.across == "walls" and mode != "baseline":
+        scans = getattr(backend, "scans", None)
+        if scans is None:
+            from tools.sim.lidar import simulate_lidar
+            from tools.sim.real_backend import LIDAR_STREAM
+
+            scans = simulate_lidar(loaded, truth, np.random.default_rng([sc.seed, LIDAR_STREAM]))
+    scan_i = 0
     # True ranges at the pose times, for the per-cycle truth.
     tag = tag_positions(truth, truth.t, site.robot.tag_height_m, site.robot.tag_offset_m[:2])
     rng_true = true_ranges(site, tag)
@@ -558,6 +569,10 @@ def run_episode(
         scale = loop.odometry_scale
         loop.on_odometry(float(odo.x[k]), float(odo.y[k]), float(odo.yaw[k]))
         backend.advance(k, t, scale)
+        while scans is not None and scan_i < scans.count and scans.t[scan_i] <= t + 1e-9:
+            ts, pts, _ = scans.scan(scan_i)
+            loop.on_scan(EPOCH_NS + round(ts * 1e9), pts)
+            scan_i += 1
         mx, my, myaw = backend.published_pose()
         ex, ey, eyaw = frames.pose_to_site(mx, my, myaw)
         ctx = CycleTruth(

@@ -423,3 +423,48 @@ def test_custom_zone_selector_is_used() -> None:
     out = fc.step(pose(0, 10.0))
     assert spy.calls == 1
     assert [lm.id for lm in out.landmarks] == ["B"]
+
+
+def test_across_from_the_walls_replaces_the_pose_across_in_the_bearing() -> None:
+    # The pose has drifted 0.5 m across (y 1.77); the walls in the scan say 1.27 m.
+    from companion.core.fusion import landmark_observation
+    from tests.companion.core.test_walls import _scan
+
+    def entry(across: str, scan: bool, scan_age_ms: int = 0) -> object:
+        s = site(across=across)
+        fc = FusionCycle(s, "uwb")
+        fc.on_ranges(update(stamp(1) - 10_000_000, {"B": true_range(s, "B", 14.0, 1.27)}))
+        fc.step(pose(0, 13.95, 1.77))  # the scan is turned with the latest pose's heading
+        if scan:
+            fc.on_scan(stamp(1) - scan_age_ms * 1_000_000,
+                       _scan(1.27, 0.0, np.random.default_rng(0)))
+        out = fc.step(pose(1, 14.0, 1.77))
+        assert len(out.landmarks) == 1
+        return out.landmarks[0]
+
+    s = site()
+    b = s.anchor("B")
+    assert b is not None
+    walls = entry("walls", True)
+    lm_pose = entry("pose", True)  # the paper's rule ignores the scan
+    stale = entry("walls", True, scan_age_ms=900)  # older than max_range_age_s
+    r_h = math.hypot(b.x - 14.0, b.y - 1.27)
+    want = landmark_observation(b, Pose2D(stamp(1), 14.0, 1.27, 0.0), s.robot.tag_height_m,
+                                r_h, walls.translation_weight, 0.05)  # type: ignore[attr-defined]
+    assert want is not None
+    assert walls.y == pytest.approx(want.y, abs=0.03)  # type: ignore[attr-defined]
+    assert abs(lm_pose.y - walls.y) > 0.3  # type: ignore[attr-defined]
+    assert stale.y == pytest.approx(lm_pose.y)  # type: ignore[attr-defined]
+
+
+def test_a_scan_before_any_pose_or_with_across_pose_is_not_used() -> None:
+    from tests.companion.core.test_walls import _scan
+
+    scan = _scan(1.27, 0.0, np.random.default_rng(0))
+    fc = FusionCycle(site(across="walls"), "uwb")
+    assert fc.on_scan(stamp(0), scan) is None  # no heading to turn it with yet
+    fc.step(pose(0, 14.0))
+    assert fc.on_scan(stamp(0), scan) is not None and fc.wall_fixes == 1
+    fc2 = FusionCycle(site(), "uwb")
+    fc2.step(pose(0, 14.0))
+    assert fc2.on_scan(stamp(0), scan) is None and fc2.wall_fixes == 0
