@@ -114,11 +114,16 @@ class RobotConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             high the tracking frame is: it sits ``tag_height_m - z`` above the floor,
             so the anchors' z in the tracking (and map) frame is
             ``anchor.z - tag_height_m + z`` (``companion.core.frames.landmark_z``).
+        lidar_pose: The 2D LiDAR's pose in the tracking frame, ``(x_m, y_m, yaw_deg)``:
+            its scans are turned into the tracking frame with it before the wall fit
+            (``fusion.across = "walls"``).
     """
 
     max_speed_mps: _Positive = 1.5
     tag_height_m: _NonNegative = 0.3
     tag_offset_m: tuple[_LeverM, _LeverM, _LeverM] = (0.0, 0.0, 0.0)
+    lidar_pose: tuple[_LeverM, _LeverM, Annotated[float, msgspec.Meta(ge=-360.0, le=360.0)]] = (
+        0.0, 0.0, 0.0)
 
 
 class DockConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
