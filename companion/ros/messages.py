@@ -13,18 +13,20 @@ Public API (the virtual Cartographer of the simulator uses the same names):
   ``encode_landmark_list(stamp_ns, frame_id, observations) -> bytes``,
   ``decode_landmark_list(data) -> LandmarkList``, ``encode_string(text)`` /
   ``decode_string(data)`` (``std_msgs/msg/String``), ``encode_odometry(odom)`` /
-  ``decode_odometry(data)`` (``nav_msgs/msg/Odometry``, for the odometry relay), the
-  generic ``serialize(msg, typename)`` / ``deserialize(data, typename)``, and
+  ``decode_odometry(data)`` (``nav_msgs/msg/Odometry``, for the odometry relay),
+  ``encode_laser_scan(scan)`` / ``decode_laser_scan(data)`` (``sensor_msgs/msg/LaserScan``,
+  for the wall fit), the generic ``serialize(msg, typename)`` / ``deserialize(data, typename)``, and
   ``type_hash(typename)`` (RIHS01 string).
 * ``get_codec(distro)`` – a cached ``RosCodec`` per distro.
 * ``legacy_landmark_list_hash()`` – the RIHS01 hash of the pre-2018 definition (array
   named ``landmark``): same bytes, different hash.
-* Value types: ``Transform``, ``PoseStamped``, ``Odometry``, ``LandmarkEntry``,
-  ``LandmarkList`` and the ``Observation`` protocol that
+* Value types: ``Transform``, ``PoseStamped``, ``Odometry``, ``LaserScan``,
+  ``LandmarkEntry``, ``LandmarkList`` and the ``Observation`` protocol that
   ``companion.core.fusion.LandmarkObservation`` satisfies.
 * Converters between the value types and rosbags message objects: ``transform_to_ros``,
   ``transform_from_ros``, ``pose_stamped_to_ros``, ``pose_stamped_from_ros``,
-  ``landmark_list_from_ros``, ``odometry_to_ros``, ``odometry_from_ros``;
+  ``landmark_list_from_ros``, ``odometry_to_ros``, ``odometry_from_ros``,
+  ``laser_scan_to_ros``, ``laser_scan_from_ros``;
   ``stamp_to_ros`` / ``stamp_from_ros`` for times.
 
 Every rosbags or struct failure becomes ``RosMessageError`` naming the type.
@@ -36,9 +38,13 @@ import functools
 import math
 from collections.abc import Iterable, Sequence
 from pathlib import Path
-from typing import Any, Final, Literal, Protocol
+from typing import TYPE_CHECKING, Any, Final, Literal, Protocol
 
 import msgspec
+
+if TYPE_CHECKING:
+    import numpy as np
+    import numpy.typing as npt
 
 from companion.errors import RosMessageError
 
@@ -54,6 +60,8 @@ MARKER_ARRAY: Final = "visualization_msgs/msg/MarkerArray"
 """RViz/Foxglove markers (``companion.ros.markers`` builds them)."""
 ODOMETRY: Final = "nav_msgs/msg/Odometry"
 """The robot's wheel odometry, and the relayed one Cartographer takes (odometry relay)."""
+LASER_SCAN: Final = "sensor_msgs/msg/LaserScan"
+"""The robot's 2D LiDAR scan (``fusion.across = "walls"``, ``companion.ros.scan``)."""
 COVARIANCE_SIZE: Final = 36
 """Entries of a ``float64[36]`` pose or twist covariance (row-major 6×6)."""
 
@@ -160,6 +168,41 @@ class Odometry(msgspec.Struct, frozen=True):
     wy: float = 0.0
     wz: float = 0.0
     twist_covariance: tuple[float, ...] = (0.0,) * COVARIANCE_SIZE
+
+
+class LaserScan(msgspec.Struct, frozen=True, eq=False):
+    """A ``sensor_msgs/LaserScan``: one sweep of a 2D LiDAR, in its own frame.
+
+    The readings stay numpy arrays (a scan has hundreds to thousands of them and comes
+    at 10-40 Hz), so two values are not compared with ``==``: compare the fields.
+
+    Attributes:
+        stamp_ns: Header stamp (ns): the time of the first reading.
+        frame_id: Header frame id (the LiDAR's frame, ``laser``).
+        angle_min: Angle of the first reading (rad, counter-clockwise from the frame's x).
+        angle_max: Angle of the last reading (rad), as the driver states it.
+        angle_increment: Angle between two readings (rad; negative for a clockwise
+            sweep).
+        time_increment: Time between two readings (s).
+        scan_time: Time between two scans (s).
+        range_min: Shortest valid range (m).
+        range_max: Longest valid range (m).
+        ranges: The ranges (m, float32); readings outside [range_min, range_max], NaN
+            and inf are not returns.
+        intensities: The intensities (float32; empty when the LiDAR gives none).
+    """
+
+    stamp_ns: int
+    frame_id: str
+    angle_min: float
+    angle_max: float
+    angle_increment: float
+    time_increment: float
+    scan_time: float
+    range_min: float
+    range_max: float
+    ranges: npt.NDArray[np.float32]
+    intensities: npt.NDArray[np.float32]
 
 
 class LandmarkEntry(msgspec.Struct, frozen=True):
@@ -311,6 +354,7 @@ class RosCodec:
         self._Twist = t["geometry_msgs/msg/Twist"]
         self._TwistCov = t["geometry_msgs/msg/TwistWithCovariance"]
         self._Odometry = t[ODOMETRY]
+        self._LaserScan = t[LASER_SCAN]
         self._Tf = t["geometry_msgs/msg/Transform"]
         self._TfStamped = t["geometry_msgs/msg/TransformStamped"]
         self._TFMessage = t[TF_MESSAGE]
@@ -418,6 +462,23 @@ class RosCodec:
             ),
         )
 
+    def laser_scan_to_ros(self, sc: LaserScan) -> Any:
+        """A ``sensor_msgs/LaserScan`` object from a ``LaserScan``."""
+        import numpy as np
+
+        return self._LaserScan(
+            header=self._header(sc.stamp_ns, sc.frame_id),
+            angle_min=sc.angle_min,
+            angle_max=sc.angle_max,
+            angle_increment=sc.angle_increment,
+            time_increment=sc.time_increment,
+            scan_time=sc.scan_time,
+            range_min=sc.range_min,
+            range_max=sc.range_max,
+            ranges=np.asarray(sc.ranges, dtype=np.float32),
+            intensities=np.asarray(sc.intensities, dtype=np.float32),
+        )
+
     def landmark_list_to_ros(self, lst: LandmarkList) -> Any:
         """A ``cartographer_ros_msgs/LandmarkList`` object from a ``LandmarkList``."""
         return self._List(
@@ -476,6 +537,23 @@ class RosCodec:
             RosMessageError: the bytes are not a ``nav_msgs/Odometry``.
         """
         return odometry_from_ros(self.deserialize(data, ODOMETRY))
+
+    # -- LaserScan ----------------------------------------------------------------
+    def encode_laser_scan(self, scan: LaserScan) -> bytes:
+        """CDR of a ``sensor_msgs/LaserScan`` (the tests and the simulator are the robot).
+
+        Raises:
+            RosMessageError: bad stamp, or a field that does not fit the type.
+        """
+        return self.serialize(self.laser_scan_to_ros(scan), LASER_SCAN)
+
+    def decode_laser_scan(self, data: bytes | memoryview) -> LaserScan:
+        """A ``LaserScan`` from CDR.
+
+        Raises:
+            RosMessageError: the bytes are not a ``sensor_msgs/LaserScan``.
+        """
+        return laser_scan_from_ros(self.deserialize(data, LASER_SCAN))
 
     # -- LandmarkList -------------------------------------------------------------
     def encode_landmark_list(
@@ -606,6 +684,26 @@ def odometry_from_ros(msg: Any) -> Odometry:
     )
 
 
+def laser_scan_from_ros(msg: Any) -> LaserScan:
+    """A ``LaserScan`` from a ``sensor_msgs/LaserScan`` object.
+
+    The arrays are rosbags' own (read-only views on the CDR bytes): no copy per scan.
+    """
+    return LaserScan(
+        stamp_ns=stamp_from_ros(msg.header.stamp),
+        frame_id=str(msg.header.frame_id),
+        angle_min=float(msg.angle_min),
+        angle_max=float(msg.angle_max),
+        angle_increment=float(msg.angle_increment),
+        time_increment=float(msg.time_increment),
+        scan_time=float(msg.scan_time),
+        range_min=float(msg.range_min),
+        range_max=float(msg.range_max),
+        ranges=msg.ranges,
+        intensities=msg.intensities,
+    )
+
+
 def landmark_list_from_ros(msg: Any) -> LandmarkList:
     """A ``LandmarkList`` from a ``cartographer_ros_msgs/LandmarkList`` object."""
     entries = []
@@ -666,6 +764,7 @@ __all__ = [
     "COVARIANCE_SIZE",
     "LANDMARK_ENTRY",
     "LANDMARK_LIST",
+    "LASER_SCAN",
     "MARKER_ARRAY",
     "ODOMETRY",
     "POSE_STAMPED",
@@ -674,6 +773,7 @@ __all__ = [
     "Distro",
     "LandmarkEntry",
     "LandmarkList",
+    "LaserScan",
     "Observation",
     "Odometry",
     "PoseStamped",
@@ -681,6 +781,7 @@ __all__ = [
     "Transform",
     "get_codec",
     "landmark_list_from_ros",
+    "laser_scan_from_ros",
     "legacy_landmark_list_hash",
     "odometry_from_ros",
     "pose_stamped_from_ros",

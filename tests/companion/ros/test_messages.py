@@ -14,11 +14,13 @@ from companion.core.fusion import LandmarkObservation as Obs
 from companion.errors import RosMessageError
 from companion.ros.messages import (
     LANDMARK_LIST,
+    LASER_SCAN,
     ODOMETRY,
     POSE_STAMPED,
     TF_MESSAGE,
     LandmarkEntry,
     LandmarkList,
+    LaserScan,
     Odometry,
     PoseStamped,
     RosCodec,
@@ -287,3 +289,75 @@ def test_odometry_covariance_must_have_36_entries() -> None:
     o = Odometry(1, "odom", "base_link", 0, 0, 0, 0, 0, 0, 1, pose_covariance=(0.0,) * 9)
     with pytest.raises(RosMessageError, match="36"):
         CODEC.encode_odometry(o)
+
+
+# -- sensor_msgs/LaserScan (the wall fit) -------------------------------------------
+def _rosbags_laser_scan(codec: RosCodec) -> bytes:
+    """A sensor_msgs/LaserScan built and serialized by rosbags alone (not our converters)."""
+    import numpy as np
+
+    t = codec.typestore.types
+    msg = t[LASER_SCAN](
+        header=t["std_msgs/msg/Header"](
+            stamp=t["builtin_interfaces/msg/Time"](sec=1_700_000_000, nanosec=987_654_321),
+            frame_id="laser",
+        ),
+        angle_min=-1.5, angle_max=1.5, angle_increment=0.75, time_increment=0.0625,
+        scan_time=0.125, range_min=0.25, range_max=12.0,
+        ranges=np.array([1.0, 2.5, np.nan, np.inf, 0.125], dtype=np.float32),
+        intensities=np.array([10.0, 20.0, 0.0, 0.0, 5.0], dtype=np.float32),
+    )
+    return bytes(codec.typestore.serialize_cdr(msg, LASER_SCAN))
+
+
+@pytest.mark.parametrize("distro", ["humble", "jazzy"])
+def test_laser_scan_round_trips_rosbags_own_bytes(distro: str) -> None:
+    import numpy as np
+
+    codec = get_codec(distro)  # type: ignore[arg-type]
+    raw = _rosbags_laser_scan(codec)
+    sc = codec.decode_laser_scan(raw)
+    assert isinstance(sc, LaserScan)
+    assert (sc.stamp_ns, sc.frame_id) == (1_700_000_000_987_654_321, "laser")
+    assert (sc.angle_min, sc.angle_max, sc.angle_increment) == (-1.5, 1.5, 0.75)
+    assert (sc.time_increment, sc.scan_time, sc.range_min, sc.range_max) == (
+        0.0625, 0.125, 0.25, 12.0)
+    np.testing.assert_array_equal(sc.ranges, [1.0, 2.5, np.nan, np.inf, 0.125])
+    np.testing.assert_array_equal(sc.intensities, [10.0, 20.0, 0.0, 0.0, 5.0])
+    assert sc.ranges.dtype == np.float32
+    assert codec.encode_laser_scan(sc) == raw
+    # Built from plain lists too (the simulator's and the tests' robot side).
+    again = LaserScan(sc.stamp_ns, "laser", -1.5, 1.5, 0.75, 0.0625, 0.125, 0.25, 12.0,
+                      np.array([1.0, 2.5, np.nan, np.inf, 0.125]),
+                      np.array([10.0, 20.0, 0.0, 0.0, 5.0]))
+    assert codec.encode_laser_scan(again) == raw
+
+
+def test_laser_scan_bytes_match_a_hand_built_cdr() -> None:
+    """The layout written out with struct, independent of rosbags (CDR v1, little endian)."""
+    raw = _rosbags_laser_scan(CODEC)
+    body = struct.pack("<iI", 1_700_000_000, 987_654_321)
+    body += struct.pack("<I", 6) + b"laser\0" + b"\0" * 2  # string, then align 4
+    body += struct.pack("<7f", -1.5, 1.5, 0.75, 0.0625, 0.125, 0.25, 12.0)
+    body += struct.pack("<I5f", 5, 1.0, 2.5, float("nan"), float("inf"), 0.125)
+    body += struct.pack("<I5f", 5, 10.0, 20.0, 0.0, 0.0, 5.0)
+    assert raw == b"\x00\x01\x00\x00" + body
+
+
+def test_laser_scan_type_hash_is_the_known_one() -> None:
+    # The value rmw_zenoh on Jazzy puts in sensor_msgs/LaserScan keys and tokens.
+    want = "RIHS01_64c191398013af96509d518dac71d5164f9382553fce5c1f8cca5be7924bd828"
+    assert CODEC.type_hash(LASER_SCAN) == want
+    assert RosCodec("humble").type_hash(LASER_SCAN) == want
+
+
+@pytest.mark.parametrize(
+    "data", [b"", b"\x00\x01\x00\x00" + bytes(30), b"garbage-garbage-garbage"])
+def test_bad_laser_scan_bytes_raise_ros_message_error(data: bytes) -> None:
+    with pytest.raises(RosMessageError, match="LaserScan"):
+        CODEC.decode_laser_scan(data)
+    raw = _rosbags_laser_scan(CODEC)
+    with pytest.raises(RosMessageError, match="LaserScan"):
+        CODEC.decode_laser_scan(raw[:-1])
+    with pytest.raises(RosMessageError, match="LaserScan"):
+        CODEC.decode_laser_scan(CODEC.encode_tf([]))
