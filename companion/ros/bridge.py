@@ -26,7 +26,9 @@ I/O shell: ``ZenohBridge(session, config, codec, on_tf=..., on_tracked_pose=...)
 ``hash_source`` and ``close()``. The odometry relay (``fusion.odometry_scale =
 "estimate"``): with ``on_odometry=...`` the bridge also subscribes to the robot's raw
 ``nav_msgs/Odometry`` (``BridgePlan.odom_in_key``) and declares the publisher of the
-relayed one, ``publish_odometry(cdr)`` (``BridgePlan.odom_out_key``).
+relayed one, ``publish_odometry(cdr)`` (``BridgePlan.odom_out_key``). The wall fit
+(``fusion.across = "walls"``): with ``on_scan=...`` it subscribes to the robot's
+``sensor_msgs/LaserScan`` (``BridgePlan.scan_key``).
 """
 
 from __future__ import annotations
@@ -45,6 +47,7 @@ import msgspec
 from companion.errors import CompanionError, RosMessageError
 from companion.ros.messages import (
     LANDMARK_LIST,
+    LASER_SCAN,
     MARKER_ARRAY,
     ODOMETRY,
     POSE_STAMPED,
@@ -91,6 +94,8 @@ class BridgeConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             the odometry relay (relative, as cartographer_ros's ``odom``).
         odom_out_topic: Where the relay publishes the rescaled odometry; Cartographer's
             ``odom`` is remapped to it. Must differ from ``odom_in_topic``.
+        scan_topic: The robot's 2D LiDAR (``sensor_msgs/LaserScan``), read for the wall
+            fit (relative, as cartographer_ros's ``scan``).
     """
 
     kind: BridgeKind = "ros2dds"
@@ -104,6 +109,7 @@ class BridgeConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     markers_topic: str = "uwb_carto/markers"
     odom_in_topic: str = "odom"
     odom_out_topic: str = "odom_scaled"
+    scan_topic: str = "scan"
 
 
 def _check_name(what: str, name: str) -> str:
@@ -353,6 +359,9 @@ class BridgePlan(msgspec.Struct, frozen=True):
         odom_in_fqn: Fully qualified raw odometry topic (rmw_zenoh token).
         odom_out_fqn: Fully qualified relayed odometry topic (rmw_zenoh token).
         odom_hash: Type hash chunk of ``nav_msgs/Odometry`` ("" for ros2dds).
+        scan_key: Key (or wildcard) subscribed for the LiDAR scans.
+        scan_fqn: Fully qualified scan topic (rmw_zenoh token).
+        scan_hash: Type hash chunk of ``sensor_msgs/LaserScan`` ("" for ros2dds).
     """
 
     kind: BridgeKind
@@ -370,6 +379,9 @@ class BridgePlan(msgspec.Struct, frozen=True):
     odom_in_fqn: str = ""
     odom_out_fqn: str = ""
     odom_hash: str = ""
+    scan_key: str = ""
+    scan_fqn: str = ""
+    scan_hash: str = ""
 
 
 def plan(config: BridgeConfig, codec: RosCodec, landmark_hash: str | None = None) -> BridgePlan:
@@ -409,6 +421,8 @@ def plan(config: BridgeConfig, codec: RosCodec, landmark_hash: str | None = None
             odom_out_key=ros2dds_key(config.odom_out_topic, ns),
             odom_in_fqn=fully_qualified(config.odom_in_topic, ""),
             odom_out_fqn=fully_qualified(config.odom_out_topic, ""),
+            scan_key=ros2dds_key(config.scan_topic, ns),
+            scan_fqn=fully_qualified(config.scan_topic, ""),
         )
     lm_fqn = fully_qualified(config.landmark_topic, ns)
     h = landmark_hash or type_hash(codec, LANDMARK_LIST, config.distro)
@@ -421,6 +435,7 @@ def plan(config: BridgeConfig, codec: RosCodec, landmark_hash: str | None = None
     od_in_fqn = fully_qualified(config.odom_in_topic, ns)
     od_out_fqn = fully_qualified(config.odom_out_topic, ns)
     od_hash = type_hash(codec, ODOMETRY, config.distro)
+    sc_fqn = fully_qualified(config.scan_topic, ns)
     return BridgePlan(
         kind="rmw_zenoh",
         landmark_key=rmw_zenoh_key(config.domain, lm_fqn, LANDMARK_LIST, h),
@@ -439,6 +454,10 @@ def plan(config: BridgeConfig, codec: RosCodec, landmark_hash: str | None = None
         odom_in_fqn=od_in_fqn,
         odom_out_fqn=od_out_fqn,
         odom_hash=od_hash,
+        # Heard whatever hash the LiDAR driver's distro puts in its key, like /tf.
+        scan_key=f"{config.domain}/{sc_fqn.strip('/')}/*/*",
+        scan_fqn=sc_fqn,
+        scan_hash=type_hash(codec, LASER_SCAN, config.distro),
     )
 
 
@@ -462,7 +481,8 @@ def find_landmark_hash(keys: list[str], landmark_fqn: str, domain: int) -> str |
 class ZenohBridge:
     """Publishes LandmarkLists, receives ``/tf`` / ``tracked_pose`` over one Zenoh session.
 
-    With ``on_odometry`` it also receives the raw odometry and publishes the relayed one.
+    With ``on_odometry`` it also receives the raw odometry and publishes the relayed one;
+    with ``on_scan`` it also receives the LiDAR scans.
 
     Callbacks run on Zenoh threads; they receive the raw CDR bytes and must be quick
     (the app decodes under its own lock).
@@ -477,6 +497,7 @@ class ZenohBridge:
         markers: Also declare the MarkerArray publisher (``publish_markers``).
         on_odometry: Called with the CDR bytes of each raw odometry sample; given, the
             bridge also declares the relayed odometry's publisher (``publish_odometry``).
+        on_scan: Called with the CDR bytes of each ``sensor_msgs/LaserScan`` sample.
     """
 
     def __init__(
@@ -489,6 +510,7 @@ class ZenohBridge:
         clock: Callable[[], int] = time.time_ns,
         markers: bool = False,
         on_odometry: Callable[[bytes], None] | None = None,
+        on_scan: Callable[[bytes], None] | None = None,
     ) -> None:
         self._session = session
         self._markers = markers
@@ -499,6 +521,7 @@ class ZenohBridge:
         self._on_tf = on_tf
         self._on_tracked_pose = on_tracked_pose
         self._on_odometry = on_odometry
+        self._on_scan = on_scan
         self._odom_pub: Any = None
         self._odom_seq = 0
         self._clock = clock
@@ -548,6 +571,13 @@ class ZenohBridge:
             self._handles.append(
                 self._session.declare_subscriber(
                     self.plan.odom_in_key, lambda s: cb_od(bytes(s.payload.to_bytes()))
+                )
+            )
+        if self._on_scan is not None:
+            cb_sc = self._on_scan
+            self._handles.append(
+                self._session.declare_subscriber(
+                    self.plan.scan_key, lambda s: cb_sc(bytes(s.payload.to_bytes()))
                 )
             )
         if self._on_tf is not None:
@@ -681,6 +711,15 @@ class ZenohBridge:
                 entity_token(
                     c.domain, zid, 0, 6, "MP", ns, c.node_name, self.plan.odom_out_fqn,
                     ODOMETRY, self.plan.odom_hash, qos_keyexpr("reliable", 10),
+                )
+            )
+        if self._on_scan is not None:
+            # Best effort: LiDAR drivers publish with SensorDataQoS (best effort), which
+            # a reliable subscription would not match.
+            keys.append(
+                entity_token(
+                    c.domain, zid, 0, 7, "MS", ns, c.node_name, self.plan.scan_fqn,
+                    LASER_SCAN, self.plan.scan_hash, qos_keyexpr("best_effort", 5),
                 )
             )
         liveliness = self._session.liveliness()

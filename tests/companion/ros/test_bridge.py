@@ -365,3 +365,72 @@ def test_rmw_zenoh_bridge_relays_odometry_with_attachment_and_tokens() -> None:
     finally:
         comp.close()
         robot.close()
+
+
+# -- the LiDAR scans for the wall fit ----------------------------------------------
+SCAN_TYPE = "sensor_msgs::msg::dds_::LaserScan_"
+JAZZY_SCAN = "RIHS01_64c191398013af96509d518dac71d5164f9382553fce5c1f8cca5be7924bd828"
+
+
+def test_scan_keys_are_pinned_for_both_mappings() -> None:
+    codec = get_codec("jazzy")
+    p = plan(BridgeConfig(kind="ros2dds"), codec)
+    assert (p.scan_key, p.scan_fqn, p.scan_hash) == ("scan", "/scan", "")
+    p = plan(BridgeConfig(kind="ros2dds", namespace="/bot1", scan_topic="/front/scan"), codec)
+    assert p.scan_key == "bot1/front/scan"  # the bridge prefixes absolute names too
+    p = plan(BridgeConfig(kind="rmw_zenoh", distro="jazzy"), codec)
+    assert (p.scan_key, p.scan_fqn, p.scan_hash) == ("0/scan/*/*", "/scan", JAZZY_SCAN)
+    p = plan(BridgeConfig(kind="rmw_zenoh", distro="humble", domain=7, namespace="bot1"),
+             get_codec("humble"))
+    assert (p.scan_key, p.scan_hash) == ("7/bot1/scan/*/*", "TypeHashNotSupported")
+    p = plan(BridgeConfig(kind="rmw_zenoh", namespace="bot1", scan_topic="/base_scan"), codec)
+    assert p.scan_key == "0/base_scan/*/*"  # absolute: no namespace
+
+
+def test_ros2dds_bridge_hears_scans_without_a_token() -> None:
+    codec = get_codec("jazzy")
+    robot, comp, _ = pair()
+    try:
+        got: list[bytes] = []
+        bridge = ZenohBridge(comp, BridgeConfig(kind="ros2dds", namespace="bot1"), codec,
+                             on_scan=got.append)
+        bridge.start()
+        assert wait_for(lambda: robot.put("bot1/scan", b"scan-cdr") or bool(got))
+        assert got[0] == b"scan-cdr"
+        assert bridge.token_keys == ()
+        bridge.close()
+        n = len(got)
+        robot.put("bot1/scan", b"after-close")
+        assert not wait_for(lambda: len(got) > n, timeout=0.3)
+    finally:
+        comp.close()
+        robot.close()
+
+
+def test_rmw_zenoh_bridge_hears_humble_and_jazzy_scans_and_declares_the_token() -> None:
+    codec = get_codec("jazzy")
+    robot, comp, _ = pair()
+    try:
+        tokens_seen = _Rx()
+        lsub = robot.liveliness().declare_subscriber("@ros2_lv/0/**", tokens_seen, history=True)
+        got: list[bytes] = []
+        bridge = ZenohBridge(comp, BridgeConfig(kind="rmw_zenoh"), codec, on_scan=got.append)
+        bridge.start(discover_timeout_s=0.2)
+        humble, jazzy = (f"0/scan/{SCAN_TYPE}/TypeHashNotSupported",
+                         f"0/scan/{SCAN_TYPE}/{JAZZY_SCAN}")
+        assert wait_for(lambda: robot.put(humble, b"humble") or b"humble" in got)
+        assert wait_for(lambda: robot.put(jazzy, b"jazzy") or b"jazzy" in got)
+        assert wait_for(lambda: any("scan" in k for k, _, _ in tokens_seen.samples))
+        scan_tokens = {
+            (e.kind, e.topic, e.dds_type, e.type_hash, e.qos)
+            for k, _, _ in tokens_seen.samples
+            if (e := parse_token(k)) is not None and e.node == "uwb_carto" and "scan" in e.topic
+        }
+        assert scan_tokens == {
+            ("MS", "/scan", SCAN_TYPE, JAZZY_SCAN, qos_keyexpr("best_effort", 5))}
+        assert not any("odom" in k for k in bridge.token_keys)  # only what was asked for
+        bridge.close()
+        lsub.undeclare()
+    finally:
+        comp.close()
+        robot.close()
