@@ -17,6 +17,15 @@ and publishes each message relayed through ``CompanionLoop.on_odometry`` on
 ``odom_relayed``; a message that does not decode or has a non-finite pose is counted
 (``odom_errors``), logged, and not published.
 
+Wall fit (``fusion.across = "walls"``, not in ``baseline`` mode): the app also subscribes
+to the robot's ``sensor_msgs/LaserScan`` (``BridgeConfig.scan_topic``) and hands each
+scan, as tracking-frame points (``companion.ros.scan.feed_scan`` with
+``robot.lidar_pose``), to ``CompanionLoop.on_scan``, counting ``scans``; a scan that does
+not decode is counted (``scan_errors``), logged, and dropped. Only the newest scan waits
+for the worker: one arriving while another is still pending replaces it, and one that
+finds the queue full is dropped (both counted, ``scan_drops``), so scans never take more
+than one queue place from the ranges and the pose, and never block a Zenoh thread.
+
 Threading: Zenoh callbacks only enqueue (bytes, arrival time); one worker thread decodes,
 runs the loop and publishes, so the loop needs no lock. A full queue drops the newest
 item and counts it (``queue_drops``); an exception while handling one message is logged
@@ -45,6 +54,7 @@ from companion.ros.bridge import BridgeConfig, ZenohBridge
 from companion.ros.markers import MarkerStream
 from companion.ros.messages import RosCodec, get_codec
 from companion.ros.odometry import relay_odometry
+from companion.ros.scan import feed_scan
 from shared import keys
 from shared.config import SiteConfig
 from shared.errors import RecordError
@@ -117,7 +127,10 @@ class CompanionApp:
         self._status_pub: Any = None
         self._lock = threading.Lock()  # guards the shell's counters read by other threads
         self._counters = {"queue_drops": 0, "cycle_errors": 0, "odom_relayed": 0,
-                          "odom_errors": 0}
+                          "odom_errors": 0, "scans": 0, "scan_errors": 0, "scan_drops": 0}
+        self._scan_feed = site.fusion.across == "walls" and self.loop.mode != "baseline"
+        self._scan_pending: bytes | None = None  # the newest scan not yet handled (_lock)
+        self._scan_said = False  # the first good scan was logged (worker only)
         self._scale_said = 1.0  # the odometry scale last logged (worker only)
         self._last_now = 0
         cc = site.companion
@@ -155,9 +168,11 @@ class CompanionApp:
         # Odometry goes through the worker's queue like /tf, so the loop (whose relay
         # the fusion cycles feed) stays single-threaded.
         on_od = self._raw_handler("odom") if self.loop.relay is not None else None
+        # Scans too (the wall fit reads the fusion's latest pose), through the one slot.
+        on_sc = self._on_scan if self._scan_feed else None
         self._bridge = ZenohBridge(s, self.config.bridge, self._codec, on_tf=on_tf,
                                    on_tracked_pose=on_tp, markers=self.markers is not None,
-                                   on_odometry=on_od)
+                                   on_odometry=on_od, on_scan=on_sc)
         self._bridge.start(self.site.companion.discover_timeout_s)
         self._token = s.liveliness().declare_token(keys.companion_alive(robot))
         log.info(
@@ -168,6 +183,9 @@ class CompanionApp:
             p = self._bridge.plan
             log.info("companion %s: odometry relay %r -> %r", robot, p.odom_in_key,
                      p.odom_out_key)
+        if on_sc is not None:
+            log.info("companion %s: across from the walls, scans on %r, lidar_pose %s", robot,
+                     self._bridge.plan.scan_key, self.site.robot.lidar_pose)
 
     def stop(self, timeout_s: float = 2.0) -> None:
         """Undeclare everything and stop the worker (the session stays open)."""
@@ -200,9 +218,10 @@ class CompanionApp:
             self._status_pub = None
 
     def counters(self) -> dict[str, int]:
-        """The loop's counters and the shell's (safe from any thread)."""
+        """The loop's counters, the shell's and the wall fixes (safe from any thread)."""
         with self._lock:
-            return {**self.loop.counters(), **self._counters}
+            return {**self.loop.counters(), **self._counters,
+                    "wall_fixes": self.loop.fusion.wall_fixes}
 
     @property
     def bridge(self) -> ZenohBridge | None:
@@ -234,6 +253,25 @@ class CompanionApp:
             self._put((kind, data, self._clock()))
 
         return handler
+
+    def _on_scan(self, data: bytes) -> None:
+        # Only the newest scan matters to the wall fit, and a scan is large: keep one
+        # pending, and put a marker on the queue only when there was none, so 40 Hz of
+        # scans behind a slow worker cost one queue place and one scan of memory.
+        now = self._clock()
+        with self._lock:
+            replaced = self._scan_pending is not None
+            if replaced:
+                self._counters["scan_drops"] += 1
+            self._scan_pending = data
+        if replaced:
+            return
+        try:
+            self._q.put_nowait(("scan", None, now))
+        except queue.Full:
+            with self._lock:
+                self._scan_pending = None
+                self._counters["scan_drops"] += 1
 
     # ------------------------------------------------------------------- worker
     def _run(self) -> None:
@@ -281,7 +319,30 @@ class CompanionApp:
             return loop.on_tracked_pose(payload, now)
         if kind == "odom":
             return self._relay_odometry(payload)
+        if kind == "scan":
+            return self._feed_scan()
         return loop.tick(now)
+
+    def _feed_scan(self) -> list[Output]:
+        with self._lock:
+            data, self._scan_pending = self._scan_pending, None
+        if data is None:
+            return []
+        try:
+            n = feed_scan(self._codec, data, self.loop, self.site.robot.lidar_pose)
+        except CompanionError as err:
+            with self._lock:
+                self._counters["scan_errors"] += 1
+                e = self._counters["scan_errors"]
+            # As for odometry: a LiDAR sending garbage at 40 Hz must not flood the log.
+            if e <= 5 or e % 100 == 0:
+                return [Notice("warning", f"LiDAR scan dropped (#{e}): {err}")]
+            return []
+        self._count("scans")
+        if not self._scan_said:
+            self._scan_said = True
+            return [Notice("info", f"across from the walls: first scan, {n} returns")]
+        return []
 
     def _relay_odometry(self, payload: bytes) -> list[Output]:
         try:
