@@ -518,6 +518,12 @@ def test_acl_admits_the_companion_bridge_keys(
                         odom_in, b"odo")
     _put_until_received(lambda: companion.put(p.odom_out_key, b"relayed"), out_in, b"relayed")
     _put_until_received(lambda: companion.put(p.markers_key, b"markers"), out_in, b"markers")
+    # The LiDAR scans in, for the wall fit (fusion.across = "walls").
+    scan_concrete = "sensor_msgs::msg::dds_::LaserScan_/RIHS01_" + "3" * 64
+    scan_in = Inbox()
+    companion.declare_subscriber(p.scan_key, scan_in)
+    _put_until_received(lambda: ros.put(p.scan_key.replace("*/*", scan_concrete), b"scan"),
+                        scan_in, b"scan")
     if kind == "rmw_zenoh":
         token_key = "@ros2_lv/0/abcdef/0/10/MS/%/%/cartographer_node/%landmark/x/y/z"
         token = ros.liveliness().declare_token(token_key)  # keep it: dropping undeclares
