@@ -23,9 +23,11 @@ CODEC = get_codec("jazzy")
 ODOM_TYPE = "nav_msgs::msg::dds_::Odometry_"
 JAZZY_ODOM = "RIHS01_3cc97dc7fb7502f8714462c526d369e35b603cfc34d946e3f2eda2766dfec6e0"
 HEADING = math.radians(30.0)
-# Two consistent segments of k = 1.1: the estimator is ready and its scale is ~1.098
-# (combined with the prior of 1), far enough from 1 that an unscaled relay fails.
-SEGMENTS = [Segment("A", 1.1, 10.0, 100, 0.01), Segment("B", 1.1, 10.0, 100, 0.01)]
+# Three consistent segments of k = 1.1 (ScaleConfig.min_segments): the estimator is ready
+# and its scale is ~1.099 (combined with the prior of 1), far enough from 1 that an
+# unscaled relay fails.
+SEGMENTS = [Segment("A", 1.1, 10.0, 100, 0.01), Segment("B", 1.1, 10.0, 100, 0.01),
+            Segment("C", 1.1, 10.0, 100, 0.01)]
 
 
 @pytest.fixture
