@@ -118,6 +118,8 @@ class ScaleEstimator:
     _u: list[float] = field(default_factory=list)
     _yaw0: float = 0.0
     _slope_sign: int = 0
+    # (segment count, last segment) -> (estimate, ready): the relay asks every pose.
+    _cache: tuple[int, object, float, bool] | None = None
 
     def add(self, travel_m: float, yaw: float, anchor: str | None, along_m: float | None) -> None:
         """One cycle.
@@ -217,8 +219,17 @@ class ScaleEstimator:
 
     @property
     def scale(self) -> float:
-        """What the relay applies: ``estimate`` once ``ready``, else 1."""
-        return self.estimate if self.ready else 1.0
+        """What the relay applies: ``estimate`` once ``ready``, else 1.
+
+        Cached until a segment is added (it is read for every odometry pose).
+        """
+        segs = self.segments
+        key = (len(segs), segs[-1] if segs else None)
+        c = self._cache
+        if c is None or (c[0], c[1]) != key:
+            c = (key[0], key[1], self.estimate, self.ready)
+            self._cache = c
+        return c[2] if c[3] else 1.0
 
 
 def scale_increment(prev: tuple[float, float, float], cur: tuple[float, float, float],

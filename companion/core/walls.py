@@ -76,10 +76,15 @@ def _fit_wall(u: np.ndarray, v: np.ndarray, cfg: WallsConfig) -> tuple[float, fl
         if int(keep.sum()) < cfg.min_points:
             return None
         uu, vv = u[keep], v[keep]
-        if np.ptp(uu) < 1.0:
-            b, a = 0.0, float(np.mean(vv))
+        # Closed-form least squares (np.polyfit's SVD costs ~10x more per scan).
+        mu, mv = float(uu.mean()), float(vv.mean())
+        du = uu - mu
+        suu = float(du @ du)
+        if suu < uu.size * 0.1:  # the inliers span well under a metre: no slope
+            b, a = 0.0, mv
         else:
-            b, a = (float(c) for c in np.polyfit(uu, vv, 1))
+            b = float(du @ (vv - mv)) / suu
+            a = mv - b * mu
     if abs(b) > cfg.max_slope:
         return None
     return a, b
