@@ -60,8 +60,21 @@ def drive(mode: str = "uwb", **fusion: object) -> list[FusionOutput]:
     return out
 
 
+# Status fields added after the pinned commit, at the values the fusion cycle leaves them
+# (the loop sets them): dropped so the digest still pins the algorithm's output.
+_LATER_STATUS_DEFAULTS = [1.0, 0]  # odometry_scale, odometry_segments
+
+
+def _pinned(o: FusionOutput) -> object:
+    b = msgspec.to_builtins(o)
+    st = b["status"]
+    assert st[-len(_LATER_STATUS_DEFAULTS):] == _LATER_STATUS_DEFAULTS
+    b["status"] = st[: -len(_LATER_STATUS_DEFAULTS)]
+    return b
+
+
 def digest(outputs: list[FusionOutput]) -> str:
-    blob = msgspec.json.encode([_rounded(msgspec.to_builtins(o)) for o in outputs])
+    blob = msgspec.json.encode([_rounded(_pinned(o)) for o in outputs])
     return hashlib.sha256(blob).hexdigest()[:16]
 
 
