@@ -48,7 +48,8 @@ def _raw(i: int) -> Odometry:
 @pytest.mark.parametrize("bridge", ["ros2dds", "rmw_zenoh"])
 def test_uwb_carto_run_relays_odometry_and_survives_garbage(tmp_path: Path, bridge: str) -> None:
     text = SITE_EXAMPLE.read_text()
-    assert "\n[fusion]\n" in text and "odometry_scale" not in text
+    # The example shows the key commented out only; the test turns it on.
+    assert "\n[fusion]\n" in text and "\nodometry_scale" not in text
     site = tmp_path / "site.toml"
     site.write_text(text.replace("\n[fusion]\n", '\n[fusion]\nodometry_scale = "estimate"\n', 1))
     port = free_port()

@@ -41,7 +41,8 @@ def test_uwb_carto_run_feeds_scans_to_the_wall_fit_and_survives_garbage(
 ) -> None:
     text = SITE_EXAMPLE.read_text()
     assert "\n[fusion]\n" in text and "\n[robot]\n" in text
-    assert "across =" not in text and "lidar_pose" not in text
+    # The example shows these keys commented out only; the test turns them on.
+    assert "\nacross =" not in text and "\nlidar_pose" not in text
     text = text.replace("\n[fusion]\n", '\n[fusion]\nacross = "walls"\n', 1)
     # The LiDAR mounted backwards 0.2 m ahead: the scans below are taken facing -x.
     text = text.replace("\n[robot]\n", "\n[robot]\nlidar_pose = [0.2, 0.0, 180.0]\n", 1)
