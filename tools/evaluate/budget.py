@@ -166,12 +166,20 @@ def _nodes_after(ep: Any) -> float:
 
 
 def settings(scenario: str, seed: int, cartographer: str, recommended: bool,
-             extra: Overrides) -> tuple[LoadedScenario, Overrides]:
-    """The scenario at the budget's settings and the real Cartographer overrides."""
+             extra: Overrides, fusion: tuple[tuple[str, Any], ...] = ()
+             ) -> tuple[LoadedScenario, Overrides]:
+    """The scenario at the budget's settings and the real Cartographer overrides.
+
+    ``fusion`` replaces ``FusionConfig`` fields in every row (``--fusion``), e.g. the
+    companion options ``odometry_scale`` and ``across``.
+    """
+    from tools.evaluate.corridor import with_fusion
     from tools.sim.family import load_any
     from tools.sim.scenario import with_overrides
 
     ls = with_overrides(load_any(scenario), seed=seed)
+    if fusion:
+        ls = with_fusion(ls, fusion)
     ov: Overrides = {}
     if recommended:
         if cartographer == "real":
@@ -185,13 +193,14 @@ def settings(scenario: str, seed: int, cartographer: str, recommended: bool,
     return ls, {**ov, **extra}
 
 
-def _job(args: tuple[str, int, str, str, bool, Overrides, str]) -> dict[str, Any]:
+def _job(args: tuple[str, int, str, str, bool, Overrides, str, tuple[tuple[str, Any], ...]]
+         ) -> dict[str, Any]:
     """One (seed, row) run; returns the row's figures (a worker of ``budget``)."""
     from tools.evaluate.corridor import _predictor
     from tools.sim.lockstep import run_episode
 
-    scenario, seed, mode, kind, recommended, extra, row = args
-    ls, ov = settings(scenario, seed, kind, recommended, extra)
+    scenario, seed, mode, kind, recommended, extra, row, fusion = args
+    ls, ov = settings(scenario, seed, kind, recommended, extra, fusion)
     hook = None
     if row in WORLD_ROWS:
         ls = WORLD_ROWS[row](ls)
@@ -235,7 +244,8 @@ def _job(args: tuple[str, int, str, str, bool, Overrides, str]) -> dict[str, Any
 
 def budget(scenario: str, seeds: Sequence[int], mode: str, recommended: bool,
            cartographer: str = "virtual", extra: Overrides | None = None, jobs: int = 1,
-           rows: Sequence[str] | None = None) -> dict[str, Any]:
+           rows: Sequence[str] | None = None,
+           fusion: tuple[tuple[str, Any], ...] = ()) -> dict[str, Any]:
     """Mean true error per ablation row over ``seeds`` (see the module docstring)."""
     skip = {"looser chain"} if cartographer == "real" else {"optimised node"}
     derived = ("optimised node", "nodes after the run")
@@ -244,7 +254,7 @@ def budget(scenario: str, seeds: Sequence[int], mode: str, recommended: bool,
         if r not in ROWS:
             raise SystemExit(f"budget: unknown row {r!r}; rows: {', '.join(ROWS)}")
     run_rows = ["as is"] + [r for r in want if r not in derived and r != "as is"]
-    todo = [(scenario, s, mode, cartographer, recommended, dict(extra or {}), r)
+    todo = [(scenario, s, mode, cartographer, recommended, dict(extra or {}), r, fusion)
             for s in seeds for r in run_rows]
     if jobs > 1 and len(todo) > 1:
         import multiprocessing as mp
@@ -272,6 +282,7 @@ def budget(scenario: str, seeds: Sequence[int], mode: str, recommended: bool,
              if recommended else "scenario's")
     return {"scenario": scenario, "seeds": list(seeds), "mode": mode,
             "cartographer": cartographer, "settings": label, "overrides": dict(extra or {}),
+            "fusion": dict(fusion),
             "mean_true_error_m": out, "mean_max_error_m": mx, "per_seed": table}
 
 
@@ -295,6 +306,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="the same as --settings defaults")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="real: a Cartographer option override (dotted Lua path)")
+    p.add_argument("--fusion", action="append", default=[], metavar="KEY=VALUE",
+                   help="a FusionConfig field for every row, e.g. odometry_scale=estimate")
     p.add_argument("--rows", default="", help="comma-separated subset of the rows")
     p.add_argument("--jobs", type=int, default=1)
     a = p.parse_args(argv)
@@ -309,13 +322,15 @@ def main(argv: list[str] | None = None) -> int:
     recommended = a.settings == "recommended" and not a.default_settings
     rows = [r.strip() for r in a.rows.split(",") if r.strip()] or None
     doc = budget(a.scenario, list(range(a.first_seed, a.first_seed + a.seeds)), a.mode,
-                 recommended, a.cartographer, parse_overrides(a.set), a.jobs, rows)
+                 recommended, a.cartographer, parse_overrides(a.set), a.jobs, rows,
+                 tuple(parse_overrides(a.fusion).items()))
     e = doc["mean_true_error_m"]
     mx = doc["mean_max_error_m"]
     ref = e["as is"]
     print(f"error budget: {a.scenario}, {a.mode}, {a.cartographer} Cartographer, seeds "
           f"{doc['seeds']}, {doc['settings']}" + (f", --set {doc['overrides']}"
-                                                  if doc["overrides"] else ""))
+                                                  if doc["overrides"] else "")
+          + (f", --fusion {doc['fusion']}" if doc["fusion"] else ""))
     for k, v in e.items():
         m = mx.get(k, math.nan)
         ms = f"max {m:6.2f} m" if math.isfinite(m) else " " * 12

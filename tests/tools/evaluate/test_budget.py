@@ -74,3 +74,16 @@ def test_recommended_real_settings_and_the_own_weights_row() -> None:
     assert "every anchor observed" in ROWS and "true bearing" in ROWS
     vls, vov = settings("paper-corridor", 3, "virtual", True, {})
     assert vls.scenario.cartographer.optimize_every_n_nodes == 10 and vov == {}
+
+
+def test_fusion_fields_apply_to_every_row_on_top_of_the_settings() -> None:
+    from tools.sim import real_backend as rb
+
+    fusion = (("odometry_scale", "estimate"), ("across", "walls"))
+    ls, _ = settings("paper-corridor", 3, "real", True, {}, fusion)
+    f = ls.site.fusion
+    assert f.odometry_scale == "estimate" and f.across == "walls"
+    plain = load_scenario("paper-corridor").site.fusion
+    assert f.w_base == plain.w_base * rb.CORRIDOR_WEIGHT_SCALE  # the recommended ones kept
+    bare, _ = settings("paper-corridor", 3, "real", True, {})
+    assert bare.site.fusion.odometry_scale == "off" and bare.site.fusion.across == "pose"
