@@ -42,7 +42,7 @@ __all__ = ["OdometryRelay", "ScaleConfig", "ScaleEstimator", "Segment", "scale_i
 
 @dataclass(frozen=True)
 class ScaleConfig:
-    """Knobs of the scale estimator (defaults chosen on tuning seeds 100–108, virtual).
+    """Knobs of the scale estimator (chosen on tuning seeds 100–105: paper corridor, heavy-nlos).
 
     Attributes:
         min_along_m: Samples with a smaller along offset are not used (poor geometry near

@@ -2,7 +2,7 @@
 
 Why. The landmark entry lays the measured range along a bearing predicted from the pose
 (``companion.core.fusion``). The real-library error budget gives the bearing the second
-term; splitting it (README, "The across position in the bearing") shows that all of it is
+term; splitting it (README, "Attacking the two terms") shows that all of it is
 the pose's *across* coordinate: with the true across position in the bearing, and the
 pose's own along position and heading, the error is what the true bearing gives. The
 walls of a corridor measure exactly that coordinate, in every scan, whatever the drift
