@@ -323,6 +323,19 @@ class CompanionApp:
             return self._feed_scan()
         return loop.tick(now)
 
+    def _dropped(self, counter: str, what: str, err: Exception) -> list[Output]:
+        """Count one dropped message; a notice for the first few, then one in a hundred.
+
+        A robot or LiDAR sending garbage at 40–50 Hz must not flood the log (the counter
+        has them all).
+        """
+        with self._lock:
+            self._counters[counter] += 1
+            n = self._counters[counter]
+        if n <= 5 or n % 100 == 0:
+            return [Notice("warning", f"{what} dropped (#{n}): {err}")]
+        return []
+
     def _feed_scan(self) -> list[Output]:
         with self._lock:
             data, self._scan_pending = self._scan_pending, None
@@ -331,13 +344,7 @@ class CompanionApp:
         try:
             n = feed_scan(self._codec, data, self.loop, self.site.robot.lidar_pose)
         except CompanionError as err:
-            with self._lock:
-                self._counters["scan_errors"] += 1
-                e = self._counters["scan_errors"]
-            # As for odometry: a LiDAR sending garbage at 40 Hz must not flood the log.
-            if e <= 5 or e % 100 == 0:
-                return [Notice("warning", f"LiDAR scan dropped (#{e}): {err}")]
-            return []
+            return self._dropped("scan_errors", "LiDAR scan", err)
         self._count("scans")
         if not self._scan_said:
             self._scan_said = True
@@ -348,14 +355,7 @@ class CompanionApp:
         try:
             cdr = relay_odometry(self._codec, payload, self.loop)
         except CompanionError as err:
-            with self._lock:
-                self._counters["odom_errors"] += 1
-                n = self._counters["odom_errors"]
-            # A robot sending garbage at 50 Hz must not flood the log: the first few,
-            # then one in a hundred (the counter has them all).
-            if n <= 5 or n % 100 == 0:
-                return [Notice("warning", f"odometry message dropped (#{n}): {err}")]
-            return []
+            return self._dropped("odom_errors", "odometry message", err)
         if self._bridge is not None:
             self._bridge.publish_odometry(cdr)
         self._count("odom_relayed")

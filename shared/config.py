@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated, Final, Literal
 
 import msgspec
 
@@ -450,29 +450,22 @@ def _check_open(site: SiteConfig) -> None:
             )
         seen.add(z.anchor)
     f = site.fusion
-    # These two rely on the along-corridor axis (the mirror image of a range along it):
-    # asked for explicitly on an open site they would be silently meaningless.
-    if f.side == "tracked":
-        raise SiteRuleError(
-            "fusion.side: \"tracked\" needs layout = \"corridor\" (an open site takes the "
-            "bearing from the pose)"
-        )
-    if f.drift_factor == "consistency":
-        raise SiteRuleError(
-            "fusion.drift_factor: \"consistency\" needs layout = \"corridor\" (it compares "
-            "along-corridor fixes)"
-        )
-    if f.across == "walls":
-        raise SiteRuleError(
-            "fusion.across: \"walls\" needs layout = \"corridor\" (an open site has no side "
-            "walls)"
-        )
-    if f.odometry_scale == "estimate":
-        raise SiteRuleError(
-            "fusion.odometry_scale: \"estimate\" needs layout = \"corridor\" (it measures "
-            "the along-corridor offset from the anchor against the wheels' travel)"
-        )
+    # These rely on the corridor (its axis, the mirror image of a range along it, its side
+    # walls): asked for explicitly on an open site they would be silently meaningless.
+    for field, value, why in _CORRIDOR_ONLY:
+        if getattr(f, field) == value:
+            raise SiteRuleError(
+                f"fusion.{field}: \"{value}\" needs layout = \"corridor\" ({why})")
 
+
+_CORRIDOR_ONLY: Final = (
+    ("side", "tracked", "an open site takes the bearing from the pose"),
+    ("drift_factor", "consistency", "it compares along-corridor fixes"),
+    ("across", "walls", "an open site has no side walls"),
+    ("odometry_scale", "estimate",
+     "it measures the along-corridor offset from the anchor against the wheels' travel"),
+)
+"""``FusionConfig`` choices an open site refuses: (field, value, why)."""
 
 def _check_corridor_zones(site: SiteConfig) -> None:
     """``layout = "corridor"``: zones contiguous and in order along the axis."""

@@ -516,6 +516,8 @@ class ZenohBridge:
         self._markers = markers
         self._markers_pub: Any = None
         self._markers_seq = 0
+        self._markers_gid = b""
+        self._odom_gid = b""
         self.config = config
         self._codec = codec
         self._on_tf = on_tf
@@ -564,9 +566,11 @@ class ZenohBridge:
         self._declare_publisher()
         if self._markers:
             self._markers_pub = self._session.declare_publisher(self.plan.markers_key)
+            self._markers_gid = gid_for(self.plan.markers_key)
         if self._on_odometry is not None:
             # The publisher first, so the first relayed message has somewhere to go.
             self._odom_pub = self._session.declare_publisher(self.plan.odom_out_key)
+            self._odom_gid = gid_for(self.plan.odom_out_key)
             cb_od = self._on_odometry
             self._handles.append(
                 self._session.declare_subscriber(
@@ -747,14 +751,20 @@ class ZenohBridge:
             if pub is None:
                 raise BridgeError("bridge not started")
             self._seq += 1
-            try:
-                if self.plan.attachment:
-                    pub.put(cdr, attachment=encode_attachment(self._seq, self._clock(), self._gid))
-                else:
-                    pub.put(cdr)
-            except Exception as err:
-                self.publish_errors += 1
-                log.warning("bridge: publishing on %s failed: %s", self.plan.landmark_key, err)
+            self._put(pub, cdr, self._seq, self._gid, self.plan.landmark_key)
+
+    def _put(self, pub: Any, cdr: bytes, seq: int, gid: bytes, key: str) -> None:
+        # One publication, with the rmw_zenoh attachment when the mapping needs it; a
+        # failure is counted and logged, never raised (the next one publishes again).
+        # Called with ``_lock`` held.
+        try:
+            if self.plan.attachment:
+                pub.put(cdr, attachment=encode_attachment(seq, self._clock(), gid))
+            else:
+                pub.put(cdr)
+        except Exception as err:
+            self.publish_errors += 1
+            log.warning("bridge: publishing on %s failed: %s", key, err)
 
     def publish_markers(self, cdr: bytes) -> None:
         """Put one MarkerArray (CDR); failures counted in ``publish_errors``, never raised."""
@@ -763,15 +773,7 @@ class ZenohBridge:
             if pub is None:
                 raise BridgeError("bridge not started with markers=True")
             self._markers_seq += 1
-            try:
-                if self.plan.attachment:
-                    pub.put(cdr, attachment=encode_attachment(
-                        self._markers_seq, self._clock(), gid_for(self.plan.markers_key)))
-                else:
-                    pub.put(cdr)
-            except Exception as err:
-                self.publish_errors += 1
-                log.warning("bridge: publishing on %s failed: %s", self.plan.markers_key, err)
+            self._put(pub, cdr, self._markers_seq, self._markers_gid, self.plan.markers_key)
 
     @property
     def markers_published(self) -> int:
@@ -789,15 +791,7 @@ class ZenohBridge:
             if pub is None:
                 raise BridgeError("bridge not started with on_odometry")
             self._odom_seq += 1
-            try:
-                if self.plan.attachment:
-                    pub.put(cdr, attachment=encode_attachment(
-                        self._odom_seq, self._clock(), gid_for(self.plan.odom_out_key)))
-                else:
-                    pub.put(cdr)
-            except Exception as err:
-                self.publish_errors += 1
-                log.warning("bridge: publishing on %s failed: %s", self.plan.odom_out_key, err)
+            self._put(pub, cdr, self._odom_seq, self._odom_gid, self.plan.odom_out_key)
 
     @property
     def odometry_published(self) -> int:
