@@ -25,7 +25,13 @@ true error against ``as is`` is that term's share. Rows:
   and landmark weights (real: chain 1e5, ``matcher_translation_weight`` 5e2, Huber 10,
   loop-closure sampling 0.3, ``w_base`` unscaled; virtual:
   ``chain_translation_weight`` 1e5) instead of the retuned ones;
-* ``looser chain`` (virtual only): the consecutive-node constraint 10× looser.
+* ``looser chain`` (virtual only): the consecutive-node constraint 10× looser;
+* ``expert gain``: ``ai`` mode with the training's privileged teacher
+  (``tools.train.expert``, ``suppress-eager``) choosing ai_boost from the true pose and
+  range errors: the ceiling of what a learned gain in ``[0.3, 2.0]`` can do;
+* ``refused bad ranges``: each observation whose range (3D, tag to anchor) is more than
+  ``REFUSE_M`` off the true one is dropped (an oracle refusal): the ceiling of a head
+  that refuses a range.
 
 Settings: ``recommended`` (default; real: ``tools.sim.real_backend.recommended``, the
 README's recommended Cartographer settings; virtual: frozen anchors, cadence 10) or
@@ -102,7 +108,7 @@ WORLD_ROWS: dict[str, Callable[[LoadedScenario], LoadedScenario]] = {
 
 ROWS = ("as is", "optimised node", "nodes after the run", "perfect ranges", "true bearing",
         "every anchor in range", "every anchor observed", "perfect odometry", "cadence 1",
-        "pose graph's own weights", "looser chain")
+        "pose graph's own weights", "looser chain", "expert gain", "refused bad ranges")
 """Every row, in print order (``looser chain`` on the virtual backend only,
 ``optimised node`` on the real one only)."""
 
@@ -135,6 +141,45 @@ def true_bearing_hook(ls: LoadedScenario) -> Callable[[Any, list[Any]], list[Any
                                       r, ob.weight, 0.0, off)
             out.append(ob if lm is None else Observation(ob.t, ob.landmark,
                                                          (lm.x, lm.y, lm.z), ob.weight))
+        return out
+
+    return hook
+
+
+REFUSE_M = 0.3
+"""``refused bad ranges``: the range error above which an observation is dropped (the
+teacher's ``range_bad_m``, where its trust in a range reaches 0)."""
+
+
+def refuse_hook(ls: LoadedScenario, limit_m: float = REFUSE_M
+                ) -> Callable[[Any, list[Any]], list[Any]]:
+    """An observation hook dropping every observation whose range is ``limit_m`` off.
+
+    The observation's 3D range (its horizontal range and the anchor's height above the
+    tag) is compared with the true one, from the true pose and the tag's lever arm, so the
+    row is what refusing exactly the bad ranges would give. 3D, not horizontal: near an
+    anchor a small range error is a large horizontal one, and those crossings are the
+    fixes that pin the along position.
+    """
+    site = ls.site
+    anchors = {a.id: a for a in site.anchors}
+    off = site.robot.tag_offset_m
+    h_tag = site.robot.tag_height_m
+
+    def hook(ctx: Any, obs: list[Any]) -> list[Any]:
+        c, s = math.cos(ctx.yaw), math.sin(ctx.yaw)
+        tx = ctx.x + c * off[0] - s * off[1]
+        ty = ctx.y + s * off[0] + c * off[1]
+        out = []
+        for ob in obs:
+            a = anchors.get(ob.landmark)
+            if a is not None:
+                x, y, _z = ob.point
+                dz = a.z - h_tag
+                r = math.hypot(math.hypot(x - off[0], y - off[1]), dz)
+                if abs(r - math.hypot(a.x - tx, a.y - ty, dz)) > limit_m:
+                    continue
+            out.append(ob)
         return out
 
     return hook
@@ -210,6 +255,8 @@ def _job(args: tuple[str, int, str, str, bool, Overrides, str, tuple[tuple[str, 
         ls = with_fusion(_all_in_range(ls), (("anchors", "all"),))
     elif row == "true bearing":
         hook = true_bearing_hook(ls)
+    elif row == "refused bad ranges":
+        hook = refuse_hook(ls)
     elif row == "cadence 1":
         if kind == "real":
             ov = {**ov, "POSE_GRAPH.optimize_every_n_nodes": 1}
@@ -224,12 +271,23 @@ def _job(args: tuple[str, int, str, str, bool, Overrides, str, tuple[tuple[str, 
             ls, ov = own_weights(ls, ov)
         else:
             ls = _cartographer(ls, chain_translation_weight=1e5)
-    elif row != "as is":
+    elif row not in ("as is", "expert gain"):
         raise ValueError(f"unknown budget row {row!r}")
-    pred = _predictor(ls.site, None) if mode == "ai" else None
-    ep = run_episode(ls, mode, predictor=pred, with_smoother=False,  # type: ignore[arg-type]
+    pred = _predictor(ls.site, None) if mode == "ai" and row != "expert gain" else None
+    policy = None
+    run_mode = mode
+    world = None
+    if row == "expert gain":
+        from tools.sim.lockstep import make_world
+        from tools.train.expert import by_name
+        from tools.train.simrun import ExpertPolicy
+
+        world = make_world(ls)
+        policy = ExpertPolicy(by_name("suppress-eager"), ls.site, world.radio.anchors)
+        run_mode = "ai"
+    ep = run_episode(ls, run_mode, predictor=pred, with_smoother=False,  # type: ignore[arg-type]
                      cartographer=kind, overrides=ov if kind == "real" else None,  # type: ignore[arg-type]
-                     observation_hook=hook)
+                     observation_hook=hook, boost_policy=policy, world=world)
     out = {"seed": seed, "row": row, "error": ep.summary().error.mean,
            "max": ep.summary().error.max}
     if row == "as is":

@@ -87,3 +87,48 @@ def test_fusion_fields_apply_to_every_row_on_top_of_the_settings() -> None:
     assert f.w_base == plain.w_base * rb.CORRIDOR_WEIGHT_SCALE  # the recommended ones kept
     bare, _ = settings("paper-corridor", 3, "real", True, {})
     assert bare.site.fusion.odometry_scale == "off" and bare.site.fusion.across == "pose"
+
+
+def test_refusal_row_drops_exactly_the_ranges_that_are_off_by_more_than_the_limit() -> None:
+    from tools.evaluate.budget import REFUSE_M, refuse_hook
+
+    ls = with_overrides(load_scenario("paper-corridor"), seed=0)
+    hook = refuse_hook(ls)
+    a = next(x for x in ls.site.anchors if x.id == "A")
+    off = ls.site.robot.tag_offset_m
+    dz = a.z - ls.site.robot.tag_height_m
+    # Robot truly 3 m before the anchor facing +x; the tag is at the lever arm.
+    ctx = SimpleNamespace(x=a.x - 3.0, y=1.27, yaw=0.0, stamp_ns=1)
+    true_h = math.hypot(a.x - ctx.x - off[0], a.y - ctx.y - off[1])
+    true_3d = math.hypot(true_h, dz)
+
+    def obs(range_3d: float, landmark: str = "A") -> Observation:
+        h = math.sqrt(range_3d**2 - dz**2)
+        return Observation(0.0, landmark, (off[0] + h, off[1], 1.0), 5.0)
+
+    good = obs(true_3d + 0.9 * REFUSE_M)
+    bad = obs(true_3d + 1.1 * REFUSE_M)
+    short = obs(true_3d - 1.1 * REFUSE_M)
+    unknown = obs(true_3d + 5.0, "Z")
+    assert hook(ctx, [good, bad, short, unknown]) == [good, unknown]
+
+
+def test_expert_gain_row_runs_the_teacher_in_the_loop(monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    import tools.sim.lockstep as lockstep
+    from tools.evaluate.budget import _job
+
+    seen: dict[str, object] = {}
+    real = lockstep.run_episode
+
+    def spy(ls, mode, **kw):  # type: ignore[no-untyped-def]
+        seen["mode"], seen["policy"] = mode, kw.get("boost_policy")
+        ep = real(ls, mode, **kw)
+        seen["boosts"] = [r.boost_override for r in ep.records]
+        return ep
+
+    monkeypatch.setattr(lockstep, "run_episode", spy)
+    out = _job(("paper-corridor", 0, "uwb", "virtual", True, {}, "expert gain", ()))
+    assert seen["mode"] == "ai" and type(seen["policy"]).__name__ == "ExpertPolicy"
+    boosts = [b for b in seen["boosts"] if b is not None]  # type: ignore[attr-defined]
+    assert boosts and min(boosts) < 1.0  # the teacher suppressed some ranges
+    assert math.isfinite(out["error"]) and out["row"] == "expert gain"
