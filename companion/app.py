@@ -318,9 +318,9 @@ class CompanionApp:
                 rec.write_tracked_pose(now, payload)
             return loop.on_tracked_pose(payload, now)
         if kind == "odom":
-            return self._relay_odometry(payload)
+            return self._relay_odometry(payload, now)
         if kind == "scan":
-            return self._feed_scan()
+            return self._feed_scan(now)
         return loop.tick(now)
 
     def _dropped(self, counter: str, what: str, err: Exception) -> list[Output]:
@@ -336,11 +336,13 @@ class CompanionApp:
             return [Notice("warning", f"{what} dropped (#{n}): {err}")]
         return []
 
-    def _feed_scan(self) -> list[Output]:
+    def _feed_scan(self, now: int) -> list[Output]:
         with self._lock:
             data, self._scan_pending = self._scan_pending, None
         if data is None:
             return []
+        if self.recorder is not None:  # as received, so a replay sees what the fit saw
+            self.recorder.write_scan(now, data)
         try:
             n = feed_scan(self._codec, data, self.loop, self.site.robot.lidar_pose)
         except CompanionError as err:
@@ -351,13 +353,18 @@ class CompanionApp:
             return [Notice("info", f"across from the walls: first scan, {n} returns")]
         return []
 
-    def _relay_odometry(self, payload: bytes) -> list[Output]:
+    def _relay_odometry(self, payload: bytes, now: int) -> list[Output]:
+        rec = self.recorder
+        if rec is not None:
+            rec.write_odometry(now, payload)
         try:
             cdr = relay_odometry(self._codec, payload, self.loop)
         except CompanionError as err:
             return self._dropped("odom_errors", "odometry message", err)
         if self._bridge is not None:
             self._bridge.publish_odometry(cdr)
+        if rec is not None:
+            rec.write_odometry_scaled(now, cdr)
         self._count("odom_relayed")
         scale = self.loop.odometry_scale
         if abs(scale - self._scale_said) > 0.005:

@@ -498,6 +498,8 @@ def replay_cmd(
         f"no landmark: {summary.reasons}; {summary.range_records} range records, "
         f"{summary.bad_records} bad, {summary.pose_errors} pose errors; the bag holds "
         f"{summary.recorded_lists} lists ({summary.recorded_nonempty} non-empty)"
+        + (f"; {summary.odometry} odometry messages relayed" if summary.odometry else "")
+        + (f"; {summary.scans} scans to the wall fit" if summary.scans else "")
     )
     for w in summary.warnings:
         typer.echo(f"replay: warning: {w}", err=True)

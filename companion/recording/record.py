@@ -13,7 +13,20 @@ Topics of a recording (all declared at open, so every bag lists every topic):
                      MarkerArray``                       (``companion.ros.markers``), 2 Hz
 ``/uwbcarto/sim/truth`` ``geometry_msgs/msg/PoseStamped`` the simulator's true pose (site
                                                          frame); only a simulator publishes it
+``/odom``            ``nav_msgs/msg/Odometry``           the robot's raw odometry, CDR as
+                                                         received (``odometry_scale =
+                                                         "estimate"`` only)
+``/odom_scaled``     ``nav_msgs/msg/Odometry``           the relayed odometry Cartographer
+                                                         took, CDR as published
+``/scan``            ``sensor_msgs/msg/LaserScan``       the LiDAR scans the wall fit used
+                                                         (``across = "walls"`` only), CDR as
+                                                         received
 ==================== ================================== =====================================
+
+A replay feeds ``/odom`` back through the odometry relay and ``/scan`` through the wall fit
+when the site turns those options on, so the landmarks it recomputes use the same inputs
+as the live run; a bag without them (recorded before they were, or with the options off)
+replays with a warning saying what is missing.
 
 A bag therefore opens in Foxglove (3D panel, topic ``/uwb_carto/markers``, frame ``map``)
 or RViz (MarkerArray display, ``ros2 bag play``) with the site, the anchors, the active
@@ -31,7 +44,8 @@ so Foxglove shows the entries and ``ros2 bag play`` can feed a real Cartographer
 Log times are the companion's wall clock at arrival/publication.
 
 Public API: ``BagRecorder(path, codec)`` (``write_ranges``, ``write_status``, ``write_tf``,
-``write_tracked_pose``, ``write_landmarks``, ``write_markers``, ``write_truth``, ``close``;
+``write_tracked_pose``, ``write_landmarks``, ``write_markers``, ``write_truth``,
+``write_odometry``, ``write_odometry_scaled``, ``write_scan``, ``close``;
 a context manager), ``record_to_json``, ``range_update_from_json``, ``status_from_json``,
 ``replay_outputs``/``replay_bag(path, site, codec, ...)`` (the bag through
 ``companion.core.loop.CompanionLoop``). The topics and the bag directory naming are
@@ -53,7 +67,10 @@ from companion.errors import CompanionError
 from companion.recording.bag import (
     TOPIC_LANDMARK,
     TOPIC_MARKERS,
+    TOPIC_ODOM,
+    TOPIC_ODOM_SCALED,
     TOPIC_RANGES,
+    TOPIC_SCAN,
     TOPIC_STATUS,
     TOPIC_TF,
     TOPIC_TRACKED_POSE,
@@ -64,6 +81,8 @@ from companion.recording.bag import (
 from companion.ros.messages import (
     RosCodec,
 )
+from companion.ros.odometry import relay_odometry
+from companion.ros.scan import feed_scan
 from shared.config import SiteConfig, with_companion
 from shared.errors import RecordError
 from shared.records import (
@@ -230,6 +249,18 @@ class BagRecorder:
         """Record one published LandmarkList (CDR)."""
         self._write(TOPIC_LANDMARK, log_ns, cdr)
 
+    def write_odometry(self, log_ns: int, cdr: bytes) -> None:
+        """Record one raw ``nav_msgs/Odometry`` of the robot (CDR as received)."""
+        self._write(TOPIC_ODOM, log_ns, cdr)
+
+    def write_odometry_scaled(self, log_ns: int, cdr: bytes) -> None:
+        """Record one relayed ``nav_msgs/Odometry`` (CDR as published)."""
+        self._write(TOPIC_ODOM_SCALED, log_ns, cdr)
+
+    def write_scan(self, log_ns: int, cdr: bytes) -> None:
+        """Record one ``sensor_msgs/LaserScan`` (CDR as received)."""
+        self._write(TOPIC_SCAN, log_ns, cdr)
+
     def close(self) -> None:
         """Finish the bag (writes ``metadata.yaml``); idempotent."""
         if not self._closed:
@@ -288,8 +319,12 @@ class ReplaySummary(msgspec.Struct, frozen=True):
         mean_weight: Mean translation weight of the landmarks produced (0 if none).
         recorded_lists: LandmarkLists in the bag (what the live run published).
         recorded_nonempty: Of those, the non-empty ones.
+        odometry: Raw odometry messages fed through the relay
+            (``fusion.odometry_scale = "estimate"``; 0 otherwise).
+        scans: LiDAR scans fed to the wall fit (``fusion.across = "walls"``; 0 otherwise).
         warnings: What went wrong for the whole replay (a landmark mode that produced no
-            landmark, site warnings the status records carried).
+            landmark, site warnings the status records carried, an option whose input the
+            bag lacks).
     """
 
     cycles: int
@@ -302,6 +337,8 @@ class ReplaySummary(msgspec.Struct, frozen=True):
     mean_weight: float
     recorded_lists: int
     recorded_nonempty: int
+    odometry: int = 0
+    scans: int = 0
     warnings: list[str] = msgspec.field(default_factory=list)
 
 
@@ -316,8 +353,12 @@ def replay_outputs(
 
     Every recorded input goes to the loop with its log time as the clock (the live app
     recorded each input with the clock it gave the loop), so the rate gate, degraded
-    mode and the status come out as they did live. Not replayed: the edge's liveliness
-    token (not recorded) and idle ticks (a pose stall is seen at the next range record).
+    mode and the status come out as they did live. The raw odometry (``/odom``) goes
+    through the loop's relay when ``fusion.odometry_scale = "estimate"``, and the scans
+    (``/scan``) to the wall fit when ``fusion.across = "walls"``, as the live app handed
+    them over (``companion.ros.odometry.relay_odometry``, ``companion.ros.scan.feed_scan``).
+    Not replayed: the edge's liveliness token (not recorded) and idle ticks (a pose stall
+    is seen at the next range record).
 
     Args:
         path: The bag directory (or the ``OUT.mcap`` name given to ``record``).
@@ -327,8 +368,9 @@ def replay_outputs(
         pose_source: ``auto`` uses ``/tf`` if the bag has any, else ``/tracked_pose``.
 
     Returns:
-        What the loop published, its counters (plus ``bad_records``), and the
-        LandmarkLists recorded in the bag (what the live run published).
+        What the loop published, its counters (plus ``bad_records``, and ``odometry`` and
+        ``scans``: the messages fed to the relay and the wall fit), and the LandmarkLists
+        recorded in the bag (what the live run published).
 
     Raises:
         RecordingError: the bag cannot be opened.
@@ -340,13 +382,24 @@ def replay_outputs(
         pose_source = "tf" if any(t == TOPIC_TF for t, _, _ in msgs) else "tracked_pose"
     site = with_companion(site, pose_source=pose_source)
     loop = CompanionLoop(site, predictor, codec=codec)
+    # The same conditions under which the live app subscribes to these inputs.
+    relay = loop.relay is not None
+    walls = site.fusion.across == "walls" and loop.mode != "baseline"
     published: list[Published] = []
     recorded: list[LandmarkList] = []
-    bad = 0
+    bad = odometry = scans = 0
     for topic, t, raw in msgs:
         outputs: list[Output] = []
         try:
-            if topic == TOPIC_RANGES:
+            if topic == TOPIC_ODOM:
+                if relay:
+                    relay_odometry(codec, raw, loop)
+                    odometry += 1
+            elif topic == TOPIC_SCAN:
+                if walls:
+                    feed_scan(codec, raw, loop, site.robot.lidar_pose)
+                    scans += 1
+            elif topic == TOPIC_RANGES:
                 try:
                     update = range_update_from_json(codec.decode_string(raw))
                 except RecordError as err:
@@ -364,6 +417,7 @@ def replay_outputs(
         published += [o for o in outputs if isinstance(o, Published)]
     counters = loop.counters()
     counters["bad_records"] = bad + counters["decode_errors"] + counters["tf_errors"]
+    counters["odometry"], counters["scans"] = odometry, scans
     return published, counters, recorded
 
 
@@ -396,6 +450,15 @@ def replay_bag(
     for p in published:
         if p.status.site_warning and p.status.site_warning not in warnings:
             warnings.append(p.status.site_warning)
+    if mode != "baseline" and published:
+        # The option is on but its input is not in the bag: the recomputed landmarks then
+        # differ from the live ones, and the user must know why.
+        if site.fusion.odometry_scale == "estimate" and counters["odometry"] == 0:
+            warnings.append(f'fusion.odometry_scale = "estimate" but the bag has no '
+                            f"{TOPIC_ODOM}: the odometry relay did not run in the replay")
+        if site.fusion.across == "walls" and counters["scans"] == 0:
+            warnings.append(f'fusion.across = "walls" but the bag has no {TOPIC_SCAN}: '
+                            f"the replay took the across position from the pose")
     return ReplaySummary(
         warnings=warnings,
         cycles=len(published),
@@ -408,6 +471,8 @@ def replay_bag(
         mean_weight=sum(weights) / len(weights) if weights else 0.0,
         recorded_lists=len(recorded),
         recorded_nonempty=sum(1 for lst in recorded if lst.landmarks),
+        odometry=counters["odometry"],
+        scans=counters["scans"],
     )
 
 
@@ -423,7 +488,9 @@ def record_live(
     """Record the live traffic of one robot to a bag until ``stop`` is set.
 
     Subscribes to the edge's range records, the companion's status records, and (through
-    the bridge mapping) ``/tf``, ``tracked_pose`` and ``/landmark``. Zenoh callbacks only
+    the bridge mapping) ``/tf``, ``tracked_pose``, ``/landmark``, the markers, the robot's
+    raw odometry, the relayed odometry and the LiDAR scans (the last three only carry
+    traffic on robots that use the companion's odometry relay or wall fit). Zenoh callbacks only
     enqueue; one thread writes, because the bag writer is not thread-safe. Undecodable
     range/status records are counted in ``counts["bad"]`` and skipped.
 
@@ -475,6 +542,12 @@ def record_live(
                     rec.write_markers(t, data)
                 elif kind == "truth":
                     rec.write_truth(t, data)
+                elif kind == "odom":
+                    rec.write_odometry(t, data)
+                elif kind == "odom_scaled":
+                    rec.write_odometry_scaled(t, data)
+                elif kind == "scan":
+                    rec.write_scan(t, data)
                 else:
                     rec.write_landmarks(t, data)
             except RecordError:
@@ -482,20 +555,21 @@ def record_live(
 
     th = threading.Thread(target=writer, name="uwb-carto-recorder", daemon=True)
     th.start()
+    def put_key(key: str) -> str:
+        # rmw_zenoh's put keys end in the type hash: subscribe to any hash of the topic.
+        return key if p.kind == "ros2dds" else key.rsplit("/", 1)[0] + "/*"
+
     subs = [
         session.declare_subscriber(keys.ranges(robot), enq("ranges")),
         session.declare_subscriber(keys.status(robot), enq("status")),
         session.declare_subscriber(p.tf_key, enq("tf")),
         session.declare_subscriber(p.tracked_pose_key, enq("pose")),
-        session.declare_subscriber(
-            p.landmark_key if p.kind == "ros2dds" else p.landmark_key.rsplit("/", 1)[0] + "/*",
-            enq("landmark"),
-        ),
-        session.declare_subscriber(
-            p.markers_key if p.kind == "ros2dds" else p.markers_key.rsplit("/", 1)[0] + "/*",
-            enq("markers"),
-        ),
+        session.declare_subscriber(put_key(p.landmark_key), enq("landmark")),
+        session.declare_subscriber(put_key(p.markers_key), enq("markers")),
         session.declare_subscriber(keys.sim_truth(robot), enq("truth")),
+        session.declare_subscriber(p.odom_in_key, enq("odom")),
+        session.declare_subscriber(put_key(p.odom_out_key), enq("odom_scaled")),
+        session.declare_subscriber(p.scan_key, enq("scan")),
     ]
     try:
         stop.wait(duration_s)

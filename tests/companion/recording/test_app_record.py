@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import math
 import threading
+import time
 from pathlib import Path
 
 import msgspec
 import pytest
 
 from companion.app import AppConfig, CompanionApp
-from companion.recording.bag import TOPIC_TRUTH, TOPICS, bag_dir_for
+from companion.recording.bag import OPTIONAL_TOPICS, TOPICS, bag_dir_for
 from companion.recording.record import (
     BagRecorder,
     range_update_from_json,
@@ -22,7 +23,7 @@ from companion.recording.record import (
 )
 from companion.ros.bridge import BridgeConfig
 from companion.ros.messages import PoseStamped, Transform, get_codec
-from shared.config import load_site, with_companion
+from shared.config import SiteConfig, load_site, with_companion
 from shared.errors import RecordError
 from shared.records import (
     SCHEMA_VERSION,
@@ -103,7 +104,8 @@ def test_recorded_mcap_opens_with_rosbags_and_holds_every_topic(tmp_path: Path) 
         assert types == TOPICS
         assert counts == {"/tf": 40, "/tracked_pose": 40, "/landmark": 40,
                           "/uwbcarto/ranges": 20, "/uwbcarto/status": 40,
-                          "/uwb_carto/markers": 0, "/uwbcarto/sim/truth": 0}
+                          "/uwb_carto/markers": 0, "/uwbcarto/sim/truth": 0,
+                          "/odom": 0, "/odom_scaled": 0, "/scan": 0}
         # the embedded definitions are enough to decode everything, incl. Cartographer's type
         for conn, _t, raw in reader.messages():
             msg = reader.deserialize(raw, conn.msgtype)
@@ -150,8 +152,8 @@ def test_live_record_next_to_the_running_app_and_app_record_option(tmp_path: Pat
         threading.Timer(1.5, stop.set).start()
         # peers do not route for each other: record on the session that sees everyone
         rec = record_live(w.comp, ROBOT, BridgeConfig(), tmp_path / "live.mcap", CODEC, stop)
-        # Every topic but the simulator's true pose (no simulator here).
-        assert all(rec.counts[t] > 0 for t in TOPICS if t != TOPIC_TRUTH), rec.counts
+        # Every topic but the optional ones (no simulator, no odometry relay or wall fit).
+        assert all(rec.counts[t] > 0 for t in TOPICS if t not in OPTIONAL_TOPICS), rec.counts
         assert rec.counts["bad"] == 0
     finally:
         app.stop()
@@ -212,3 +214,88 @@ def test_replay_of_a_live_recording_publishes_the_same_landmark_lists(
             for a, b in ((e.x, o.x), (e.y, o.y), (e.z, o.z)):
                 assert a == pytest.approx(b, abs=1e-9)
     assert counters["ranges"] == app.counters()["ranges"]
+
+
+def _options_site() -> SiteConfig:
+    from tests.companion.test_app_scan import LIDAR
+
+    site = with_companion(load_site(SITE_EXAMPLE), mode="uwb", discover_timeout_s=0.2)
+    return msgspec.structs.replace(
+        site, fusion=msgspec.structs.replace(site.fusion, odometry_scale="estimate",
+                                             across="walls"),
+        robot=msgspec.structs.replace(site.robot, lidar_pose=LIDAR))
+
+
+def test_odometry_and_scans_are_recorded_and_replayed_through_the_relay_and_wall_fit(
+    tmp_path: Path,
+) -> None:
+    """Both options on: the bag holds what the relay and the fit got; a replay feeds it."""
+    from tests.companion.test_app_odometry import raw_odom
+    from tests.companion.test_app_scan import TRUE_Y, corridor_scan
+
+    site = _options_site()
+    w = World()
+    rec = BagRecorder(tmp_path / "opt.mcap", CODEC)
+    app = CompanionApp(w.comp, site, AppConfig(robot=ROBOT), recorder=rec)
+    stop = threading.Event()
+
+    def robot() -> None:  # wheel odometry at 20 Hz and a scan facing -x (LIDAR) at 10 Hz
+        i = 0
+        while not stop.is_set():
+            w.carto.put("odom", CODEC.encode_odometry(raw_odom(0.05 * i, stamp=S + i)))
+            if i % 2 == 0:
+                w.carto.put("scan", CODEC.encode_laser_scan(corridor_scan(TRUE_Y, math.pi)))
+            i += 1
+            time.sleep(0.05)
+
+    th = threading.Thread(target=robot, daemon=True)
+    try:
+        app.start()
+        w.edge_token(True)
+        w.start_ranges()
+        w.start_poses("tf")
+        th.start()
+        threading.Event().wait(2.5)
+        w.carto.put("odom", b"\x00garbage")  # recorded as received, refused by both
+        threading.Event().wait(0.5)
+    finally:
+        stop.set()
+        th.join()
+        app.stop()
+        rec.close()
+        w.close()
+    c = app.counters()
+    assert c["scans"] > 5 and c["odom_relayed"] > 10 and c["odom_errors"] == 1
+    assert c["wall_fixes"] > 5
+    assert rec.counts["/scan"] == c["scans"]
+    assert rec.counts["/odom"] == c["odom_relayed"] + c["odom_errors"]
+    assert rec.counts["/odom_scaled"] == c["odom_relayed"]
+    published, counters, recorded = replay_outputs(rec.path, site, CODEC)
+    assert counters["odometry"] == c["odom_relayed"] and counters["scans"] == c["scans"]
+    assert counters["bad_records"] == 1  # the garbage odometry
+    assert len(published) == len(recorded) > 40
+    assert sum(1 for lst in recorded if lst.landmarks) > 10
+    for live, again in zip(recorded, published, strict=True):
+        assert [e.id for e in live.landmarks] == [o.id for o in again.landmarks]
+        for e, o in zip(live.landmarks, again.landmarks, strict=True):
+            for a, b in ((e.x, o.x), (e.y, o.y), (e.z, o.z)):
+                assert a == pytest.approx(b, abs=1e-9)
+    # The scans mattered: without the wall fit the same bag gives other bearings.
+    pose_site = msgspec.structs.replace(
+        site, fusion=msgspec.structs.replace(site.fusion, across="pose"))
+    plain, pc, _ = replay_outputs(rec.path, pose_site, CODEC)
+    assert pc["scans"] == 0
+    moved = [abs(e.y - o.y) for a, b in zip(recorded, plain, strict=True)
+             for e, o in zip(a.landmarks, b.landmarks, strict=True)]
+    assert moved and max(moved) > 0.1
+    s = replay_bag(rec.path, site, CODEC)
+    assert s.odometry == c["odom_relayed"] and s.scans == c["scans"] and s.warnings == []
+
+
+def test_replay_says_when_the_bag_lacks_an_option_s_input(tmp_path: Path) -> None:
+    bag = _synthetic_bag(tmp_path / "old.mcap")  # no /odom, no /scan
+    s = replay_bag(bag, _options_site(), CODEC)
+    assert s.cycles == 40 and s.odometry == 0 and s.scans == 0
+    assert any('odometry_scale = "estimate"' in x and "/odom" in x for x in s.warnings)
+    assert any('across = "walls"' in x and "/scan" in x for x in s.warnings)
+    assert replay_bag(bag, load_site(SITE_EXAMPLE), CODEC).warnings == []
