@@ -263,6 +263,11 @@ class FusionConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         ai_max_abs_z: ``ai`` mode falls back to ai_boost = 1 (``fallback:out_of_range``)
             while any normalised input of the predictor's window is farther than this
             from the training mean (in training standard deviations); 0 = never.
+        ai_refuse_above: ``ai`` mode: when the model's refuse head (its ``refuse`` output,
+            ``companion.core.predictor``) gives a probability above this that the zone
+            anchor's current range is bad, the cycle sends no landmark from that anchor
+            (reason ``ai_refused``); in [0, 1], and 1 never refuses (a probability is
+            never above 1). A model without the head never refuses.
         range_bias: ``estimate``: subtract each anchor's constant range offset, estimated
             online from the range minimum at every pass (``companion.core.rangebias``);
             ``off``: use the ranges as the edge calibrated them.
@@ -308,6 +313,7 @@ class FusionConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     odometry_scale: Literal["off", "estimate"] = "off"
     across: Literal["pose", "walls"] = "pose"
     ai_max_abs_z: _NonNegative = 4.0
+    ai_refuse_above: _Fraction = 0.5
 
 
 class CompanionConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):

@@ -36,12 +36,25 @@ One cycle (``step``):
    along the corridor and the side tracker cannot tell which; the status then carries the
    factors, with ``geometry = 0``, and weight 0),
    ``bad_pose`` (non-finite pose) and ``pose_out_of_order`` (stamp not after the previous
-   pose; the cycle's state is left untouched and ``features`` is None);
+   pose; the cycle's state is left untouched and ``features`` is None), and in ``ai``
+   mode ``ai_refused`` (step 5);
 3. drift (eq. 2) and drift velocity (eq. 3) with the horizontal range (``companion.core.drift``),
    computed whenever the range is fresh and usable, even if not confident enough;
 4. the feature vector (``companion.core.features``) and, in ``ai`` mode, the drift predictor
    (run every cycle so its trace is continuous);
-5. the weight (``companion.core.weights``) and the landmark entry.
+5. the weight (``companion.core.weights``) and the landmark entry. In ``ai`` mode, when
+   the predictor's refuse head (``companion.core.predictor``, ``Boost.refuse``) says
+   the range is bad with a probability above ``fusion.ai_refuse_above`` (or
+   ``step``'s ``refuse_override`` is True), the zone anchor's entry is dropped and,
+   with no other entry, the reason is ``ai_refused`` (the status then carries the
+   entry's factors with weight 0, as for ``ambiguous_geometry``). The entry is still
+   computed, so the side tracker's re-fix and everything else evolve exactly as
+   without the refusal: only the LandmarkList differs. That is how the ceiling was
+   measured (``tools/evaluate/budget.py``, "refused bad ranges": an oracle drops
+   observations after the fusion made them); whether a refused range should also not
+   re-fix the side tracker is unmeasured. A cycle that gives no zone entry for another
+   reason keeps that reason; with ``fusion.anchors = "all"`` the other anchors'
+   entries are kept (the head judged the zone anchor's range only).
 
 Which anchors (``fusion.anchors``). ``zone`` (default) is the paper's rule: only the zone's
 anchor, at most one entry per list. ``all`` adds an entry for every other anchor whose
@@ -667,23 +680,38 @@ class FusionCycle:
         src = "off" if self.mode != "ai" else "fallback:" + reason
         return FusionOutput((), self._status(pose, z.name if z else "", None, reason, src), None)
 
-    def step(self, pose: Pose2D, boost_override: float | None = None) -> FusionOutput:
+    def step(
+        self,
+        pose: Pose2D,
+        boost_override: float | None = None,
+        refuse_override: bool | None = None,
+    ) -> FusionOutput:
         """Run one cycle for a Cartographer pose.
 
         Args:
             pose: The pose (its stamp drives everything; it must increase).
             boost_override: In ``ai`` mode, use this ai_boost instead of the predictor
                 (clipped like the predictor's; ``ai_source = "override"``). Training
-                injects its expert gain through it.
+                injects its expert gain through it. It replaces the whole prediction:
+                without a ``refuse_override`` nothing is refused.
+            refuse_override: In ``ai`` mode, decide the refusal instead of the
+                predictor's refuse head: True drops the zone anchor's entry this cycle
+                (``ai_refused``), False never does. Training's closed-loop teacher
+                injects its refusals through it. Alone it leaves ai_boost to the
+                predictor (``ai_source`` stays the predictor's).
 
         Returns:
             Landmark entries (possibly empty), the status record and the features.
 
         Raises:
-            ValueError: ``boost_override`` outside ``ai`` mode.
+            ValueError: ``boost_override`` or ``refuse_override`` outside ``ai`` mode.
         """
         if boost_override is not None and self.mode != "ai":
             raise ValueError(f"boost_override needs mode 'ai' (this cycle runs {self.mode!r})")
+        if refuse_override is not None and self.mode != "ai":
+            raise ValueError(
+                f"refuse_override needs mode 'ai' (this cycle runs {self.mode!r})"
+            )
         if not (math.isfinite(pose.x) and math.isfinite(pose.y) and math.isfinite(pose.yaw)):
             return self._reject(pose, Reason.BAD_POSE)
         prev = self._prev_pose
@@ -767,6 +795,7 @@ class FusionCycle:
             cycles_since_switch=zs.cycles_since_switch,
         )
 
+        refuse = False
         if self.mode == "ai":
             if self._predictor is not None:
                 self._predictor.push(features)
@@ -775,8 +804,11 @@ class FusionCycle:
             elif self._predictor is not None:
                 b = self._predictor.predict()
                 boost, ai_source = b.value, b.source
+                refuse = b.refuse is not None and b.refuse > self._cfg.ai_refuse_above
             else:
                 boost, ai_source = 1.0, "fallback:no_model"
+            if refuse_override is not None:
+                refuse = refuse_override
         else:
             boost, ai_source = 1.0, "off"
 
@@ -806,6 +838,11 @@ class FusionCycle:
                 ramp, boost,
                 fix_side=True,
             )
+        refused: _Entry | None = None
+        if refuse and zone_entry is not None and zone_entry.landmark is not None:
+            # Computed (side re-fix included) and then dropped: see step 5 of the module
+            # docstring.
+            refused, zone_entry = zone_entry, None
         others: list[tuple[_Entry, _Common]] = []
         if self._all and reason in (None, *_PER_ANCHOR_REASONS):
             others = self._other_entries(pose, zs, along, pred, anchor.id)
@@ -827,6 +864,12 @@ class FusionCycle:
             )
             lms = tuple(e.landmark for e, _ in entries if e.landmark is not None)
             return FusionOutput(lms, status, features)
+        if refused is not None:
+            status = self._status(
+                pose, zs.zone.name, None, Reason.AI_REFUSED, ai_source,
+                factors=refused.factors, **common,
+            )
+            return FusionOutput((), status, features)
         if zone_entry is not None:
             if zone_entry.reason == Reason.AMBIGUOUS_GEOMETRY:
                 status = self._status(

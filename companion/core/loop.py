@@ -400,7 +400,7 @@ class CompanionLoop:
         except CompanionError as err:
             out += self._pose_error(stamp, str(err), now_ns)
             return out
-        out += self._cycle(pose, now_ns, None)
+        out += self._cycle(pose, now_ns, None, None)
         return out
 
     def on_tracked_pose(self, cdr: bytes, now_ns: int) -> list[Output]:
@@ -419,17 +419,24 @@ class CompanionLoop:
         except CompanionError as err:
             out += self._pose_error(ps.stamp_ns, str(err), now_ns)
             return out
-        out += self._cycle(pose, now_ns, None)
+        out += self._cycle(pose, now_ns, None, None)
         return out
 
     def on_pose(
-        self, pose: Pose2D, now_ns: int, boost_override: float | None = None
+        self,
+        pose: Pose2D,
+        now_ns: int,
+        boost_override: float | None = None,
+        refuse_override: bool | None = None,
     ) -> list[Output]:
-        """A pose given directly (the simulator); ``boost_override`` as ``FusionCycle.step``."""
+        """A pose given directly (the simulator).
+
+        ``boost_override`` and ``refuse_override`` as ``FusionCycle.step``.
+        """
         out: list[Output] = []
         self._pose_arrival(now_ns, pose.stamp_ns, out)
         if self._due(pose.stamp_ns):
-            out += self._cycle(pose, now_ns, boost_override)
+            out += self._cycle(pose, now_ns, boost_override, refuse_override)
         return out
 
     def tick(self, now_ns: int) -> list[Output]:
@@ -492,10 +499,12 @@ class CompanionLoop:
         out.append(self._publish(stamp, (), status, now_ns, None))
         return out
 
-    def _cycle(self, pose: Pose2D, now_ns: int, boost: float | None) -> list[Output]:
+    def _cycle(
+        self, pose: Pose2D, now_ns: int, boost: float | None, refuse: bool | None
+    ) -> list[Output]:
         self._last_cycle_stamp = pose.stamp_ns
         self._last_cycle_now = now_ns
-        res = self.fusion.step(pose, boost_override=boost)
+        res = self.fusion.step(pose, boost_override=boost, refuse_override=refuse)
         landmarks, status = res.landmarks, res.status
         degraded = self.degraded_reason(now_ns)
         out: list[Output] = []

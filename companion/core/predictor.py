@@ -1,4 +1,4 @@
-"""The drift predictor runtime: an ONNX LSTM giving ai_boost from the last feature vectors.
+"""The drift predictor runtime: an ONNX LSTM giving ai_boost (and refuse) from the last features.
 
 Model I/O contract (what the training export must produce):
 
@@ -10,7 +10,16 @@ Model I/O contract (what the training export must produce):
   the metadata mean/std: ``(x − mean) / std`` per feature;
 * **the first output**: float32 (or float64), one value, shape ``[1, 1]`` or ``[1]``:
   the raw ai_boost. The runtime clips it to ``[fusion.ai_boost_min, fusion.ai_boost_max]``
-  (0.3..2.0); bake any range mapping (e.g. ``0.3 + 1.7 · sigmoid``) into the graph;
+  (0.3..2.0); bake any range mapping (e.g. ``0.3 + 1.7 · sigmoid``) into the graph.
+  Its name is free (the shipped model calls it ``ai_boost``);
+* **an optional second output** named ``refuse`` (the head is recognised by that name):
+  float32 (or float64), one value, shape ``[1, 1]`` or ``[1]``: the probability that the
+  active anchor's current range is off by more than 0.3 m (NLOS), sigmoid baked into
+  the graph. The runtime clips it to ``[0, 1]``; in ``ai`` mode a value above
+  ``fusion.ai_refuse_above`` drops the zone anchor's landmark (``companion.core.fusion``,
+  reason ``ai_refused``). A model with one output has no refuse head (``Boost.refuse``
+  is None); a second output with another name, any third output, or a ``refuse`` that
+  is not one float value is a ``ModelError``;
 * **metadata** (``ModelProto.metadata_props``, string values):
 
   ======================== ==============================================================
@@ -22,8 +31,9 @@ Model I/O contract (what the training export must produce):
   ``uwbcarto.norm_std``        JSON list of ``n_features`` finite numbers > 0
   ======================== ==============================================================
 
-Everything is checked at load, and one dry run on zeros checks the output size; any
-mismatch raises ``ModelError`` saying what differs. A *missing* model file is not an
+Everything is checked at load, and one dry run on zeros checks the output sizes (both
+outputs when the refuse head exists); any mismatch raises ``ModelError`` saying what
+differs. A *missing* model file is not an
 error: the predictor then returns 1.0 with ``source = "fallback:no_model"``, so the
 ``ai`` mode degrades to the ``uwb`` mode and says so. At run time a short history
 (fewer than ``window`` vectors), a non-finite input or output, or a runtime failure also
@@ -32,7 +42,13 @@ or ``fallback:runtime_error``; so does an input window with a value farther than
 ``fusion.ai_max_abs_z`` training standard deviations from the training mean
 (``fallback:out_of_range``, default 4; 0 turns it off): on generated corridors unlike the
 training's (longer, anchors farther apart) the network's extrapolations made ``ai`` worse
-than ``uwb`` (``tools/evaluate/README.md``, "Never worse").
+than ``uwb`` (``tools/evaluate/README.md``, "Never worse"). Every fallback has
+``refuse = None``: nothing is refused without a usable prediction. Both outputs come
+from one ``session.run``, and a non-finite value in *either* is ``fallback:nan_output``
+(ai_boost 1.0, no refusal) rather than keeping the other head's value: the heads share
+the network's state, so a NaN in one means the network is not to be trusted this cycle,
+and the fallback shows in the status (``ai_source``) where a silently missing refusal
+would not.
 
 One ``InferenceSession`` is created per predictor, with one intra-op and one inter-op
 thread: the model is tiny, and thread hand-offs would cost more than the maths (and the
@@ -62,6 +78,8 @@ MODEL_PATH: Final = Path(__file__).resolve().parents[1] / "models" / "drift_pred
 """Where the shipped model lives."""
 
 INPUT_NAME: Final = "features"
+REFUSE_NAME: Final = "refuse"
+"""Name of the optional second output, the refuse head (module docstring)."""
 META_SCHEMA: Final = "uwbcarto.feature_schema"
 META_NAMES: Final = "uwbcarto.feature_names"
 META_WINDOW: Final = "uwbcarto.window"
@@ -77,10 +95,13 @@ class Boost:
     Attributes:
         value: ai_boost, clipped (1.0 on fallback).
         source: ``model`` or ``fallback:<why>``.
+        refuse: The refuse head's probability that the current range is bad, clipped to
+            [0, 1]; None when the model has no refuse head and on every fallback.
     """
 
     value: float
     source: str
+    refuse: float | None = None
 
 
 @dataclass(frozen=True)
@@ -198,7 +219,7 @@ class DriftPredictor:
         self._buf: npt.NDArray[np.float32] = np.zeros((1, self._window, self._n), np.float32)
         self._count = 0
         self._session: Any = None
-        self._output: str | None = None
+        self._outputs: list[str] = []
         self.info: ModelInfo | None = None
         self.fallback_reason: str | None = None
         self._mean: npt.NDArray[np.float32] = np.zeros(self._n, np.float32)
@@ -252,28 +273,49 @@ class DriftPredictor:
                 f"{where}: input shape {shape}, expected [1, {self._window}, {self._n}]"
             )
         outputs = sess.get_outputs()
-        if not outputs or outputs[0].type not in ("tensor(float)", "tensor(double)"):
+        floats = ("tensor(float)", "tensor(double)")
+        if not outputs or outputs[0].type not in floats:
             raise ModelError(f"{where}: the first output must be a float tensor")
-        self._session = sess
-        self._output = outputs[0].name
+        if len(outputs) > 2 or (len(outputs) == 2 and outputs[1].name != REFUSE_NAME):
+            got = [o.name for o in outputs]
+            raise ModelError(
+                f"{where}: outputs {got}; expected ai_boost alone or ai_boost and "
+                f"{REFUSE_NAME!r} (the refuse head is recognised by its name)"
+            )
+        if len(outputs) == 2 and outputs[1].type not in floats:
+            raise ModelError(
+                f"{where}: output {REFUSE_NAME!r} is {outputs[1].type}, expected a float tensor"
+            )
+        names = [o.name for o in outputs]
         try:
-            (dry,) = sess.run([self._output], {INPUT_NAME: self._buf})
+            dry = sess.run(names, {INPUT_NAME: self._buf})
         except Exception as err:
             raise ModelError(f"{where}: dry run on zeros failed: {err}") from err
-        if np.asarray(dry).size != 1:
-            raise ModelError(
-                f"{where}: output {self._output!r} has shape {np.asarray(dry).shape}, "
-                "expected one value ([1, 1] or [1])"
-            )
+        for name, value in zip(names, dry, strict=True):
+            if np.asarray(value).size != 1:
+                raise ModelError(
+                    f"{where}: output {name!r} has shape {np.asarray(value).shape}, "
+                    "expected one value ([1, 1] or [1])"
+                )
+        self._session = sess
+        self._outputs = names
         self.info = info
         self._mean = np.asarray(info.mean, np.float32)
         self._inv_std = (1.0 / np.asarray(info.std, np.float64)).astype(np.float32)
-        _log.info("drift predictor loaded from %s (window %d)", where, self._window)
+        _log.info(
+            "drift predictor loaded from %s (window %d%s)", where, self._window,
+            ", refuse head" if self.has_refuse_head else "",
+        )
 
     @property
     def available(self) -> bool:
         """Whether a model is loaded."""
         return self._session is not None
+
+    @property
+    def has_refuse_head(self) -> bool:
+        """Whether the loaded model has the ``refuse`` output."""
+        return len(self._outputs) == 2
 
     @property
     def window(self) -> int:
@@ -314,15 +356,20 @@ class DriftPredictor:
             return Boost(1.0, "fallback:out_of_range")
         self._buf[0] = self._hist
         try:
-            (out,) = self._session.run([self._output], {INPUT_NAME: self._buf})
+            outs = self._session.run(self._outputs, {INPUT_NAME: self._buf})
         except Exception as err:  # never let a runtime hiccup kill the 20 Hz loop
             _log.warning("drift predictor run failed: %s", err)
             return Boost(1.0, "fallback:runtime_error")
-        value = float(np.asarray(out).reshape(-1)[0])
-        if not math.isfinite(value):
+        value = float(np.asarray(outs[0]).reshape(-1)[0])
+        refuse = float(np.asarray(outs[1]).reshape(-1)[0]) if len(outs) > 1 else None
+        if not math.isfinite(value) or (refuse is not None and not math.isfinite(refuse)):
+            # Either head non-finite: the whole prediction is untrusted (module docstring).
             return Boost(1.0, "fallback:nan_output")
         lo, hi = self._cfg.ai_boost_min, self._cfg.ai_boost_max
-        return Boost(min(max(value, lo), hi), "model")
+        return Boost(
+            min(max(value, lo), hi), "model",
+            None if refuse is None else min(max(refuse, 0.0), 1.0),
+        )
 
     def step(self, features: Sequence[float]) -> Boost:
         """``push`` then ``predict``."""

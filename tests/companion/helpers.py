@@ -53,3 +53,59 @@ def update(
         mm = None if r is None else round(r * 1000)
         rs.append(AnchorRange(aid, mm, mm, confidence_pm, flags))
     return RangeUpdate(SCHEMA_VERSION, stamp_ns, seq, tuple(rs))
+
+
+def two_head_onnx(
+    boost: float,
+    refuse: float,
+    *,
+    name: str = "refuse",
+    width: int = 1,
+    double: bool = False,
+    window: int = 10,
+) -> bytes:
+    """A drift predictor with constant outputs ``ai_boost = boost`` and ``<name> = refuse``.
+
+    ``width`` columns in the second output (1 per the contract), float64 with ``double``.
+    """
+    import numpy as np
+    import onnx
+    from onnx import TensorProto, helper, numpy_helper
+
+    from companion.core.features import N_FEATURES
+    from companion.core.predictor import INPUT_NAME
+    from tools.bench.companion_cycle import contract_metadata
+
+    flat = window * N_FEATURES
+    inits = [
+        numpy_helper.from_array(np.array([1, -1], np.int64), "shape"),
+        numpy_helper.from_array(np.zeros((flat, 1), np.float32), "Wb"),
+        numpy_helper.from_array(np.full((1,), boost, np.float32), "bb"),
+        numpy_helper.from_array(np.zeros((flat, width), np.float32), "Wr"),
+        numpy_helper.from_array(np.full((width,), refuse, np.float32), "br"),
+    ]
+    raw = "refuse_f32" if double else name
+    nodes = [
+        helper.make_node("Reshape", [INPUT_NAME, "shape"], ["flat"]),
+        helper.make_node("Gemm", ["flat", "Wb", "bb"], ["ai_boost"]),
+        helper.make_node("Gemm", ["flat", "Wr", "br"], [raw]),
+    ]
+    if double:
+        nodes.append(helper.make_node("Cast", [raw], [name], to=TensorProto.DOUBLE))
+    graph = helper.make_graph(
+        nodes,
+        "drift_predictor_two_heads",
+        [helper.make_tensor_value_info(INPUT_NAME, TensorProto.FLOAT, [1, window, N_FEATURES])],
+        [
+            helper.make_tensor_value_info("ai_boost", TensorProto.FLOAT, [1, 1]),
+            helper.make_tensor_value_info(
+                name, TensorProto.DOUBLE if double else TensorProto.FLOAT, [1, width]
+            ),
+        ],
+        inits,
+    )
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    model.ir_version = min(model.ir_version, 9)
+    helper.set_model_props(model, contract_metadata(window=window))
+    onnx.checker.check_model(model)
+    return bytes(model.SerializeToString())

@@ -107,6 +107,8 @@ def _with(table: str, **fields: object) -> str:
         ("fusion", "drift_factor", "huber", "Invalid enum value 'huber'"),
         ("fusion", "max_range_age_s", 0.0, "Expected `float` > 0.0"),
         ("fusion", "min_confidence", 1.5, "Expected `float` <= 1.0"),
+        ("fusion", "ai_refuse_above", 1.5, "Expected `float` <= 1.0"),
+        ("fusion", "ai_refuse_above", -0.1, "Expected `float` >= 0.0"),
         ("fusion", "drift_velocity_window", 1, "Expected `int` >= 2"),
         ("fusion", "w_base", math.nan, "Expected `float` >= 0.0"),
         ("fusion", "max_weight", math.inf, "Expected `float` <= 1000000000.0"),

@@ -10,7 +10,7 @@ Every 20 Hz cycle on simulated time:
    filter, nodes, global optimization every ``optimize_every_n_nodes`` nodes);
 3. the pose it publishes (map→odom ⊕ local) goes to ``CompanionLoop.on_pose``;
    in ``ai`` mode an optional ``boost_policy`` (training's expert) sees the
-   cycle's ground truth first and may override ai_boost;
+   cycle's ground truth first and may override ai_boost and the refusal;
 4. the landmark list goes back to the virtual Cartographer.
 
 Python API (training and evaluation call this)::
@@ -125,6 +125,8 @@ class CycleRecord(msgspec.Struct, frozen=True):
         landmarks: Landmark entries sent to the virtual Cartographer.
         boost_override: ai_boost injected by the boost policy, None if none.
         map_to_odom: The virtual Cartographer's map→odom when the pose was published.
+        refuse_override: The refusal injected by the boost policy (its tuple form),
+            None if none.
     """
 
     truth: CycleTruth
@@ -133,6 +135,7 @@ class CycleRecord(msgspec.Struct, frozen=True):
     landmarks: tuple[LandmarkObservation, ...]
     boost_override: float | None
     map_to_odom: tuple[float, float, float]
+    refuse_override: bool | None = None
 
 
 def _plain(value: object) -> object:
@@ -151,8 +154,31 @@ def record_to_dict(record: CycleRecord) -> dict[str, object]:
     return out
 
 
-BoostPolicy = Callable[[CycleTruth], "float | None"]
-"""Given a cycle's ground truth, the ai_boost to inject (None = let the fusion decide)."""
+BoostPolicy = Callable[[CycleTruth], "float | tuple[float | None, bool | None] | None"]
+"""Given a cycle's ground truth, the ai_boost to inject (None = let the fusion decide), or
+a tuple ``(boost, refuse)``: ``boost`` as the float form, ``refuse`` True to drop the zone
+anchor's landmark this cycle, False to never drop it, None to let the fusion decide
+(``FusionCycle.step``'s ``boost_override`` and ``refuse_override``)."""
+
+
+def split_policy(
+    value: float | tuple[float | None, bool | None] | None,
+) -> tuple[float | None, bool | None]:
+    """A boost policy's answer as ``(boost_override, refuse_override)``.
+
+    Raises:
+        TypeError: neither a number, a ``(boost, refuse)`` pair nor None.
+    """
+    if value is None:
+        return None, None
+    if isinstance(value, tuple):
+        if len(value) != 2 or not (value[1] is None or isinstance(value[1], bool)):
+            raise TypeError(f"boost policy returned {value!r}; expected (boost, refuse: bool)")
+        boost, refuse = value
+        return None if boost is None else float(boost), refuse
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise TypeError(f"boost policy returned {value!r}; expected a float or (boost, refuse)")
+    return float(value), None
 
 ObservationHook = Callable[[CycleTruth, "list[Observation]"], "list[Observation]"]
 """Given a cycle's ground truth and the observations the fusion made, what Cartographer gets
@@ -479,7 +505,9 @@ def run_episode(
         predictor: The drift predictor for ``ai`` mode (None: the fusion falls back to
             ai_boost = 1 unless ``boost_policy`` gives one).
         boost_policy: ``ai`` mode only: called every cycle with the cycle's ground truth
-            before the fusion step; a float it returns is passed as ``boost_override``.
+            before the fusion step; a float it returns is passed as ``boost_override``,
+            a tuple ``(boost, refuse)`` as ``boost_override`` and ``refuse_override``
+            (``BoostPolicy``).
         with_smoother: Run the reference smoother (default: the scenario's setting).
         world: A world made earlier by ``make_world`` for the same scenario and seed
             (lets several modes share one generated world).
@@ -588,9 +616,11 @@ def run_episode(
             nlos=tuple(nlos),
             range_age_s=tuple(t - lt for lt in last_t),
         )
-        boost = boost_policy(ctx) if boost_policy is not None else None
+        boost, refuse = split_policy(boost_policy(ctx) if boost_policy is not None else None)
         # The companion gets the map-frame pose, as from /tf, and converts it itself.
-        out = first_published(loop.on_pose(Pose2D(stamp, mx, my, myaw), stamp, boost))
+        out = first_published(
+            loop.on_pose(Pose2D(stamp, mx, my, myaw), stamp, boost, refuse)
+        )
         if out is None:  # the rate gate skipped this pose (poses above companion.max_rate_hz)
             continue
         if out.landmarks:
@@ -599,7 +629,7 @@ def run_episode(
             backend.add_landmarks(t, obs if observation_hook is None
                                   else observation_hook(ctx, obs))
         records.append(CycleRecord(ctx, out.status, out.features, out.landmarks, boost,
-                                   backend.map_to_odom))
+                                   backend.map_to_odom, refuse))
     backend.finish()
     wall = time.perf_counter() - wall0
 

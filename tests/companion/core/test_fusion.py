@@ -14,7 +14,7 @@ from companion.core.features import FEATURE_NAMES
 from companion.core.fusion import FusionCycle, FusionOutput, Pose2D
 from shared.config import AnchorConfig, FusionConfig
 from shared.records import RangeFlag, RangeUpdate
-from tests.companion.helpers import pose, site, stamp, true_range, update
+from tests.companion.helpers import pose, site, stamp, true_range, two_head_onnx, update
 
 
 def run_one(
@@ -468,3 +468,85 @@ def test_a_scan_before_any_pose_or_with_across_pose_is_not_used() -> None:
     fc2 = FusionCycle(site(), "uwb")
     fc2.step(pose(0, 14.0))
     assert fc2.on_scan(stamp(0), scan) is None and fc2.wall_fixes == 0
+
+
+# ------------------------------------------------------------ ai mode: refusing a range
+def _ai_run(
+    model: bytes | None,
+    n: int = 12,
+    *,
+    boost: float | None = None,
+    refuse: bool | None = None,
+    **fusion: object,
+) -> list[FusionOutput]:
+    """``n`` cycles in zone B with a true range each cycle, ai mode with ``model``."""
+    from companion.core.predictor import DriftPredictor
+
+    s = site(ai_max_abs_z=0.0, **fusion)  # the constant models ignore their input
+    fc = FusionCycle(s, "ai", None if model is None else DriftPredictor(model, s.fusion))
+    out = []
+    for k in range(n):
+        x = 10.0 + 0.05 * k
+        fc.on_ranges(update(stamp(k), {"B": true_range(s, "B", x, 1.27)}))
+        out.append(fc.step(pose(k, x), boost_override=boost, refuse_override=refuse))
+    return out
+
+
+def test_refuse_head_above_the_threshold_drops_the_zone_landmark() -> None:
+    from tools.bench.companion_cycle import linear_onnx
+
+    W = site().fusion.ai_window
+    one = _ai_run(linear_onnx(np.zeros((W, len(FEATURE_NAMES)), np.float32), 1.5))
+    refused = _ai_run(two_head_onnx(1.5, 0.9))
+    kept = _ai_run(two_head_onnx(1.5, 0.9), ai_refuse_above=0.95)
+    # Short history (no prediction): nothing refused, as without the head.
+    assert all(o.landmarks and o.status.reason is None for o in refused[: W - 1])
+    for o, r, k in zip(one[W - 1:], refused[W - 1:], kept[W - 1:], strict=True):
+        assert o.landmarks and o.status.ai_source == "model"
+        assert r.landmarks == () and r.status.reason == "ai_refused"
+        assert r.status.anchor is None and r.status.weight == 0.0 and r.status.landmarks == 0
+        assert r.status.factors is not None and r.status.factors.ai_boost == 1.5
+        # Everything but the list is the cycle's as before.
+        assert r.features == o.features and r.status.drift_m == o.status.drift_m
+        assert r.status.ai_source == "model" and r.status.zone == o.status.zone
+        assert k == o  # below the threshold: exactly the one-output model's cycle
+
+
+def test_refuse_above_one_never_refuses() -> None:
+    outs = _ai_run(two_head_onnx(1.5, 7.0), ai_refuse_above=1.0)  # clipped to 1.0
+    assert all(o.landmarks and o.status.reason is None for o in outs)
+
+
+def test_refuse_override() -> None:
+    s = site()
+    with pytest.raises(ValueError, match="refuse_override needs mode 'ai'"):
+        FusionCycle(s, "uwb").step(pose(0, 10.0), refuse_override=True)
+    with pytest.raises(ValueError, match="refuse_override needs mode 'ai'"):
+        FusionCycle(s, "baseline").step(pose(0, 10.0), refuse_override=False)
+    # No model: True refuses every cycle, ai_boost from the (fallback) predictor.
+    outs = _ai_run(None, refuse=True)
+    assert all(o.landmarks == () and o.status.reason == "ai_refused" for o in outs)
+    assert outs[-1].status.ai_source == "fallback:no_model"
+    # False beats a refusing head; a boost override alone replaces the head too.
+    for kept in (_ai_run(two_head_onnx(1.5, 0.9), refuse=False),
+                 _ai_run(two_head_onnx(1.5, 0.9), boost=1.2)):
+        assert all(o.landmarks and o.status.reason is None for o in kept)
+    both = _ai_run(None, boost=1.2, refuse=True)[-1]
+    assert both.status.reason == "ai_refused" and both.status.ai_source == "override"
+    assert both.status.factors is not None and both.status.factors.ai_boost == 1.2
+
+
+def test_refusal_keeps_the_other_anchors_entries() -> None:
+    s = site(anchors="all")
+    x = 20.0  # zone A; B and C in range too
+    ranges = {a: true_range(s, a, x, 1.27) for a in ("B", "A", "C")}
+    outs = []
+    for refuse in (False, True):
+        fc = FusionCycle(s, "ai")
+        fc.on_ranges(update(stamp(0), ranges))
+        outs.append(fc.step(pose(0, x), refuse_override=refuse))
+    kept, refused = outs
+    assert [lm.id for lm in kept.landmarks] == ["A", "B", "C"]
+    assert [lm.id for lm in refused.landmarks] == ["B", "C"]
+    assert refused.landmarks == kept.landmarks[1:]
+    assert refused.status.anchor in ("B", "C") and refused.status.landmarks == 2

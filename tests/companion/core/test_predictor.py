@@ -11,10 +11,10 @@ import pytest
 
 from companion.core.features import FEATURE_NAMES, N_FEATURES
 from companion.core.fusion import FusionCycle
-from companion.core.predictor import META_NAMES, DriftPredictor
+from companion.core.predictor import META_NAMES, Boost, DriftPredictor
 from companion.errors import ModelError
 from shared.config import FusionConfig
-from tests.companion.helpers import pose, site, stamp, true_range, update
+from tests.companion.helpers import pose, site, stamp, true_range, two_head_onnx, update
 from tools.bench.companion_cycle import contract_metadata, linear_onnx, lstm_onnx
 
 W = 10
@@ -196,3 +196,61 @@ def test_fusion_rejects_predictor_with_other_window() -> None:
     p = DriftPredictor(None, FusionConfig(ai_window=8))
     with pytest.raises(ConfigError, match="ai_window"):
         FusionCycle(site(), "ai", p)
+
+
+# ----------------------------------------------------------------- the refuse head
+def _warm(p: DriftPredictor) -> None:
+    for k in range(W):
+        p.push(feats(k))
+
+
+def test_one_output_model_has_no_refuse_head() -> None:
+    p = DriftPredictor(linear_onnx(np.zeros((W, N_FEATURES), np.float32), 1.2), RAW)
+    assert not p.has_refuse_head
+    _warm(p)
+    b = p.predict()
+    assert (b.source, b.refuse) == ("model", None) and b.value == pytest.approx(1.2)
+
+
+@pytest.mark.parametrize("double", [False, True])
+@pytest.mark.parametrize(("raw", "want"), [(0.8, 0.8), (7.0, 1.0), (-2.0, 0.0)])
+def test_refuse_output_is_read_and_clipped(double: bool, raw: float, want: float) -> None:
+    p = DriftPredictor(two_head_onnx(1.5, raw, double=double), RAW)
+    assert p.has_refuse_head
+    assert p.predict() == Boost(1.0, "fallback:short_history")
+    _warm(p)
+    b = p.predict()
+    assert b.source == "model" and b.value == pytest.approx(1.5)
+    assert b.refuse == pytest.approx(want)
+
+
+def test_refuse_is_none_on_every_fallback() -> None:
+    p = DriftPredictor(two_head_onnx(1.5, 0.9), RAW)
+    assert p.predict().refuse is None  # short history
+    _warm(p)
+    p.push([math.nan] * N_FEATURES)
+    assert (p.predict().source, p.predict().refuse) == ("fallback:nan_input", None)
+    guarded = DriftPredictor(two_head_onnx(1.5, 0.9))  # the default 4-sigma guard
+    for _ in range(W):
+        guarded.push([40.0] * N_FEATURES)
+    assert guarded.predict() == Boost(1.0, "fallback:out_of_range", None)
+
+
+def test_non_finite_refuse_falls_back_whole() -> None:
+    # The safer choice (module docstring): no boost from a network that gave a NaN.
+    p = DriftPredictor(two_head_onnx(1.5, math.nan), RAW)
+    _warm(p)
+    assert p.predict() == Boost(1.0, "fallback:nan_output", None)
+
+
+@pytest.mark.parametrize(
+    ("kw", "match"),
+    [
+        ({"name": "refuse_p"}, r"outputs \['ai_boost', 'refuse_p'\].*'refuse'"),
+        ({"name": "ai_boost2"}, "recognised by its name"),
+        ({"width": 2}, r"output 'refuse' has shape \(1, 2\), expected one value"),
+    ],
+)
+def test_bad_second_output_is_a_model_error(kw: dict[str, object], match: str) -> None:
+    with pytest.raises(ModelError, match=match):
+        DriftPredictor(two_head_onnx(1.5, 0.2, **kw), RAW)  # type: ignore[arg-type]

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from tools.sim.lockstep import CycleTruth, make_world, run_episode
+from tools.sim.lockstep import CycleTruth, make_world, run_episode, split_policy
 from tools.sim.metrics import read_tum
 from tools.sim.scenario import load_scenario
 
@@ -61,6 +61,35 @@ def test_boost_policy_reaches_the_fusion() -> None:
     assert all(r.boost_override is not None for r in ep.records)
     with pytest.raises(ValueError):
         run_episode(_short(), "uwb", boost_policy=policy)
+
+
+def test_boost_policy_tuple_form_refuses() -> None:
+    def policy(ctx: CycleTruth) -> tuple[float | None, bool | None]:
+        return (None if ctx.t <= 5.0 else 1.5), (10.0 < ctx.t <= 20.0)
+
+    ep = run_episode(_short(), "ai", boost_policy=policy, with_smoother=False)
+    for r in ep.records:
+        t = r.truth.t
+        assert r.refuse_override is (10.0 < t <= 20.0)
+        assert r.boost_override == (None if t <= 5.0 else 1.5)
+        if 10.0 < t <= 20.0:  # no list; the reason is ai_refused unless the range was unusable
+            assert r.landmarks == () and r.status.reason is not None
+    window = [r for r in ep.records if r.refuse_override]
+    assert sum(r.status.reason == "ai_refused" for r in window) > 0.8 * len(window)
+    sent = [r for r in ep.records if r.landmarks]
+    assert sent and all(not r.refuse_override for r in sent)
+    assert all(r.status.reason != "ai_refused" for r in ep.records if not r.refuse_override)
+    assert any(r.status.ai_source == "override" for r in sent)
+
+
+def test_split_policy() -> None:
+    assert split_policy(None) == (None, None)
+    assert split_policy(1.2) == (1.2, None)
+    assert split_policy((1.2, True)) == (1.2, True)
+    assert split_policy((None, False)) == (None, False)
+    for bad in ((1.0, 0.7), (1.0,), True, "1.0"):
+        with pytest.raises(TypeError, match="boost policy returned"):
+            split_policy(bad)  # type: ignore[arg-type]
 
 
 def test_write_files(tmp_path: Path) -> None:
