@@ -63,6 +63,17 @@ def render(rep: dict[str, Any]) -> str:
     a(f"{rep['model']['bytes']} bytes. Loaded by `companion.core.predictor.DriftPredictor`")
     a("(onnxruntime, one thread); `ai` mode only.")
     a("")
+    if cfg.get("refuse_head"):
+        a("A second head on the same LSTM state, Linear(1) → sigmoid, is the output `refuse`:")
+        a("the probability that the active anchor's current range is more than "
+          f"{_f(rep.get('refuse_m', 0.3))} m off the")
+        a("true one (NLOS, a spike, an offset). When it is above `fusion.ai_refuse_above`")
+        a("(default 0.5) the cycle sends no landmark from that anchor (reason `ai_refused`).")
+        a("")
+    if cfg.get("fusion"):
+        a("Simulated with the companion options " + ", ".join(f"`{x}`" for x in cfg["fusion"])
+          + " (the settings it is deployed with).")
+        a("")
     a("## Inputs")
     a("")
     a(f"Input `features`, float32 `[batch, 10, {len(FEATURE_NAMES)}]`, row 9 the newest cycle,")
@@ -148,6 +159,18 @@ def render(rep: dict[str, Any]) -> str:
     a(f"Loss (weighted MSE of ai_boost): train {_f(tr['train_loss'][tr['best_epoch']], 4)}, "
       f"validation {_f(tr['val_loss'][tr['best_epoch']], 4)}, test {_f(tr['test_loss'], 4)}; "
       f"label mean {_f(tr['label_mean_train'], 3)}, std {_f(tr['label_std_train'], 3)}.")
+    for rd in rep.get("dagger") or []:
+        q = rd["ai_val_vs_uwb"]
+        a(f"DAgger round {rd['round']}: the previous fit drove the fusion on the training and "
+          f"validation seeds (validation mean true error {_f(rd['ai_val']['mean_m'], 3)} m, "
+          f"paired ratio to `uwb` median {_f(q['ratio_median'], 3)}); its runs, labelled "
+          "by the teacher and the range truth, joined the data and the network was refitted.")
+    rt = tr.get("refuse_test") or {}
+    if rt:
+        a(f"Refuse head on the test windows whose cycle used a range (threshold 0.5): "
+          f"precision {_f(rt['precision'], 3)}, recall {_f(rt['recall'], 3)}; it refuses "
+          f"{_f(100 * rt['refused_fraction'], 1)} % of them, {_f(100 * rt['bad_fraction'], 1)} "
+          "% are truly bad. The loss adds 0.2 × its weighted cross-entropy.")
     a(f"ONNX vs PyTorch on the {eq['test_windows']} test windows: max |Δ| = "
       f"{eq['onnx_vs_torch_max_abs']:.1e}; through `DriftPredictor` from raw features "
       f"({eq['runtime_windows']} windows): {eq['runtime_vs_torch_max_abs']:.1e} "

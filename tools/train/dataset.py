@@ -12,6 +12,10 @@ Windows follow the runtime exactly: ``DriftPredictor`` keeps the last ``window``
 *pushed*, and the cycle pushes one whenever it returns features, so a window is ten
 consecutive non-None feature rows and its label is the expert's boost at the last row.
 
+The refuse head's label is the truth about the range the cycle used: 1 when the active
+anchor's filtered range is more than ``REFUSE_M`` off the true one, else 0; cycles without
+a usable range carry no refuse label (weight 0).
+
 Splits are by seed: every scenario contributes its training, validation and test seeds
 (disjoint ranges, ``SPLIT_SEEDS``), so no test episode shares a random stream with
 training.
@@ -21,7 +25,7 @@ from __future__ import annotations
 
 import multiprocessing as mp
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
@@ -31,6 +35,10 @@ import numpy.typing as npt
 from companion.core.features import N_FEATURES
 from tools.train.episode import F32, F64, Episode, Job
 from tools.train.expert import Expert
+
+REFUSE_M = 0.3
+"""Range error (m) above which a range is one to refuse: the teacher's ``range_bad_m``,
+where its trust in a range reaches 0, and ``tools.evaluate.budget.REFUSE_M``."""
 
 Split = Literal["train", "val", "test"]
 SPLIT_SEEDS: dict[str, int] = {"train": 1000, "val": 2000, "test": 3000}
@@ -54,15 +62,37 @@ class Windows:
         y: Expert labels ``[N]`` float32.
         w: Sample weights ``[N]`` float32 (cycles without a landmark count less).
         episode: Index of the source episode per sample.
+        r: Refuse labels ``[N]`` float32 (1: the range is more than ``REFUSE_M`` off).
+        rw: Refuse-label weights ``[N]`` float32 (0 where the cycle had no usable range).
     """
 
     x: F32
     y: F32
     w: F32
     episode: npt.NDArray[np.int64]
+    r: F32 = field(default_factory=lambda: np.zeros(0, np.float32))
+    rw: F32 = field(default_factory=lambda: np.zeros(0, np.float32))
 
     def __len__(self) -> int:
         return len(self.y)
+
+
+def refuse_labels(ep: Episode, window: int, limit_m: float = REFUSE_M) -> tuple[F32, F32]:
+    """Refuse labels and weights at the last row of each of ``ep``'s windows.
+
+    Aligned with ``episode_windows``; the weight is 1 where the cycle had a usable range
+    and produced a landmark (where refusing would have acted), 0.1 for a usable range
+    without one, 0 without a range.
+    """
+    idx = np.flatnonzero(ep.valid)
+    if len(idx) < window:
+        return np.zeros(0, np.float32), np.zeros(0, np.float32)
+    last = idx[window - 1 :]
+    err = ep.range_err[last]
+    known = np.isfinite(err)
+    r = (known & (np.abs(np.where(known, err, 0.0)) > limit_m)).astype(np.float32)
+    rw = np.where(known, np.where(ep.landmark[last], 1.0, 0.1), 0.0).astype(np.float32)
+    return r, rw
 
 
 def episode_windows(
@@ -106,13 +136,16 @@ def build_windows(
         window: Window length.
         stride: Keep every ``stride``-th window (neighbouring windows overlap 9/10).
     """
-    xs, ys, ws, es = [], [], [], []
+    xs, ys, ws, es, rs, rws = [], [], [], [], [], []
     for i, ep in enumerate(episodes):
         x, y, w = episode_windows(ep, ep.labels(expert), window)
+        r, rw = refuse_labels(ep, window)
         sel = slice(None, None, stride)
         xs.append(x[sel])
         ys.append(y[sel])
         ws.append(w[sel])
+        rs.append(r[sel])
+        rws.append(rw[sel])
         es.append(np.full(len(y[sel]), i, np.int64))
     if not xs:
         return Windows(
@@ -121,7 +154,22 @@ def build_windows(
             np.zeros(0, np.float32),
             np.zeros(0, np.int64),
         )
-    return Windows(np.concatenate(xs), np.concatenate(ys), np.concatenate(ws), np.concatenate(es))
+    return Windows(np.concatenate(xs), np.concatenate(ys), np.concatenate(ws),
+                   np.concatenate(es), np.concatenate(rs), np.concatenate(rws))
+
+
+def concat_windows(parts: Sequence[Windows]) -> Windows:
+    """One ``Windows`` of several (episode indices offset so they stay distinct)."""
+    parts = [p for p in parts if len(p)]
+    if not parts:
+        raise ValueError("no windows to concatenate")
+    offs = np.cumsum([0] + [int(p.episode.max()) + 1 for p in parts[:-1]])
+    return Windows(
+        np.concatenate([p.x for p in parts]), np.concatenate([p.y for p in parts]),
+        np.concatenate([p.w for p in parts]),
+        np.concatenate([p.episode + o for p, o in zip(parts, offs, strict=True)]),
+        np.concatenate([p.r for p in parts]), np.concatenate([p.rw for p in parts]),
+    )
 
 
 def norm_stats(x: F32, std_floor: float = 1e-3) -> tuple[list[float], list[float]]:

@@ -32,6 +32,8 @@ class Job:
             expert's label injected through ``boost_override``), or ``baseline``.
         expert: The expert for ``expert`` mode.
         model: ONNX model bytes for ``ai`` mode (None: the shipped file).
+        fusion: ``FusionConfig`` fields replaced in the scenario's site, as
+            ``(name, value)`` pairs (e.g. the companion options ``odometry_scale``).
     """
 
     scenario: str
@@ -39,6 +41,7 @@ class Job:
     mode: Literal["baseline", "uwb", "ai", "expert"]
     expert: Expert | None = None
     model: bytes | None = field(default=None, repr=False)
+    fusion: tuple[tuple[str, str | float | int | bool], ...] = ()
 
     def key(self) -> str:
         """A stable identity for caching and sorting."""
@@ -54,6 +57,8 @@ class Job:
             h.update(Path(self.scenario).read_bytes())
             stem = Path(self.scenario).stem
         h.update(repr((self.seed, self.mode, self.expert)).encode())
+        if self.fusion:
+            h.update(repr(self.fusion).encode())
         if self.model is not None:
             h.update(self.model)
         return f"{stem}-{self.mode}-{self.seed}-{h.hexdigest()[:12]}"

@@ -1,8 +1,10 @@
 """ONNX export of the drift predictor with the metadata the runtime checks, and equivalence checks.
 
 The export follows the contract in ``companion.core.predictor``: one float32 input named
-``features`` of shape ``[batch, window, n_features]`` (batch symbolic), one output
-``ai_boost`` of shape ``[batch, 1]``, and ``metadata_props`` with the feature schema, the
+``features`` of shape ``[batch, window, n_features]`` (batch symbolic), the output
+``ai_boost`` of shape ``[batch, 1]`` (and, for a network with the refuse head, a second
+output ``refuse``, the probability that the current range is one to refuse, ``[batch, 1]``),
+and ``metadata_props`` with the feature schema, the
 feature names in input order, the window and the normalisation mean/std, plus
 provenance (training seed, data description, expert, versions) that the runtime ignores
 but a reader of the model wants.
@@ -17,6 +19,7 @@ from __future__ import annotations
 
 import io
 import json
+import math
 import warnings
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -40,6 +43,7 @@ from shared.config import FusionConfig
 from tools.train.model import DriftLSTM
 
 OUTPUT_NAME = "ai_boost"
+REFUSE_NAME = "refuse"
 OPSET = 17
 
 F32 = npt.NDArray[np.float32]
@@ -83,6 +87,7 @@ def export_onnx(
     if not all(s > 0 for s in std):
         raise ValueError("every std must be > 0")
     model = model.eval()
+    names = [OUTPUT_NAME] if model.refuse is None else [OUTPUT_NAME, REFUSE_NAME]
     dummy = torch.zeros(1, window, n, dtype=torch.float32)
     buf = io.BytesIO()
     with warnings.catch_warnings():
@@ -95,8 +100,8 @@ def export_onnx(
             (dummy,),
             buf,  # type: ignore[arg-type]  # torch accepts a file object; its stub says path
             input_names=[INPUT_NAME],
-            output_names=[OUTPUT_NAME],
-            dynamic_axes={INPUT_NAME: {0: "batch"}, OUTPUT_NAME: {0: "batch"}},
+            output_names=names,
+            dynamic_axes={INPUT_NAME: {0: "batch"}, **{o: {0: "batch"} for o in names}},
             opset_version=OPSET,
             dynamo=False,
         )
@@ -131,17 +136,24 @@ def metadata(onnx_bytes: bytes) -> dict[str, str]:
     return {p.key: p.value for p in proto.metadata_props}
 
 
-def torch_predict(model: DriftLSTM, windows: F32, batch: int = 4096) -> F32:
-    """PyTorch outputs ``[N]`` for normalised windows ``[N, window, n_features]``."""
+def torch_predict(model: DriftLSTM, windows: F32, batch: int = 4096,
+                  output: str = OUTPUT_NAME) -> F32:
+    """PyTorch outputs ``[N]`` (``ai_boost`` or ``refuse``) for normalised windows."""
     model = model.eval()
     out = []
     with torch.no_grad():
         for i in range(0, len(windows), batch):
-            out.append(model(torch.from_numpy(windows[i : i + batch])).numpy().reshape(-1))
+            y = model(torch.from_numpy(windows[i : i + batch]))
+            if isinstance(y, tuple):
+                y = y[0] if output == OUTPUT_NAME else y[1]
+            elif output != OUTPUT_NAME:
+                raise ValueError(f"this network has no {output!r} output")
+            out.append(y.numpy().reshape(-1))
     return np.concatenate(out).astype(np.float32) if out else np.zeros(0, np.float32)
 
 
-def onnx_predict(onnx_bytes: bytes, windows: F32, batch: int = 4096) -> F32:
+def onnx_predict(onnx_bytes: bytes, windows: F32, batch: int = 4096,
+                 output: str = OUTPUT_NAME) -> F32:
     """ONNX Runtime outputs ``[N]`` for normalised windows (single-threaded session)."""
     import onnxruntime as ort
 
@@ -151,16 +163,21 @@ def onnx_predict(onnx_bytes: bytes, windows: F32, batch: int = 4096) -> F32:
     sess = ort.InferenceSession(onnx_bytes, sess_options=so, providers=["CPUExecutionProvider"])
     out = []
     for i in range(0, len(windows), batch):
-        (y,) = sess.run([OUTPUT_NAME], {INPUT_NAME: windows[i : i + batch]})
+        (y,) = sess.run([output], {INPUT_NAME: windows[i : i + batch]})
         out.append(np.asarray(y, np.float32).reshape(-1))
     return np.concatenate(out) if out else np.zeros(0, np.float32)
 
 
 def onnx_vs_torch(model: DriftLSTM, onnx_bytes: bytes, windows: F32) -> float:
-    """Largest |ONNX − PyTorch| over the normalised ``windows`` (0 for none)."""
+    """Largest |ONNX − PyTorch| over the normalised ``windows`` and every output (0 for none)."""
     if len(windows) == 0:
         return 0.0
-    return float(np.max(np.abs(onnx_predict(onnx_bytes, windows) - torch_predict(model, windows))))
+    outputs = [OUTPUT_NAME] if model.refuse is None else [OUTPUT_NAME, REFUSE_NAME]
+    return max(
+        float(np.max(np.abs(onnx_predict(onnx_bytes, windows, output=o)
+                            - torch_predict(model, windows, output=o))))
+        for o in outputs
+    )
 
 
 def runtime_vs_torch(
@@ -181,6 +198,7 @@ def runtime_vs_torch(
     # The network itself is compared: the runtime's out-of-range guard is off here.
     pred = DriftPredictor(onnx_bytes, FusionConfig(ai_max_abs_z=0.0))
     got = np.empty(len(raw_windows), np.float32)
+    got_r = np.empty(len(raw_windows), np.float32)
     for i, w in enumerate(raw_windows):
         pred.reset()
         for row in w:
@@ -189,8 +207,14 @@ def runtime_vs_torch(
         if b.source != "model":
             raise RuntimeError(f"runtime fell back ({b.source}) on window {i}")
         got[i] = b.value
-    ref = torch_predict(model, normalise(raw_windows, mean, std))
-    return float(np.max(np.abs(got - ref)))
+        got_r[i] = math.nan if b.refuse is None else b.refuse
+    xn = normalise(raw_windows, mean, std)
+    err = float(np.max(np.abs(got - torch_predict(model, xn))))
+    if model.refuse is not None:
+        # NaN (the runtime did not read the head) fails the check by propagating.
+        diff = np.abs(got_r - torch_predict(model, xn, output=REFUSE_NAME))
+        err = max(err, float(np.max(diff)) if np.isfinite(diff).all() else math.inf)
+    return err
 
 
 def write_model(onnx_bytes: bytes, path: Path) -> None:

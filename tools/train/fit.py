@@ -1,5 +1,9 @@
 """The training loop: seeded, deterministic, weighted MSE on expert labels, early stopping.
 
+With the refuse head (``FitConfig.refuse_head``) the loss adds ``refuse_loss_weight`` ×
+the weighted binary cross-entropy of the refuse head against the range's truth
+(``Windows.r``/``Windows.rw``); early stopping watches the sum.
+
 Reproducible by construction: ``set_deterministic`` (``torch.manual_seed``,
 ``torch.use_deterministic_algorithms(True)``, one thread), batches drawn from a numpy
 ``Generator`` seeded from the same seed, and no data loader workers, so the same data
@@ -35,6 +39,9 @@ class FitConfig:
         patience: Stop after this many epochs without a better validation loss.
         max_steps: Stop after this many optimiser steps in total (0 = no limit; tests).
         grad_clip: Gradient-norm clip.
+        refuse_head: Train the refuse-this-range head too.
+        refuse_loss_weight: Weight of its cross-entropy in the loss (the gain's MSE is
+            ~0.02, a cross-entropy ~0.1–0.7: 0.2 keeps both terms of one size).
     """
 
     seed: int = 7
@@ -45,6 +52,8 @@ class FitConfig:
     patience: int = 6
     max_steps: int = 0
     grad_clip: float = 1.0
+    refuse_head: bool = False
+    refuse_loss_weight: float = 0.2
 
 
 @dataclass
@@ -71,21 +80,85 @@ def weighted_mse(pred: torch.Tensor, y: torch.Tensor, w: torch.Tensor) -> torch.
     return (w * (pred - y) ** 2).sum() / w.sum().clamp_min(1e-12)
 
 
-def evaluate_loss(model: DriftLSTM, x: np.ndarray, y: np.ndarray, w: np.ndarray) -> float:
-    """Weighted MSE of ``model`` on normalised windows (NaN for no data)."""
+def weighted_bce(logit: torch.Tensor, r: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+    """Σ w·BCE(sigmoid(logit), r) / Σ w."""
+    bce = torch.nn.functional.binary_cross_entropy_with_logits(logit, r, reduction="none")
+    return (w * bce).sum() / w.sum().clamp_min(1e-12)
+
+
+def _loss(model: DriftLSTM, xb: torch.Tensor, yb: torch.Tensor, wb: torch.Tensor,
+          rb: torch.Tensor | None, rwb: torch.Tensor | None, refuse_weight: float
+          ) -> torch.Tensor:
+    gain, logit = model.heads(xb)
+    loss = weighted_mse(gain.reshape(-1), yb, wb)
+    if logit is not None and rb is not None and rwb is not None:
+        loss = loss + refuse_weight * weighted_bce(logit.reshape(-1), rb, rwb)
+    return loss
+
+
+def evaluate_loss(model: DriftLSTM, x: np.ndarray, y: np.ndarray, w: np.ndarray,
+                  r: np.ndarray | None = None, rw: np.ndarray | None = None,
+                  refuse_weight: float = 0.2) -> float:
+    """The training loss of ``model`` on normalised windows (NaN for no data).
+
+    The weighted MSE of the gain, plus ``refuse_weight`` × the refuse head's weighted
+    cross-entropy when the network has the head and ``r``/``rw`` are given.
+    """
     if len(y) == 0:
         return math.nan
     model.eval()
     num = 0.0
     den = 0.0
+    rnum = 0.0
+    rden = 0.0
     with torch.no_grad():
         for i in range(0, len(y), 8192):
-            p = model(torch.from_numpy(x[i : i + 8192])).reshape(-1)
+            gain, logit = model.heads(torch.from_numpy(x[i : i + 8192]))
+            p = gain.reshape(-1)
             yy = torch.from_numpy(y[i : i + 8192])
             ww = torch.from_numpy(w[i : i + 8192])
             num += float((ww * (p - yy) ** 2).sum())
             den += float(ww.sum())
-    return num / den if den > 0 else math.nan
+            if logit is not None and r is not None and rw is not None:
+                rr = torch.from_numpy(r[i : i + 8192])
+                rww = torch.from_numpy(rw[i : i + 8192])
+                bce = torch.nn.functional.binary_cross_entropy_with_logits(
+                    logit.reshape(-1), rr, reduction="none")
+                rnum += float((rww * bce).sum())
+                rden += float(rww.sum())
+    if den <= 0:
+        return math.nan
+    return num / den + (refuse_weight * rnum / rden if rden > 0 else 0.0)
+
+
+def refuse_scores(model: DriftLSTM, x: np.ndarray, r: np.ndarray, rw: np.ndarray,
+                  above: float = 0.5) -> dict[str, float]:
+    """How the refuse head does on normalised windows, at the runtime threshold ``above``.
+
+    Counted over the windows with a usable range whose cycle produced a landmark
+    (``rw == 1``: where a refusal acts). Returns precision, recall, the fraction of those
+    windows refused, and the fraction that are truly bad (the base rate).
+    """
+    if model.refuse is None or len(r) == 0:
+        return {}
+    model.eval()
+    probs = []
+    with torch.no_grad():
+        for i in range(0, len(r), 8192):
+            _, logit = model.heads(torch.from_numpy(x[i : i + 8192]))
+            assert logit is not None
+            probs.append(torch.sigmoid(logit).numpy().reshape(-1))
+    p = np.concatenate(probs)
+    act = rw >= 1.0
+    pred = (p > above) & act
+    bad = (r > 0.5) & act
+    tp = float((pred & bad).sum())
+    return {
+        "precision": tp / float(pred.sum()) if pred.sum() else math.nan,
+        "recall": tp / float(bad.sum()) if bad.sum() else math.nan,
+        "refused_fraction": float(pred.sum()) / float(act.sum()) if act.sum() else math.nan,
+        "bad_fraction": float(bad.sum()) / float(act.sum()) if act.sum() else math.nan,
+    }
 
 
 def fit(
@@ -112,7 +185,10 @@ def fit(
     rng = np.random.default_rng(cfg.seed)
     xt = normalise(train.x, mean, std)
     xv = normalise(val.x, mean, std)
-    model = DriftLSTM(N_FEATURES)
+    model = DriftLSTM(N_FEATURES, refuse_head=cfg.refuse_head)
+    has_r = cfg.refuse_head and len(train.r) == len(train)
+    if cfg.refuse_head and not has_r:
+        raise ValueError("the refuse head needs refuse labels (Windows.r, Windows.rw)")
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     res = FitResult(model=model)
     best = math.inf
@@ -133,8 +209,10 @@ def fit(
             xb = torch.from_numpy(xt[b])
             yb = torch.from_numpy(train.y[b])
             wb = torch.from_numpy(train.w[b])
+            rb = torch.from_numpy(train.r[b]) if has_r else None
+            rwb = torch.from_numpy(train.rw[b]) if has_r else None
             opt.zero_grad()
-            loss = weighted_mse(model(xb).reshape(-1), yb, wb)
+            loss = _loss(model, xb, yb, wb, rb, rwb, cfg.refuse_loss_weight)
             loss.backward()  # type: ignore[no-untyped-call]  # torch leaves backward untyped
             torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
             opt.step()
@@ -144,7 +222,10 @@ def fit(
             if cfg.max_steps and res.steps >= cfg.max_steps:
                 break
         res.train_loss.append(total / den if den else math.nan)
-        vl = evaluate_loss(model, xv, val.y, val.w)
+        vl = evaluate_loss(model, xv, val.y, val.w,
+                           val.r if has_r and len(val.r) == len(val) else None,
+                           val.rw if has_r and len(val.rw) == len(val) else None,
+                           cfg.refuse_loss_weight)
         res.val_loss.append(vl)
         score = vl if math.isfinite(vl) else res.train_loss[-1]
         if score < best:

@@ -22,7 +22,13 @@ HIDDEN = (32, 16)
 
 
 class DriftLSTM(nn.Module):
-    """LSTM(32) → LSTM(16) → Linear(1) → ``lo + (hi − lo)·sigmoid``."""
+    """LSTM(32) → LSTM(16) → Linear(1) → ``lo + (hi − lo)·sigmoid``; optionally a refuse head.
+
+    With ``refuse_head`` a second Linear(1) → sigmoid on the same last hidden state gives
+    the probability that the active anchor's current range is off by more than the
+    training's ``refuse_m`` (the runtime's ``refuse`` output: ``fusion.ai_refuse_above``
+    decides when the cycle drops the observation). ``forward`` then returns both.
+    """
 
     def __init__(
         self,
@@ -30,6 +36,7 @@ class DriftLSTM(nn.Module):
         hidden: tuple[int, int] = HIDDEN,
         boost_min: float = 0.3,
         boost_max: float = 2.0,
+        refuse_head: bool = False,
     ) -> None:
         """Build the network.
 
@@ -38,6 +45,7 @@ class DriftLSTM(nn.Module):
             hidden: Units of the first and second LSTM layer.
             boost_min: Lower bound of the output.
             boost_max: Upper bound of the output.
+            refuse_head: Add the refuse-this-range head.
         """
         super().__init__()
         if not 0 < boost_min < 1 < boost_max:
@@ -54,13 +62,34 @@ class DriftLSTM(nn.Module):
         with torch.no_grad():
             self.head.weight.mul_(0.1)
             self.head.bias.fill_(math.log(p / (1.0 - p)))
+        self.refuse: nn.Linear | None = None
+        if refuse_head:
+            self.refuse = nn.Linear(hidden[1], 1)
+            # Start near "never refuse" (p ≈ 0.05): an untrained head drops nothing.
+            with torch.no_grad():
+                self.refuse.weight.mul_(0.1)
+                self.refuse.bias.fill_(-3.0)
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """Map ``[batch, window, n_features]`` normalised windows to ``[batch, 1]`` gains."""
+    def forward(self, x: torch.Tensor) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
+        """Map ``[batch, window, n_features]`` normalised windows to ``[batch, 1]`` gains.
+
+        With the refuse head: ``(gain, refuse probability)``, both ``[batch, 1]``.
+        """
+        gain, logit = self.heads(x)
+        if logit is None:
+            return gain
+        return gain, torch.sigmoid(logit)
+
+    def heads(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """The gain ``[batch, 1]`` and the refuse head's logit (None without the head).
+
+        Training takes the logit, not the probability, for a numerically stable BCE.
+        """
         y, _ = self.lstm1(x)
         y, _ = self.lstm2(y)
-        z = self.head(y[:, -1, :])
-        return self.boost_min + (self.boost_max - self.boost_min) * torch.sigmoid(z)
+        h = y[:, -1, :]
+        gain = self.boost_min + (self.boost_max - self.boost_min) * torch.sigmoid(self.head(h))
+        return gain, None if self.refuse is None else self.refuse(h)
 
 
 def n_parameters(model: nn.Module) -> int:

@@ -117,6 +117,10 @@ def simulate(job: Job) -> Episode:
     from tools.sim.scenario import with_overrides
 
     loaded = with_overrides(load_any(job.scenario), seed=job.seed)
+    if job.fusion:
+        from tools.evaluate.corridor import with_fusion
+
+        loaded = with_fusion(loaded, job.fusion)
     site = loaded.site
     t0 = time.perf_counter()
     if job.mode == "expert":

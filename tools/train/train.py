@@ -72,6 +72,15 @@ class PipelineConfig:
         runtime_check_windows: Test windows pushed through ``DriftPredictor`` one by one.
         source_rev: The code revision the episodes were simulated with (default: ``git
             describe --always --dirty`` of the repository, when it is a git checkout).
+        refuse_head: Train and export the refuse-this-range head too (the model's second
+            output ``refuse``; ``tools.train.dataset.REFUSE_M``).
+        fusion: ``KEY=VALUE`` ``FusionConfig`` fields for every simulated episode (e.g.
+            ``odometry_scale=estimate``, the options the model is deployed with).
+        dagger_rounds: DAgger-style iterations after the first fit: the model drives the
+            fusion (``ai`` mode) on the training and validation seeds, its runs are
+            labelled by the teacher and the range truth and added to the data, and the
+            network is refitted (states the model itself visits, which neither the
+            teacher's nor the ``uwb`` runs show).
     """
 
     scenarios: list[str] = field(default_factory=list)
@@ -93,6 +102,9 @@ class PipelineConfig:
     work: str = str(WORK)
     runtime_check_windows: int = 300
     source_rev: str = ""
+    refuse_head: bool = False
+    fusion: list[str] = field(default_factory=list)
+    dagger_rounds: int = 0
 
 
 def source_revision() -> str:
@@ -194,7 +206,15 @@ def run(cfg: PipelineConfig) -> dict[str, object]:
     """Run the whole regeneration (see the module docstring) and return the report."""
     import torch
 
-    from tools.train.dataset import build_windows, generate, norm_stats, split_seeds
+    from shared.config import FusionConfig
+    from tools.train.dataset import (
+        REFUSE_M,
+        build_windows,
+        concat_windows,
+        generate,
+        norm_stats,
+        split_seeds,
+    )
     from tools.train.episode import Episode, Job
     from tools.train.expert import CANDIDATES, Expert, by_name
     from tools.train.export import (
@@ -221,14 +241,19 @@ def run(cfg: PipelineConfig) -> dict[str, object]:
     rev = cfg.source_rev or source_revision()
     report: dict[str, object] = {
         "config": asdict(cfg) | {"scenarios": [_name(s) for s in scen], "source_rev": rev},
+        "refuse_m": REFUSE_M,
         "seeds": {"search": search, "train": tr_seeds, "val": va_seeds, "test": te_seeds},
     }
     def gen(job_list: list[Job], desc: str) -> list[Episode]:
         return generate(job_list, desc=desc, processes=cfg.processes, cache=cache)
 
+    from tools.sim.cli import parse_overrides
+
+    fusion = tuple(parse_overrides(cfg.fusion).items())
+
     def jobs(mode: Literal["baseline", "uwb", "ai", "expert"], seeds: Sequence[int],
              expert: Expert | None = None, model: bytes | None = None) -> list[Job]:
-        return [Job(s, seed, mode, expert, model) for s in scen for seed in seeds]
+        return [Job(s, seed, mode, expert, model, fusion) for s in scen for seed in seeds]
 
     # 1. expert search on training seeds.
     uwb_search = gen(jobs("uwb", search), desc="search: uwb")
@@ -273,9 +298,25 @@ def run(cfg: PipelineConfig) -> dict[str, object]:
     mean, std = norm_stats(train_w.x)
 
     # 4. training.
-    fc = FitConfig(seed=cfg.seed, epochs=cfg.epochs, max_steps=cfg.max_steps)
+    fc = FitConfig(seed=cfg.seed, epochs=cfg.epochs, max_steps=cfg.max_steps,
+                   refuse_head=cfg.refuse_head)
     t_fit = time.monotonic()
     res = fit(train_w, val_w, mean, std, fc)
+    rounds: list[dict[str, object]] = []
+    for k in range(cfg.dagger_rounds):
+        # The model of this round in closed loop; its states, relabelled, join the data.
+        # The normalisation stays the first round's, so every round fits the same inputs.
+        cur = export_onnx(res.model, window=window, mean=mean, std=std)
+        ai_tr = gen(jobs("ai", tr_seeds, None, cur), desc=f"dagger {k + 1}: train")
+        ai_va = gen(jobs("ai", va_seeds, None, cur), desc=f"dagger {k + 1}: val")
+        rounds.append({"round": k + 1, "ai_val": overall(summarise(ai_va)),
+                       "ai_val_vs_uwb": paired(ai_va, uwb_val)})
+        train_w = concat_windows([train_w, build_windows(ai_tr, teacher, window,
+                                                         stride=cfg.stride)])
+        val_w = concat_windows([val_w, build_windows(ai_va, teacher, window,
+                                                     stride=cfg.stride)])
+        res = fit(train_w, val_w, mean, std, fc)
+    report["dagger"] = rounds
     fit_s = time.monotonic() - t_fit
 
     # 6a. test episodes of uwb and expert (also the test split for the equivalence check).
@@ -299,6 +340,10 @@ def run(cfg: PipelineConfig) -> dict[str, object]:
         "uwbcarto.generator": "tools.train (python -m tools.train)",
         "uwbcarto.source_rev": rev,
     }
+    if cfg.refuse_head:
+        meta["uwbcarto.refuse_m"] = str(REFUSE_M)
+    if fusion:
+        meta["uwbcarto.fusion"] = json.dumps(dict(fusion))
     onnx_bytes = export_onnx(res.model, window=window, mean=mean, std=std, extra_metadata=meta)
     eq_onnx = onnx_vs_torch(res.model, onnx_bytes, normalise(test_w.x, mean, std))
     sel = np.linspace(0, len(test_w) - 1, min(cfg.runtime_check_windows, len(test_w))).astype(int)
@@ -308,7 +353,13 @@ def run(cfg: PipelineConfig) -> dict[str, object]:
     write_model(onnx_bytes, Path(cfg.out))
     from tools.train.fit import evaluate_loss
 
-    test_loss = evaluate_loss(res.model, normalise(test_w.x, mean, std), test_w.y, test_w.w)
+    xt_n = normalise(test_w.x, mean, std)
+    test_loss = evaluate_loss(res.model, xt_n, test_w.y, test_w.w, test_w.r, test_w.rw,
+                              fc.refuse_loss_weight)
+    from tools.train.fit import refuse_scores
+
+    refuse_test = refuse_scores(res.model, xt_n, test_w.r, test_w.rw,
+                                FusionConfig().ai_refuse_above)
     report["training"] = {
         "parameters": n_parameters(res.model),
         "train_windows": len(train_w),
@@ -325,6 +376,7 @@ def run(cfg: PipelineConfig) -> dict[str, object]:
         "fit_s": fit_s,
         "norm_mean": mean,
         "norm_std": std,
+        "refuse_test": refuse_test,
     }
     report["equivalence"] = {
         "onnx_vs_torch_max_abs": eq_onnx,
@@ -349,6 +401,7 @@ def run(cfg: PipelineConfig) -> dict[str, object]:
         1 - ov["expert"]["mean_m"] / ov["uwb"]["mean_m"]
     )
     figs["paired_vs_uwb"] = {"ai": paired(ai_test, uwb_test), "expert": paired(exp_test, uwb_test)}
+    # A refused cycle produced no landmark: its boost is not among these.
     ai_boost = np.concatenate([e.boost[e.landmark] for e in ai_test]) if ai_test else np.zeros(0)
     figs["ai_boost_on_landmarks"] = (
         {
@@ -405,6 +458,12 @@ def parse_args(argv: Sequence[str] | None = None) -> PipelineConfig:
     p.add_argument("--card", default=d.card)
     p.add_argument("--work", default=d.work)
     p.add_argument("--source-rev", default="", help="code revision to record (default: git)")
+    p.add_argument("--refuse-head", action="store_true",
+                   help="also train the refuse-this-range head (second output 'refuse')")
+    p.add_argument("--dagger-rounds", type=int, default=d.dagger_rounds,
+                   help="closed-loop iterations: the model's own runs relabelled and added")
+    p.add_argument("--fusion", action="append", default=[], metavar="KEY=VALUE",
+                   help="a FusionConfig field for every episode, e.g. odometry_scale=estimate")
     a = p.parse_args(argv)
     if a.processes > 2:
         p.error("--processes is at most 2 (shared machine)")
@@ -429,6 +488,9 @@ def parse_args(argv: Sequence[str] | None = None) -> PipelineConfig:
         card=a.card,
         work=a.work,
         source_rev=a.source_rev,
+        refuse_head=a.refuse_head,
+        fusion=a.fusion,
+        dagger_rounds=a.dagger_rounds,
     )
 
 

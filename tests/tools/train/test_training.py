@@ -83,3 +83,48 @@ def test_export_rejects_bad_normalisation() -> None:
         export_onnx(m, window=10, mean=[0.0] * N, std=[0.0] * N)
     with pytest.raises(ValueError, match="features"):
         export_onnx(m, window=10, mean=[0.0] * (N - 1), std=[1.0] * (N - 1))
+
+
+def tiny_refuse(n: int, seed: int) -> Windows:
+    w = tiny(n, seed)
+    # A learnable refusal: the newest "drift" far above its mean; one window in ten has
+    # no usable range (weight 0) and a label that would contradict the rule.
+    r = (w.x[:, -1, 5] > 4.5).astype(np.float32)
+    rw = np.ones(n, np.float32)
+    rw[::10] = 0.0
+    r[::10] = 1.0 - r[::10]
+    return Windows(w.x, w.y, w.w, w.episode, r, rw)
+
+
+def test_refuse_head_trains_exports_and_the_runtime_reads_it() -> None:
+    from tools.train.export import REFUSE_NAME, onnx_predict, torch_predict
+    from tools.train.fit import refuse_scores
+
+    tr, va = tiny_refuse(800, 1), tiny_refuse(300, 2)
+    mean, std = norm_stats(tr.x)
+    cfg = FitConfig(seed=3, epochs=60, max_steps=200, patience=60, lr=1e-2, refuse_head=True,
+                    refuse_loss_weight=1.0)
+    res = fit(tr, va, mean, std, cfg, progress=False)
+    assert res.model.refuse is not None
+    assert res.val_loss[-1] < res.val_loss[0]
+    xv = normalise(va.x, mean, std)
+    sc = refuse_scores(res.model, xv, va.r, va.rw)
+    assert sc["recall"] > 0.5 and sc["precision"] > 0.7, sc  # it learned the rule
+    b = export_onnx(res.model, window=10, mean=mean, std=std)
+    p_onnx = onnx_predict(b, xv, output=REFUSE_NAME)
+    assert np.max(np.abs(p_onnx - torch_predict(res.model, xv, output=REFUSE_NAME))) <= 1e-5
+    assert ((p_onnx >= 0) & (p_onnx <= 1)).all()
+    assert onnx_vs_torch(res.model, b, xv) <= 1e-5
+    assert runtime_vs_torch(res.model, b, va.x[:20], mean, std) <= 1e-5
+    pred = DriftPredictor(b)
+    for row in va.x[0]:
+        pred.push(row.tolist())
+    got = pred.predict()
+    assert got.source == "model" and got.refuse is not None
+    assert abs(got.refuse - float(p_onnx[0])) <= 1e-5
+    # A gain-only network still exports one output, and the runtime reads no refusal.
+    plain = export_onnx(DriftLSTM(N), window=10, mean=mean, std=std)
+    q = DriftPredictor(plain)
+    for row in va.x[0]:
+        q.push(row.tolist())
+    assert q.predict().refuse is None
