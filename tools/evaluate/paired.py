@@ -3,7 +3,8 @@ r"""Before/after on the same worlds: baseline and fusion variants, per seed, nev
 Each seed generates one world; Cartographer alone (``baseline``) and every variant (a
 fusion mode plus ``FusionConfig`` fields replaced) run on it, so a difference is the
 variant's and not the world's. A variant is ``NAME=MODE`` or ``NAME=MODE:key=value,...``
-(e.g. ``before=uwb:side=pose after=uwb``). ``--scenario family:corridor`` runs members
+(e.g. ``before=uwb:side=pose after=uwb``); in an ``ai`` variant the key ``model=FILE`` picks
+the drift predictor (default the shipped one). ``--scenario family:corridor`` runs members
 ``first-seed ..`` of that family, each with its index as the seed. Rows flagged ``!``
 are worse than baseline in mean or max true error.
 
@@ -11,7 +12,7 @@ Usage::
 
     python -m tools.evaluate.paired --scenario paper-corridor --first-seed 10 --seeds 20 \\
         before=uwb:side=pose after=uwb [--recommended] [--cartographer real --set K=V ...] \\
-        [--json OUT.json]
+        [--jobs N] [--json OUT.json]
 
 The last line printed is one JSON object: per variant the worst per-seed ratio to
 baseline (mean and max) and how many seeds were worse.
@@ -38,43 +39,70 @@ def _variant(text: str) -> tuple[str, str, dict[str, Any]]:
     return name, mode, parse_overrides([f for f in fields.split(",") if f])
 
 
-def run(scenario: str, seeds: list[int], variants: list[tuple[str, str, dict[str, Any]]],
-        recommended: bool, cartographer: str = "virtual",
-        overrides: dict[str, Any] | None = None) -> dict[str, Any]:
-    """Run baseline and every variant on each seed's world; per-seed errors and worst ratios."""
+def _seed_row(args: tuple[str, int, list[tuple[str, str, dict[str, Any]]], bool, str,
+                          dict[str, Any]]) -> tuple[dict[str, Any], str]:
+    """Baseline and every variant on one seed's world: the row and its printed line."""
     from tools.evaluate.corridor import _predictor, with_fusion
     from tools.sim.family import load_any
     from tools.sim.lockstep import make_world, run_episode
     from tools.sim.scenario import with_overrides
 
-    rows: list[dict[str, Any]] = []
-    for seed in seeds:
-        member = scenario.startswith("family:") and scenario.count(":") == 1
-        ls = with_overrides(load_any(f"{scenario}:{seed}" if member else scenario), seed=seed)
-        ov = dict(overrides or {})
-        if recommended and cartographer == "real":
-            # The real library's recommended settings (pose graph, submaps, weights).
-            from tools.sim.real_backend import recommended as real_recommended
+    scenario, seed, variants, recommended, cartographer, overrides = args
+    member = scenario.startswith("family:") and scenario.count(":") == 1
+    ls = with_overrides(load_any(f"{scenario}:{seed}" if member else scenario), seed=seed)
+    ov = dict(overrides)
+    if recommended and cartographer == "real":
+        # The real library's recommended settings (pose graph, submaps, weights).
+        from tools.sim.real_backend import recommended as real_recommended
 
-            ls, rec = real_recommended(ls)
-            ov = {**rec, **ov}
-        elif recommended:
-            ls = with_overrides(ls, frozen=True, optimize_every=10)
-        world = make_world(ls)
-        kw: dict[str, Any] = {"world": world, "with_smoother": False,
-                              "cartographer": cartographer, "overrides": ov}
-        b = run_episode(ls, "baseline", **kw).summary().error
-        row: dict[str, Any] = {"seed": seed, "baseline": [b.mean, b.max]}
-        line = f"{scenario[:24]:24} {seed:5d} baseline {b.mean:6.2f} {b.max:6.2f} |"
-        for name, mode, fields in variants:
-            lv = with_fusion(ls, tuple(fields.items()))
-            pred = _predictor(lv.site, None) if mode == "ai" else None
-            e = run_episode(lv, mode, predictor=pred, **kw).summary().error  # type: ignore[arg-type]
-            row[name] = [e.mean, e.max]
-            flag = "!" if e.mean > b.mean or e.max > b.max else " "
-            line += f" {name} {e.mean:6.2f} {e.max:6.2f}{flag}"
-        print(line, flush=True)
-        rows.append(row)
+        ls, rec = real_recommended(ls)
+        ov = {**rec, **ov}
+    elif recommended:
+        ls = with_overrides(ls, frozen=True, optimize_every=10)
+    world = make_world(ls)
+    kw: dict[str, Any] = {"world": world, "with_smoother": False,
+                          "cartographer": cartographer, "overrides": ov}
+    b = run_episode(ls, "baseline", **kw).summary().error
+    row: dict[str, Any] = {"seed": seed, "baseline": [b.mean, b.max]}
+    line = f"{scenario[:24]:24} {seed:5d} baseline {b.mean:6.2f} {b.max:6.2f} |"
+    for name, mode, fields in variants:
+        fields = dict(fields)
+        model = fields.pop("model", None)  # a drift predictor file, not a FusionConfig field
+        lv = with_fusion(ls, tuple(fields.items()))
+        pred = _predictor(lv.site, None if model is None else str(model)) if mode == "ai" \
+            else None
+        e = run_episode(lv, mode, predictor=pred, **kw).summary().error  # type: ignore[arg-type]
+        row[name] = [e.mean, e.max]
+        flag = "!" if e.mean > b.mean or e.max > b.max else " "
+        line += f" {name} {e.mean:6.2f} {e.max:6.2f}{flag}"
+    return row, line
+
+
+def run(scenario: str, seeds: list[int], variants: list[tuple[str, str, dict[str, Any]]],
+        recommended: bool, cartographer: str = "virtual",
+        overrides: dict[str, Any] | None = None, jobs: int = 1) -> dict[str, Any]:
+    """Run baseline and every variant on each seed's world; per-seed errors and worst ratios.
+
+    ``jobs`` > 1 runs seeds in that many worker processes (each seed's runs stay in one
+    worker, on one world); the rows come back in seed order.
+    """
+    todo = [(scenario, s, variants, recommended, cartographer, dict(overrides or {}))
+            for s in seeds]
+    rows: list[dict[str, Any]] = []
+    if jobs > 1 and len(todo) > 1:
+        import multiprocessing as mp
+
+        from tools.evaluate.paired import _seed_row as worker  # by module path, also from __main__
+
+        with mp.get_context("fork").Pool(min(jobs, len(todo)), maxtasksperchild=1) as pool:
+            for row, line in pool.imap(worker, todo):
+                print(line, flush=True)
+                rows.append(row)
+    else:
+        for t in todo:
+            row, line = _seed_row(t)
+            print(line, flush=True)
+            rows.append(row)
     summary: dict[str, Any] = {}
     for name, _, _ in variants:
         rm = [(r[name][0] / r["baseline"][0], r["seed"]) for r in rows if r["baseline"][0] > 0]
@@ -111,12 +139,13 @@ def main(argv: list[str] | None = None) -> int:
                         "tools.sim.real_backend.recommended)")
     p.add_argument("--cartographer", choices=("virtual", "real"), default="virtual")
     p.add_argument("--set", action="append", default=[], help="real: Lua option KEY=VALUE")
+    p.add_argument("--jobs", type=int, default=1, help="seeds run in parallel processes")
     p.add_argument("--json", type=Path, default=None,
                    help="also write the whole document, per-seed rows included, here")
     a = p.parse_args(argv)
     doc = run(a.scenario, list(range(a.first_seed, a.first_seed + a.seeds)),
               [_variant(v) for v in a.variants], a.recommended, a.cartographer,
-              parse_overrides(a.set))
+              parse_overrides(a.set), a.jobs)
     for name, s in doc["variants"].items():
         print(f"{name}: mean {s['mean_error_m']:.2f} m (baseline "
               f"{doc['baseline_mean_error_m']:.2f}); worst per-seed ratio to baseline: mean "

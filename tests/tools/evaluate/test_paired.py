@@ -16,3 +16,18 @@ def test_paired_family_member_before_after() -> None:
         assert v["worst_mean_ratio"] == row[name][0] / row["baseline"][0]
         assert v["worse_seeds"] == ([111] if row[name][0] > row["baseline"][0]
                                     or row[name][1] > row["baseline"][1] else [])
+
+
+def test_parallel_seeds_give_the_serial_rows_and_a_variant_picks_its_model(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    import pytest
+
+    from companion.core.predictor import MODEL_PATH
+    from companion.errors import ModelError
+
+    variants = [("uwb", "uwb", {}), ("ai", "ai", {"model": str(MODEL_PATH)})]
+    serial = run("family:corridor", [111, 112], variants, recommended=False)
+    parallel = run("family:corridor", [111, 112], variants, recommended=False, jobs=2)
+    assert parallel["rows"] == serial["rows"] and [r["seed"] for r in serial["rows"]] == [111, 112]
+    with pytest.raises(ModelError, match="no such file"):
+        run("family:corridor", [111], [("ai", "ai", {"model": str(tmp_path / "none.onnx")})],
+            recommended=False)
