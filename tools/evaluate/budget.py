@@ -39,7 +39,8 @@ README's recommended Cartographer settings; virtual: frozen anchors, cadence 10)
 
 Usage: ``python -m tools.evaluate.budget [--cartographer virtual|real] [--scenario NAME]
 [--seeds N] [--first-seed K] [--settings recommended|defaults] [--mode uwb|ai]
-[--set KEY=VALUE ...] [--jobs N] [--rows NAME,...]``. Prints a table and, as its last
+[--set KEY=VALUE ...] [--fusion KEY=VALUE ...] [--jobs N] [--rows NAME,...]
+[--refuse-m M]``. Prints a table and, as its last
 line, one JSON object.
 """
 
@@ -238,13 +239,13 @@ def settings(scenario: str, seed: int, cartographer: str, recommended: bool,
     return ls, {**ov, **extra}
 
 
-def _job(args: tuple[str, int, str, str, bool, Overrides, str, tuple[tuple[str, Any], ...]]
-         ) -> dict[str, Any]:
+def _job(args: tuple[str, int, str, str, bool, Overrides, str, tuple[tuple[str, Any], ...],
+                     float]) -> dict[str, Any]:
     """One (seed, row) run; returns the row's figures (a worker of ``budget``)."""
     from tools.evaluate.corridor import _predictor
     from tools.sim.lockstep import run_episode
 
-    scenario, seed, mode, kind, recommended, extra, row, fusion = args
+    scenario, seed, mode, kind, recommended, extra, row, fusion, refuse_m = args
     ls, ov = settings(scenario, seed, kind, recommended, extra, fusion)
     hook = None
     if row in WORLD_ROWS:
@@ -256,7 +257,7 @@ def _job(args: tuple[str, int, str, str, bool, Overrides, str, tuple[tuple[str, 
     elif row == "true bearing":
         hook = true_bearing_hook(ls)
     elif row == "refused bad ranges":
-        hook = refuse_hook(ls)
+        hook = refuse_hook(ls, refuse_m)
     elif row == "cadence 1":
         if kind == "real":
             ov = {**ov, "POSE_GRAPH.optimize_every_n_nodes": 1}
@@ -303,8 +304,12 @@ def _job(args: tuple[str, int, str, str, bool, Overrides, str, tuple[tuple[str, 
 def budget(scenario: str, seeds: Sequence[int], mode: str, recommended: bool,
            cartographer: str = "virtual", extra: Overrides | None = None, jobs: int = 1,
            rows: Sequence[str] | None = None,
-           fusion: tuple[tuple[str, Any], ...] = ()) -> dict[str, Any]:
-    """Mean true error per ablation row over ``seeds`` (see the module docstring)."""
+           fusion: tuple[tuple[str, Any], ...] = (), refuse_m: float = REFUSE_M
+           ) -> dict[str, Any]:
+    """Mean true error per ablation row over ``seeds`` (see the module docstring).
+
+    ``refuse_m`` is the range error above which ``refused bad ranges`` drops an observation.
+    """
     skip = {"looser chain"} if cartographer == "real" else {"optimised node"}
     derived = ("optimised node", "nodes after the run")
     want = [r for r in (rows or ROWS) if r not in skip]
@@ -312,8 +317,8 @@ def budget(scenario: str, seeds: Sequence[int], mode: str, recommended: bool,
         if r not in ROWS:
             raise SystemExit(f"budget: unknown row {r!r}; rows: {', '.join(ROWS)}")
     run_rows = ["as is"] + [r for r in want if r not in derived and r != "as is"]
-    todo = [(scenario, s, mode, cartographer, recommended, dict(extra or {}), r, fusion)
-            for s in seeds for r in run_rows]
+    todo = [(scenario, s, mode, cartographer, recommended, dict(extra or {}), r, fusion,
+             refuse_m) for s in seeds for r in run_rows]
     if jobs > 1 and len(todo) > 1:
         import multiprocessing as mp
 
@@ -367,6 +372,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--fusion", action="append", default=[], metavar="KEY=VALUE",
                    help="a FusionConfig field for every row, e.g. odometry_scale=estimate")
     p.add_argument("--rows", default="", help="comma-separated subset of the rows")
+    p.add_argument("--refuse-m", type=float, default=REFUSE_M,
+                   help="'refused bad ranges': drop observations whose range is this far off")
     p.add_argument("--jobs", type=int, default=1)
     a = p.parse_args(argv)
     if a.cartographer == "real":
@@ -381,7 +388,7 @@ def main(argv: list[str] | None = None) -> int:
     rows = [r.strip() for r in a.rows.split(",") if r.strip()] or None
     doc = budget(a.scenario, list(range(a.first_seed, a.first_seed + a.seeds)), a.mode,
                  recommended, a.cartographer, parse_overrides(a.set), a.jobs, rows,
-                 tuple(parse_overrides(a.fusion).items()))
+                 tuple(parse_overrides(a.fusion).items()), a.refuse_m)
     e = doc["mean_true_error_m"]
     mx = doc["mean_max_error_m"]
     ref = e["as is"]

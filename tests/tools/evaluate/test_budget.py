@@ -127,7 +127,7 @@ def test_expert_gain_row_runs_the_teacher_in_the_loop(monkeypatch) -> None:  # t
         return ep
 
     monkeypatch.setattr(lockstep, "run_episode", spy)
-    out = _job(("paper-corridor", 0, "uwb", "virtual", True, {}, "expert gain", ()))
+    out = _job(("paper-corridor", 0, "uwb", "virtual", True, {}, "expert gain", (), 0.3))
     assert seen["mode"] == "ai" and type(seen["policy"]).__name__ == "ExpertPolicy"
     boosts = [b for b in seen["boosts"] if b is not None]  # type: ignore[attr-defined]
     assert boosts and min(boosts) < 1.0  # the teacher suppressed some ranges
