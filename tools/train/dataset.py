@@ -126,7 +126,8 @@ def episode_windows(
 
 
 def build_windows(
-    episodes: Sequence[Episode], expert: Expert, window: int, stride: int = 1
+    episodes: Sequence[Episode], expert: Expert, window: int, stride: int = 1,
+    refuse_m: float = REFUSE_M,
 ) -> Windows:
     """Label every episode with ``expert`` and concatenate its windows.
 
@@ -135,11 +136,12 @@ def build_windows(
         expert: The teacher.
         window: Window length.
         stride: Keep every ``stride``-th window (neighbouring windows overlap 9/10).
+        refuse_m: Range error above which the refuse label is 1.
     """
     xs, ys, ws, es, rs, rws = [], [], [], [], [], []
     for i, ep in enumerate(episodes):
         x, y, w = episode_windows(ep, ep.labels(expert), window)
-        r, rw = refuse_labels(ep, window)
+        r, rw = refuse_labels(ep, window, refuse_m)
         sel = slice(None, None, stride)
         xs.append(x[sel])
         ys.append(y[sel])

@@ -73,7 +73,9 @@ class PipelineConfig:
         source_rev: The code revision the episodes were simulated with (default: ``git
             describe --always --dirty`` of the repository, when it is a git checkout).
         refuse_head: Train and export the refuse-this-range head too (the model's second
-            output ``refuse``; ``tools.train.dataset.REFUSE_M``).
+            output ``refuse``).
+        refuse_m: The refuse label's range error limit (m; default
+            ``tools.train.dataset.REFUSE_M``).
         fusion: ``KEY=VALUE`` ``FusionConfig`` fields for every simulated episode (e.g.
             ``odometry_scale=estimate``, the options the model is deployed with).
         dagger_rounds: DAgger-style iterations after the first fit: the model drives the
@@ -103,6 +105,7 @@ class PipelineConfig:
     runtime_check_windows: int = 300
     source_rev: str = ""
     refuse_head: bool = False
+    refuse_m: float = 0.3
     fusion: list[str] = field(default_factory=list)
     dagger_rounds: int = 0
 
@@ -208,7 +211,6 @@ def run(cfg: PipelineConfig) -> dict[str, object]:
 
     from shared.config import FusionConfig
     from tools.train.dataset import (
-        REFUSE_M,
         build_windows,
         concat_windows,
         generate,
@@ -241,7 +243,7 @@ def run(cfg: PipelineConfig) -> dict[str, object]:
     rev = cfg.source_rev or source_revision()
     report: dict[str, object] = {
         "config": asdict(cfg) | {"scenarios": [_name(s) for s in scen], "source_rev": rev},
-        "refuse_m": REFUSE_M,
+        "refuse_m": cfg.refuse_m,
         "seeds": {"search": search, "train": tr_seeds, "val": va_seeds, "test": te_seeds},
     }
     def gen(job_list: list[Job], desc: str) -> list[Episode]:
@@ -293,8 +295,10 @@ def run(cfg: PipelineConfig) -> dict[str, object]:
         "paired": paired(exp_val, uwb_val),
     }
     window = 10
-    train_w = build_windows(exp_train + uwb_train, teacher, window, stride=cfg.stride)
-    val_w = build_windows(exp_val + uwb_val, teacher, window, stride=cfg.stride)
+    train_w = build_windows(exp_train + uwb_train, teacher, window, stride=cfg.stride,
+                            refuse_m=cfg.refuse_m)
+    val_w = build_windows(exp_val + uwb_val, teacher, window, stride=cfg.stride,
+                          refuse_m=cfg.refuse_m)
     mean, std = norm_stats(train_w.x)
 
     # 4. training.
@@ -312,9 +316,9 @@ def run(cfg: PipelineConfig) -> dict[str, object]:
         rounds.append({"round": k + 1, "ai_val": overall(summarise(ai_va)),
                        "ai_val_vs_uwb": paired(ai_va, uwb_val)})
         train_w = concat_windows([train_w, build_windows(ai_tr, teacher, window,
-                                                         stride=cfg.stride)])
+                                                         stride=cfg.stride, refuse_m=cfg.refuse_m)])
         val_w = concat_windows([val_w, build_windows(ai_va, teacher, window,
-                                                     stride=cfg.stride)])
+                                                     stride=cfg.stride, refuse_m=cfg.refuse_m)])
         res = fit(train_w, val_w, mean, std, fc)
     report["dagger"] = rounds
     fit_s = time.monotonic() - t_fit
@@ -323,7 +327,7 @@ def run(cfg: PipelineConfig) -> dict[str, object]:
     uwb_test = gen(jobs("uwb", te_seeds), desc="test: uwb")
     base_test = gen(jobs("baseline", te_seeds), desc="test: baseline")
     exp_test = gen(jobs("expert", te_seeds, teacher), desc="test: expert")
-    test_w = build_windows(exp_test + uwb_test, teacher, window)
+    test_w = build_windows(exp_test + uwb_test, teacher, window, refuse_m=cfg.refuse_m)
 
     # 5. export + equivalence.
     data_desc = (
@@ -341,7 +345,7 @@ def run(cfg: PipelineConfig) -> dict[str, object]:
         "uwbcarto.source_rev": rev,
     }
     if cfg.refuse_head:
-        meta["uwbcarto.refuse_m"] = str(REFUSE_M)
+        meta["uwbcarto.refuse_m"] = str(cfg.refuse_m)
     if fusion:
         meta["uwbcarto.fusion"] = json.dumps(dict(fusion))
     onnx_bytes = export_onnx(res.model, window=window, mean=mean, std=std, extra_metadata=meta)
@@ -460,6 +464,8 @@ def parse_args(argv: Sequence[str] | None = None) -> PipelineConfig:
     p.add_argument("--source-rev", default="", help="code revision to record (default: git)")
     p.add_argument("--refuse-head", action="store_true",
                    help="also train the refuse-this-range head (second output 'refuse')")
+    p.add_argument("--refuse-m", type=float, default=d.refuse_m,
+                   help="refuse label: the range is more than this far off (m)")
     p.add_argument("--dagger-rounds", type=int, default=d.dagger_rounds,
                    help="closed-loop iterations: the model's own runs relabelled and added")
     p.add_argument("--fusion", action="append", default=[], metavar="KEY=VALUE",
@@ -489,6 +495,7 @@ def parse_args(argv: Sequence[str] | None = None) -> PipelineConfig:
         work=a.work,
         source_rev=a.source_rev,
         refuse_head=a.refuse_head,
+        refuse_m=a.refuse_m,
         fusion=a.fusion,
         dagger_rounds=a.dagger_rounds,
     )
