@@ -268,6 +268,15 @@ class FusionConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             anchor's current range is bad, the cycle sends no landmark from that anchor
             (reason ``ai_refused``); in [0, 1], and 1 never refuses (a probability is
             never above 1). A model without the head never refuses.
+        step_guard_m: ``uwb`` and ``ai`` modes: refuse a range whose innovation (measured
+            horizontal range minus the pose's distance to the anchor) jumps *up* by more
+            than this since the last range let through, plus ``step_guard_rate_mps`` per
+            second since then: an NLOS onset (reason ``range_step``;
+            ``companion.core.stepguard``). 0 (default) turns the guard off.
+        step_guard_rate_mps: How fast the pose may drift against the ranges (m/s): the
+            guard's allowance grows by this per second since its reference.
+        step_guard_hold_s: Longest the guard refuses one anchor (s); then the next range
+            re-anchors it, so a real pose jump never locks an anchor out.
         range_bias: ``estimate``: subtract each anchor's constant range offset, estimated
             online from the range minimum at every pass (``companion.core.rangebias``);
             ``off``: use the ranges as the edge calibrated them.
@@ -314,6 +323,9 @@ class FusionConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     across: Literal["pose", "walls"] = "pose"
     ai_max_abs_z: _NonNegative = 4.0
     ai_refuse_above: _Fraction = 0.5
+    step_guard_m: _NonNegative = 0.0
+    step_guard_rate_mps: _NonNegative = 0.2
+    step_guard_hold_s: _NonNegative = 10.0
 
 
 class CompanionConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):

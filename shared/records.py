@@ -218,7 +218,9 @@ class Reason(StrEnum):
     ``ambiguous_geometry`` (the mirror ambiguity along the corridor, weight 0),
     ``bad_pose`` (non-finite pose), ``pose_out_of_order`` (stamp not after the last),
     ``ai_refused`` (``ai`` mode: the drift predictor's refuse head judged the zone anchor's
-    range bad, above ``fusion.ai_refuse_above``, or the caller's ``refuse_override``).
+    range bad, above ``fusion.ai_refuse_above``, or the caller's ``refuse_override``),
+    ``range_step`` (the NLOS step guard, ``fusion.step_guard_m``: the zone anchor's range
+    jumped longer than the pose allows).
     From the loop (``companion.core.loop``): ``edge_lost`` (the edge's liveliness token went),
     ``edge_stale`` (no range record for ``companion.edge_timeout_s``), ``pose_stale`` (no
     pose for ``companion.pose_timeout_s``), ``no_pose`` (the pose could not be looked up).
@@ -236,6 +238,7 @@ class Reason(StrEnum):
     BAD_POSE = "bad_pose"
     POSE_OUT_OF_ORDER = "pose_out_of_order"
     AI_REFUSED = "ai_refused"
+    RANGE_STEP = "range_step"
     EDGE_LOST = "edge_lost"
     EDGE_STALE = "edge_stale"
     POSE_STALE = "pose_stale"

@@ -36,10 +36,14 @@ One cycle (``step``):
    along the corridor and the side tracker cannot tell which; the status then carries the
    factors, with ``geometry = 0``, and weight 0),
    ``bad_pose`` (non-finite pose) and ``pose_out_of_order`` (stamp not after the previous
-   pose; the cycle's state is left untouched and ``features`` is None), and in ``ai``
-   mode ``ai_refused`` (step 5);
+   pose; the cycle's state is left untouched and ``features`` is None), in ``ai``
+   mode ``ai_refused`` (step 5), and with ``fusion.step_guard_m`` > 0 ``range_step``
+   (step 3);
 3. drift (eq. 2) and drift velocity (eq. 3) with the horizontal range (``companion.core.drift``),
-   computed whenever the range is fresh and usable, even if not confident enough;
+   computed whenever the range is fresh and usable, even if not confident enough; with
+   ``fusion.step_guard_m`` > 0 the NLOS step guard (``companion.core.stepguard``) judges
+   the signed innovation of a usable range, and a range it refuses has its zone entry
+   computed and dropped as a refusal is (step 5), with reason ``range_step``;
 4. the feature vector (``companion.core.features``) and, in ``ai`` mode, the drift predictor
    (run every cycle so its trace is continuous);
 5. the weight (``companion.core.weights``) and the landmark entry. In ``ai`` mode, when
@@ -162,6 +166,7 @@ from companion.core.features import FeatureBuilder
 from companion.core.frames import FrameCheck, SiteFrames, drift_tolerant_residual, tag_position
 from companion.core.rangebias import RangeBias
 from companion.core.rangeside import RangeSide
+from companion.core.stepguard import StepGuard
 from companion.core.walls import WallFix, WallsConfig, across_from_scan
 from companion.core.weights import compute_weight, geometry_factor
 from companion.core.zones import ZoneMap, ZoneSelector, ZoneState, make_zone_selector
@@ -487,6 +492,9 @@ class FusionCycle:
             self._cfg.drift_velocity_window, self._cfg.drift_velocity_max_span_s
         )
         self._drift_anchor: str | None = None
+        self._step = (StepGuard(self._cfg.step_guard_m, self._cfg.step_guard_rate_mps,
+                                self._cfg.step_guard_hold_s)
+                      if self._cfg.step_guard_m > 0 and mode != "baseline" else None)
         self._side = SideTracker(self._cfg.side_u0_m, self._cfg.side_drift_rate)
         self._rside = RangeSide()
         self._rside_seen: dict[str, int] = {}
@@ -769,6 +777,7 @@ class FusionCycle:
         confidence: float | None = None
         drift_m: float | None = None
         drift_v: float | None = None
+        step = False  # the NLOS step guard refuses this range (fusion.step_guard_m)
         r_h = math.nan
         if sel.range is not None and sel.reason in (None, Reason.LOW_CONFIDENCE):
             r_h, _clamped = horizontal_range(
@@ -780,6 +789,10 @@ class FusionCycle:
             confidence = sel.range.confidence
             drift_m = d.drift_m
             drift_v = self._drift_vel.value
+            if self._step is not None and sel.reason is None:
+                # Signed: an NLOS bias makes the range longer than the pose's distance.
+                step = self._step.check(anchor.id, pose.stamp_ns,
+                                        r_h - math.hypot(anchor.x - tx, anchor.y - ty))
 
         # The predictor's features are the zone anchor's in both anchor modes: the model
         # was trained on them (see the ``all`` notes in ``_other_entries``).
@@ -796,6 +809,7 @@ class FusionCycle:
         )
 
         refuse = False
+        refuse_reason = Reason.AI_REFUSED
         if self.mode == "ai":
             if self._predictor is not None:
                 self._predictor.push(features)
@@ -838,6 +852,8 @@ class FusionCycle:
                 ramp, boost,
                 fix_side=True,
             )
+        if step and not refuse:
+            refuse, refuse_reason = True, Reason.RANGE_STEP
         refused: _Entry | None = None
         if refuse and zone_entry is not None and zone_entry.landmark is not None:
             # Computed (side re-fix included) and then dropped: see step 5 of the module
@@ -866,7 +882,7 @@ class FusionCycle:
             return FusionOutput(lms, status, features)
         if refused is not None:
             status = self._status(
-                pose, zs.zone.name, None, Reason.AI_REFUSED, ai_source,
+                pose, zs.zone.name, None, refuse_reason, ai_source,
                 factors=refused.factors, **common,
             )
             return FusionOutput((), status, features)

@@ -27,7 +27,8 @@ REASON_COLORS = {"stale": "#ff9896", "no_range": "#c49c94", "invalid": "#f7b6d2"
                  "low_confidence": "#dbdb8d", "ambiguous_geometry": "#9edae5",
                  "degenerate_geometry": "#c5b0d5", "edge_stale": "#ffbb78",
                  "edge_lost": "#d62728", "pose_glitch": "#aec7e8", "baseline": "#dddddd",
-                 "pose_stale": "#bcbd22", "no_pose": "#7f7f7f", "ai_refused": "#98df8a"}
+                 "pose_stale": "#bcbd22", "no_pose": "#7f7f7f", "ai_refused": "#98df8a",
+                 "range_step": "#ff7f0e"}
 
 
 def runs_of(t: np.ndarray, labels: np.ndarray) -> list[tuple[float, float, str]]:

@@ -550,3 +550,42 @@ def test_refusal_keeps_the_other_anchors_entries() -> None:
     assert [lm.id for lm in refused.landmarks] == ["B", "C"]
     assert refused.landmarks == kept.landmarks[1:]
     assert refused.status.anchor in ("B", "C") and refused.status.landmarks == 2
+
+
+def _step_run(guard_m: float, bias: float, n_bias: int = 20,
+              hold_s: float = 10.0) -> list[FusionOutput]:
+    """Standing 10 m from B with exact ranges, then ``bias`` m added for ``n_bias`` cycles."""
+    s = site(step_guard_m=guard_m, step_guard_hold_s=hold_s)
+    fc = FusionCycle(s, "uwb")
+    r = true_range(s, "B", 10.0, 1.27)
+    outs = []
+    for k in range(60):
+        b = bias if 20 <= k < 20 + n_bias else 0.0
+        fc.on_ranges(update(stamp(k), {"B": r + b}, seq=k))
+        outs.append(fc.step(pose(k, 10.0)))
+    return outs
+
+
+def test_step_guard_refuses_an_nlos_step_and_lets_the_range_back() -> None:
+    outs = _step_run(0.5, 2.0)
+    assert all(o.landmarks for o in outs[:20])
+    assert all(o.landmarks == () and o.status.reason == "range_step" for o in outs[21:40])
+    assert all(o.landmarks for o in outs[42:])  # the bias went: fused again
+    # Off (the default): the same step is fused at full weight, as the edge passes it.
+    off = _step_run(0.0, 2.0)
+    assert all(o.landmarks for o in off[21:40])
+    assert all(o.status.reason is None for o in off)
+    # A shorter range is never an NLOS bias: let through.
+    short = _step_run(0.5, -2.0)
+    assert all(o.landmarks for o in short)
+    # A step that lasts past step_guard_hold_s re-anchors: the guard never locks an anchor out.
+    long = _step_run(0.5, 2.0, n_bias=40, hold_s=1.0)
+    assert long[25].landmarks == () and all(o.landmarks for o in long[45:])
+
+
+def test_step_guard_is_off_in_baseline_and_rejects_a_negative_threshold() -> None:
+    s = site(step_guard_m=0.5)
+    fc = FusionCycle(s, "baseline")
+    assert fc.step(pose(0, 10.0)).status.reason == "baseline"
+    with pytest.raises(msgspec.ValidationError):
+        msgspec.convert({"step_guard_m": -1.0}, FusionConfig)
