@@ -15,12 +15,10 @@ Per anchor, the guard keeps the innovation of the last range it let through (``�
 and refuses a range whose innovation exceeds it by more than
 ``step_m + rate_mps · (t − t_ref)``: the step allowance plus what the pose can plausibly
 have drifted since. Only *longer* readings are refused (NLOS cannot shorten a range); a
-shorter one is let through, and becomes the reference only when it is within the same
-allowance below it (a step down, then back, must not read as a step up). When the
-reference is older than ``hold_s`` (a refusal or a step down that long, or no range that
-long) the next range is let through and re-anchors it, so a real pose jump (an
-optimisation moving the map pose) costs at most ``hold_s`` of fixes and never locks an
-anchor out. The first range of an anchor is let through (nothing to compare with).
+shorter one is let through and becomes the reference. When the reference is older than
+``hold_s`` (a refusal that long, or no range that long) the next range is let through and
+re-anchors it, so a real pose jump (an optimisation moving the map pose) costs at most
+``hold_s`` of fixes and never locks an anchor out. The first range of an anchor is let through (nothing to compare with).
 
 Pure: no I/O, no clock; the caller passes stamps (ns).
 """
@@ -86,9 +84,9 @@ class StepGuard:
         if innovation_m - st.ref > allowed:
             self.refusals += 1
             return True
-        if st.ref - innovation_m <= allowed:
-            st.ref, st.ref_ns = innovation_m, stamp_ns
-        # else: a step *down* (a glitch, or the pose jumped): let through, but it does not
-        # become the reference, or the return to the true level would read as a step up.
-        # A lasting shift re-anchors after hold_s, as a lasting refusal does.
+        # Every range let through becomes the reference, a step down included (measured on
+        # the real library: keeping the old reference over a step down missed the next
+        # NLOS onset of heavy-nlos seed 101). The cost: a short step down and back reads
+        # as a step up, refused for at most hold_s.
+        st.ref, st.ref_ns = innovation_m, stamp_ns
         return False

@@ -575,9 +575,11 @@ def test_step_guard_refuses_an_nlos_step_and_lets_the_range_back() -> None:
     off = _step_run(0.0, 2.0)
     assert all(o.landmarks for o in off[21:40])
     assert all(o.status.reason is None for o in off)
-    # A shorter range is never an NLOS bias: let through.
-    short = _step_run(0.5, -2.0)
-    assert all(o.landmarks for o in short)
+    # A shorter range is never an NLOS bias: let through. It becomes the reference, so
+    # the return to the true level reads as a step up: refused, for at most the hold.
+    short = _step_run(0.5, -2.0, hold_s=0.5)
+    assert all(o.landmarks for o in short[:40])
+    assert short[40].status.reason == "range_step" and all(o.landmarks for o in short[51:])
     # A step that lasts past step_guard_hold_s re-anchors: the guard never locks an anchor out.
     long = _step_run(0.5, 2.0, n_bias=40, hold_s=1.0)
     assert long[25].landmarks == () and all(o.landmarks for o in long[45:])
