@@ -18,7 +18,8 @@ have drifted since. Only *longer* readings are refused (NLOS cannot shorten a ra
 shorter one is let through and becomes the reference. When the reference is older than
 ``hold_s`` (a refusal that long, or no range that long) the next range is let through and
 re-anchors it, so a real pose jump (an optimisation moving the map pose) costs at most
-``hold_s`` of fixes and never locks an anchor out. The first range of an anchor is let through (nothing to compare with).
+``hold_s`` of fixes and never locks an anchor out. The first range of an anchor is let
+through (nothing to compare with).
 
 Pure: no I/O, no clock; the caller passes stamps (ns).
 """
