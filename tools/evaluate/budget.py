@@ -159,8 +159,8 @@ def refuse_hook(ls: LoadedScenario, limit_m: float = REFUSE_M
     The observation's 3D range (its horizontal range and the anchor's height above the
     tag) is compared with the true one, from the true pose and the tag's lever arm, so the
     row is what refusing exactly the bad ranges would give. 3D, not horizontal: near an
-    anchor a small range error is a large horizontal one, and those crossings are the
-    fixes that pin the along position.
+    anchor a small range error is a large horizontal one, and a horizontal limit would
+    refuse good ranges at the crossings that pin the along position.
     """
     site = ls.site
     anchors = {a.id: a for a in site.anchors}
