@@ -792,7 +792,7 @@ class FusionCycle:
             if self._step is not None and sel.reason is None:
                 # Signed: an NLOS bias makes the range longer than the pose's distance.
                 step = self._step.check(anchor.id, pose.stamp_ns,
-                                        r_h - math.hypot(anchor.x - tx, anchor.y - ty))
+                                        d.horizontal_range_m - d.distance_m)
 
         # The predictor's features are the zone anchor's in both anchor modes: the model
         # was trained on them (see the ``all`` notes in ``_other_entries``).

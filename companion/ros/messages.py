@@ -621,58 +621,40 @@ class RosCodec:
         return str(self.deserialize(data, STRING).data)
 
 
+def _position_orientation(p: Any, q: Any) -> dict[str, float]:
+    """``x, y, z, qx, qy, qz, qw`` of a ROS point/vector and quaternion, as floats."""
+    return {"x": float(p.x), "y": float(p.y), "z": float(p.z),
+            "qx": float(q.x), "qy": float(q.y), "qz": float(q.z), "qw": float(q.w)}
+
+
 def transform_from_ros(msg: Any) -> Transform:
     """A ``Transform`` from a ``geometry_msgs/TransformStamped`` object."""
-    tr = msg.transform.translation
-    rot = msg.transform.rotation
     return Transform(
         stamp_ns=stamp_from_ros(msg.header.stamp),
         parent=str(msg.header.frame_id),
         child=str(msg.child_frame_id),
-        x=float(tr.x),
-        y=float(tr.y),
-        z=float(tr.z),
-        qx=float(rot.x),
-        qy=float(rot.y),
-        qz=float(rot.z),
-        qw=float(rot.w),
+        **_position_orientation(msg.transform.translation, msg.transform.rotation),
     )
 
 
 def pose_stamped_from_ros(msg: Any) -> PoseStamped:
     """A ``PoseStamped`` from a ``geometry_msgs/PoseStamped`` object."""
-    p = msg.pose.position
-    q = msg.pose.orientation
     return PoseStamped(
         stamp_ns=stamp_from_ros(msg.header.stamp),
         frame_id=str(msg.header.frame_id),
-        x=float(p.x),
-        y=float(p.y),
-        z=float(p.z),
-        qx=float(q.x),
-        qy=float(q.y),
-        qz=float(q.z),
-        qw=float(q.w),
+        **_position_orientation(msg.pose.position, msg.pose.orientation),
     )
 
 
 def odometry_from_ros(msg: Any) -> Odometry:
     """An ``Odometry`` from a ``nav_msgs/Odometry`` object."""
-    p = msg.pose.pose.position
-    q = msg.pose.pose.orientation
     v = msg.twist.twist.linear
     w = msg.twist.twist.angular
     return Odometry(
         stamp_ns=stamp_from_ros(msg.header.stamp),
         frame_id=str(msg.header.frame_id),
         child_frame_id=str(msg.child_frame_id),
-        x=float(p.x),
-        y=float(p.y),
-        z=float(p.z),
-        qx=float(q.x),
-        qy=float(q.y),
-        qz=float(q.z),
-        qw=float(q.w),
+        **_position_orientation(msg.pose.pose.position, msg.pose.pose.orientation),
         pose_covariance=tuple(float(c) for c in msg.pose.covariance),
         vx=float(v.x),
         vy=float(v.y),

@@ -162,15 +162,15 @@ def refuse_hook(ls: LoadedScenario, limit_m: float = REFUSE_M
     anchor a small range error is a large horizontal one, and a horizontal limit would
     refuse good ranges at the crossings that pin the along position.
     """
+    from companion.core.frames import tag_position
+
     site = ls.site
     anchors = {a.id: a for a in site.anchors}
     off = site.robot.tag_offset_m
     h_tag = site.robot.tag_height_m
 
     def hook(ctx: Any, obs: list[Any]) -> list[Any]:
-        c, s = math.cos(ctx.yaw), math.sin(ctx.yaw)
-        tx = ctx.x + c * off[0] - s * off[1]
-        ty = ctx.y + s * off[0] + c * off[1]
+        tx, ty = tag_position(site.robot, ctx.x, ctx.y, ctx.yaw)
         out = []
         for ob in obs:
             a = anchors.get(ob.landmark)

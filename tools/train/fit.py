@@ -120,11 +120,10 @@ def evaluate_loss(model: DriftLSTM, x: np.ndarray, y: np.ndarray, w: np.ndarray,
             num += float((ww * (p - yy) ** 2).sum())
             den += float(ww.sum())
             if logit is not None and r is not None and rw is not None:
-                rr = torch.from_numpy(r[i : i + 8192])
                 rww = torch.from_numpy(rw[i : i + 8192])
-                bce = torch.nn.functional.binary_cross_entropy_with_logits(
-                    logit.reshape(-1), rr, reduction="none")
-                rnum += float((rww * bce).sum())
+                # weighted_bce is a weighted mean: × the chunk's weight gives its sum.
+                rnum += float(weighted_bce(logit.reshape(-1), torch.from_numpy(r[i : i + 8192]),
+                                           rww)) * float(rww.sum())
                 rden += float(rww.sum())
     if den <= 0:
         return math.nan
