@@ -113,7 +113,12 @@ class AnchorRange(msgspec.Struct, array_like=True, frozen=True, omit_defaults=Tr
     @property
     def usable(self) -> bool:
         """True when no rejecting flag is set and a filtered value exists."""
-        return self.filtered_mm is not None and not (self.flags & RangeFlag.rejecting())
+        # A plain int: ``IntFlag`` arithmetic builds enum members on every call, and this
+        # runs for every anchor of every fusion cycle.
+        return self.filtered_mm is not None and not (self.flags & _REJECTING)
+
+
+_REJECTING: Final = int(RangeFlag.rejecting())
 
 
 class RangeUpdate(msgspec.Struct, array_like=True, frozen=True, tag="r", tag_field="k"):

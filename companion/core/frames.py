@@ -237,6 +237,15 @@ class FrameCheck:
         """``pending``, ``ok`` or ``mismatch``."""
         return self._state
 
+    @property
+    def judging(self) -> bool:
+        """False once the check has stopped for good.
+
+        That is after driving past ``judge_m`` or a latched ``mismatch``: from then on
+        ``update`` ignores its residuals.
+        """
+        return self._travelled <= self.judge_m and self._state != "mismatch"
+
     def along_bound(self) -> float:
         """The along-corridor pose error allowed now (m): slack + rate x distance driven."""
         return self.along_slack_m + self.along_rate * self._travelled

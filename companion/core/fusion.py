@@ -165,6 +165,8 @@ Mode = Literal["baseline", "uwb", "ai"]
 MODES: Final[tuple[str, ...]] = get_args(Mode)
 
 _MAX_UNKNOWN_IDS: Final = 32
+# A plain int for the per-cycle flag test (IntFlag arithmetic builds enum members).
+_UNKNOWN_ANCHOR: Final = int(RangeFlag.UNKNOWN_ANCHOR)
 # Slack on the top-speed step limit of the side tracker (pose noise, stamp jitter).
 _STEP_SLACK: Final = 1.25
 # Reasons that concern only the zone anchor's own range: with fusion.anchors = "all" the
@@ -572,7 +574,7 @@ class FusionCycle:
         reason: Reason | None = None
         if abs(age_ns) > self._max_age_ns:
             reason = Reason.STALE
-        elif r.flags & RangeFlag.UNKNOWN_ANCHOR:
+        elif r.flags & _UNKNOWN_ANCHOR:
             reason = Reason.UNKNOWN_ANCHOR
         elif not r.usable or not r.filtered_m > 0.0:
             reason = Reason.INVALID
@@ -626,6 +628,13 @@ class FusionCycle:
         if fc.state == "mismatch":
             return
         tx, ty = tag_position(self._robot, pose.x, pose.y, pose.yaw)
+        if not fc.judging:
+            # Travel only grows, so the check never judges again: it needs the tag's
+            # position (the distance driven), not this cycle's residuals.
+            v = fc.update(pose.stamp_ns, tx, ty, {})
+            self._frame_state = v.state
+            self._frame_residual = v.residual_m
+            return
         zmap = self._zmap
         t_along = zmap.along(tx, ty)
         t_across = ty if zmap.axis == "x" else tx

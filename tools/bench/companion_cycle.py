@@ -5,6 +5,7 @@ Measures (one core, after warm-up):
 * ``cycle``: one ``FusionCycle.step`` in ``ai`` mode (zone, selection, drift, features,
   the ONNX LSTM, weight, landmark, status) on a simulated out-and-back drive with
   ranges at the pose rate; p50 and p99;
+* ``cycle_uwb``: the same drive in ``uwb`` mode (everything but the model);
 * ``onnx_step``: one ``InferenceSession.run`` of the LSTM on a [1, 10, n] window;
 * ``torch_eager_step``: the *same* LSTM (the ONNX graph is built from the torch module's
   weights and checked to give the same output) run by PyTorch eager under
@@ -346,8 +347,23 @@ def main(argv: Sequence[str] | None = None) -> int:
         cycle_p50 = statistics.median(lat)
         cycle_p99 = _percentile(lat, 99.0)
         cpu_p99 = _percentile(cpu, 99.0)
+
+        # The same drive in ``uwb`` mode: the fusion without the model, side by side.
+        fu = FusionCycle(site, "uwb", None)
+        lat_uwb: list[float] = []
+        for i, (pose, upd) in enumerate(inputs):
+            fu.on_ranges(upd)
+            t_a = perf()
+            fu.step(pose)
+            t_b = perf()
+            if i >= 200:
+                lat_uwb.append((t_b - t_a) / 1e6)
+        uwb_p50 = statistics.median(lat_uwb)
+        uwb_p99 = _percentile(lat_uwb, 99.0)
         print(f"cycle (ai mode, ONNX in the loop): wall p50 {cycle_p50 * 1e3:.1f} us, "
               f"p99 {cycle_p99 * 1e3:.1f} us over {len(lat)} cycles; ai_source {sources}")
+        print(f"cycle (uwb mode, no model): wall p50 {uwb_p50 * 1e3:.1f} us, "
+              f"p99 {uwb_p99 * 1e3:.1f} us")
         print(f"cycle CPU time (this thread only, excludes preemption by other processes): "
               f"p50 {statistics.median(cpu) * 1e3:.1f} us, p99 {cpu_p99 * 1e3:.1f} us; "
               f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs")
@@ -410,8 +426,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print("torch not installed: no eager comparison")
 
     targets = {
-        "cycle_p50<=0.5ms": cycle_p50 <= 0.5,
-        "cycle_p99<=2ms": cycle_p99 <= 2.0,
+        "cycle_p50<=0.1ms": cycle_p50 <= 0.1,
+        "cycle_p99<=1ms": cycle_p99 <= 1.0,
         "onnx_step<=50us": onnx_p50 <= 50.0,
         "torch/onnx>=5x": ratio is not None and ratio >= 5.0,
     }
@@ -419,6 +435,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(json.dumps({
         "cycle_p50_ms": round(cycle_p50, 4),
         "cycle_p99_ms": round(cycle_p99, 4),
+        "cycle_uwb_p50_ms": round(uwb_p50, 4),
+        "cycle_uwb_p99_ms": round(uwb_p99, 4),
         "onnx_step_p50_us": round(onnx_p50, 2),
         "torch_eager_step_p50_us": None if torch_p50 is None else round(torch_p50, 2),
         "torch_eager_over_onnx_x": None if ratio is None else round(ratio, 2),

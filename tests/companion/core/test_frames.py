@@ -108,6 +108,16 @@ def test_frame_check_flags_short_ranges_at_once_and_tolerates_one_nlos_anchor() 
     for k in range(40):  # beyond judge_m nothing is judged any more
         v = fc3.update(k * 50_000_000, k * 0.5, 0.0, {"B": -2.0} if k > 5 else {})
     assert fc3.state == "pending" and not v.judging
+    # ``judging`` says in advance what ``update`` will do: the fusion skips computing
+    # residuals once it is False (a shortcut that must not change any verdict).
+    assert not fc3.judging and fc.judging is False  # driven past judge_m; latched mismatch
+    fc4 = FrameCheck(min_samples=5, judge_m=1.0)
+    assert fc4.judging
+    fc4.update(0, 0.0, 0.0, {})
+    fc4.update(1, 0.9, 0.0, {})
+    assert fc4.judging
+    fc4.update(2, 1.2, 0.0, {})
+    assert not fc4.judging
 
 
 def test_landmark_entries_do_not_depend_on_the_frame() -> None:
