@@ -2,7 +2,9 @@
 
 Generates the scenario's truth, wheel odometry (at the pose rate) and LiDAR scans
 (``tools.sim.lidar``), then feeds them in time order to ``tools.cartographer.RealCartographer``
-(Cartographer's defaults, no IMU, deterministic: each call waits for the pose graph) and
+(the options the scenario's site deploys: ``companion.cartographer.options_of`` plus the
+scenario's ``[cartographer]`` table, as the simulator's real backend runs it; ``--profile
+defaults`` for Cartographer's own; no IMU, deterministic: each call waits for the pose graph) and
 reports the wall time, the real-time factor (simulated s per wall s; target ≥ 5), the process'
 peak RSS, and the published pose's mean/max error against the truth. ``--repeat 2`` feeds the
 same input twice and reports the largest difference between the two published trajectories.
@@ -59,6 +61,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scenario", default="paper-corridor")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--repeat", type=int, default=1)
+    ap.add_argument("--profile", choices=("site", "defaults"), default="site",
+                    help="site: the options the scenario's site deploys (default); "
+                         "defaults: Cartographer's own")
     args = ap.parse_args(argv)
     if not available():
         print(f"skipped: real Cartographer not built ({extension_path()}); run make cartographer")
@@ -74,6 +79,11 @@ def main(argv: list[str] | None = None) -> int:
     # Peak RSS before any Cartographer exists: Python, numpy and the simulated scans.
     rss_before_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     overrides: dict[str, bool | int | float | str] = {}
+    if args.profile == "site":
+        from companion.cartographer import options_of
+        from tools.sim.library_backend import scenario_options
+
+        overrides = {**options_of(loaded.site), **scenario_options(loaded)}
     walls, runs = [], []
     for _ in range(max(1, args.repeat)):
         wall, pub = feed_once(truth.t, odo, scans, overrides)
@@ -86,7 +96,8 @@ def main(argv: list[str] | None = None) -> int:
     rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     repeat_diff = (max(float(np.max(np.abs(r[:, 1:] - pub[:, 1:]))) for r in runs[1:])
                    if len(runs) > 1 and all(r.shape == pub.shape for r in runs[1:]) else None)
-    print(f"scenario {args.scenario} seed {args.seed}: {sim_s:.1f} s simulated, "
+    print(f"scenario {args.scenario} seed {args.seed}, profile {args.profile}: "
+          f"{sim_s:.1f} s simulated, "
           f"{len(truth.t)} odometry samples, {len(scans)} scans "
           f"({lidar.points.shape[0] / max(1, len(scans)):.0f} returns/scan)")
     print(f"wall {min(walls):.2f} s (runs: {', '.join(f'{w:.2f}' for w in walls)}), "
@@ -96,7 +107,7 @@ def main(argv: list[str] | None = None) -> int:
     if len(runs) > 1:
         print(f"same input twice: max |difference| of published poses {repeat_diff}")
     print(json.dumps({
-        "scenario": args.scenario, "seed": args.seed, "sim_s": sim_s,
+        "scenario": args.scenario, "seed": args.seed, "profile": args.profile, "sim_s": sim_s,
         "wall_s": min(walls), "realtime_factor": sim_s / min(walls), "peak_rss_mb": rss_mb,
         "peak_rss_before_carto_mb": rss_before_mb,
         "mean_error_m": float(err.mean()), "max_error_m": float(err.max()),
