@@ -42,7 +42,12 @@ or ``fallback:runtime_error``; so does an input window with a value farther than
 ``fusion.ai.max_abs_z`` training standard deviations from the training mean
 (``fallback:out_of_range``, default 4; 0 turns it off): on generated corridors unlike the
 training's (longer, anchors farther apart) the network's extrapolations made ``ai`` worse
-than ``uwb`` (``tools/evaluate/RESULTS.md``, "Never worse"). Every fallback has
+than ``uwb`` (``tools/evaluate/RESULTS.md``, "Never worse"). A cycle without a fresh
+usable range carries ``confidence = 0`` (``companion.core.features``): a marker the
+training set holds too (a few per cent of its cycles), several deviations below the
+mean only because confidences cluster near 1, so that one entry is not an extrapolation
+and is left out of the check (otherwise every dropout would switch the model off for the
+next ``window`` cycles). Every fallback has
 ``refuse = None``: nothing is refused without a usable prediction. Both outputs come
 from one ``session.run``, and a non-finite value in *either* is ``fallback:nan_output``
 (ai_boost 1.0, no refusal) rather than keeping the other head's value: the heads share
@@ -71,6 +76,9 @@ from companion.core.features import FEATURE_NAMES, FEATURE_SCHEMA
 from companion.core.weights import clip_ai_boost
 from companion.errors import ModelError
 from shared.config import FusionConfig
+
+# The ``confidence`` column: 0 there marks a cycle without a usable range (not judged).
+_CONFIDENCE: Final = FEATURE_NAMES.index("confidence")
 
 _log = logging.getLogger(__name__)
 
@@ -239,6 +247,8 @@ class DriftPredictor:
         self._n = len(FEATURE_NAMES)
         self._hist: npt.NDArray[np.float32] = np.zeros((self._window, self._n), np.float32)
         self._buf: npt.NDArray[np.float32] = np.zeros((1, self._window, self._n), np.float32)
+        # Rows of the window whose cycle had no usable range (raw confidence 0).
+        self._absent: npt.NDArray[np.bool_] = np.zeros(self._window, np.bool_)
         self._count = 0
         self._session: Any = None
         self._outputs: list[str] = []
@@ -325,6 +335,7 @@ class DriftPredictor:
         """Forget the history (a new run)."""
         self._count = 0
         self._hist[:] = 0.0
+        self._absent[:] = False
 
     def push(self, features: Sequence[float]) -> None:
         """Append one cycle's feature vector (``FEATURE_NAMES`` order).
@@ -337,6 +348,9 @@ class DriftPredictor:
         h = self._hist
         h[:-1] = h[1:]
         h[-1] = (np.asarray(features, np.float32) - self._mean) * self._inv_std
+        a = self._absent
+        a[:-1] = a[1:]
+        a[-1] = features[_CONFIDENCE] == 0.0
         self._count += 1
 
     def predict(self) -> Boost:
@@ -348,7 +362,7 @@ class DriftPredictor:
         if not np.isfinite(self._hist).all():
             return Boost(1.0, "fallback:nan_input")
         zmax = self._cfg.ai.max_abs_z
-        if zmax > 0.0 and float(np.abs(self._hist).max()) > zmax:
+        if zmax > 0.0 and self._max_abs_z() > zmax:
             # An input far outside the training set (a corridor longer than any it saw,
             # anchors farther apart): the network's answer there is an extrapolation,
             # worse than ai_boost = 1 on corridors unlike the training's.
@@ -368,6 +382,13 @@ class DriftPredictor:
             clip_ai_boost(value, self._cfg.ai.boost_min, self._cfg.ai.boost_max), "model",
             None if refuse is None else min(max(refuse, 0.0), 1.0),
         )
+
+    def _max_abs_z(self) -> float:
+        """Largest |normalised input| of the window, absent-range markers left out."""
+        z = np.abs(self._hist)
+        if self._absent.any():
+            z[self._absent, _CONFIDENCE] = 0.0
+        return float(z.max())
 
     def step(self, features: Sequence[float]) -> Boost:
         """``push`` then ``predict``."""

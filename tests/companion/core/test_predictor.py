@@ -107,6 +107,34 @@ def test_inputs_far_outside_the_training_set_fall_back() -> None:
     assert off.predict().source == "model"
 
 
+def test_a_dropout_is_not_out_of_range_but_a_low_confidence_is() -> None:
+    # Confidences cluster near 1, so the "no usable range" marker (confidence 0) lies
+    # ~5 standard deviations below the training mean; the model saw it in training.
+    ci = FEATURE_NAMES.index("confidence")
+    mean = [0.0] * N_FEATURES
+    std = [1.0] * N_FEATURES
+    mean[ci], std[ci] = 0.955, 0.194
+    model = linear_onnx(np.zeros((W, N_FEATURES), np.float32), 1.5,
+                        metadata=contract_metadata(mean=mean, std=std))
+    p = open_predictor(model)
+
+    def cycle(conf: float) -> list[float]:
+        f = [0.5] * N_FEATURES
+        f[ci] = conf
+        return f
+
+    for _ in range(W):
+        p.push(cycle(0.95))
+    assert p.predict().source == "model"
+    p.push(cycle(0.0))  # a dropout: the model goes on
+    assert p.predict().source == "model"
+    p.push(cycle(0.1))  # a real confidence far below any in training: out of range
+    assert p.predict().source == "fallback:out_of_range"
+    for _ in range(W):
+        p.push(cycle(0.0 if _ % 2 else 0.95))
+    assert p.predict().source == "model"
+
+
 def test_missing_model_falls_back(tmp_path: Path) -> None:
     p = open_predictor(tmp_path / "nope.onnx")
     assert not p.available
