@@ -60,7 +60,8 @@ def _run(args: argparse.Namespace) -> int:
         insecure=args.insecure,
     )
     return run_daemon(
-        site, args.source, args.robot, opts, health_period_s=args.health_period
+        site, args.source, args.robot, opts, ranges_congestion=args.ranges_congestion,
+        send_buffer=args.send_buffer, health_period_s=args.health_period,
     )
 
 
@@ -145,6 +146,15 @@ def _add_daemon_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser
         "default: loopback only, scouting off)",
     )
     p.add_argument("--health-period", type=float, default=1.0, help="health period (s)")
+    p.add_argument(
+        "--ranges-congestion", choices=("block", "drop"), default="block",
+        help="range records on a congested link: block (wait, none dropped; the puts run "
+        "on their own thread with a bounded buffer) or drop (Zenoh drops them)",
+    )
+    p.add_argument(
+        "--send-buffer", type=int, default=3000, metavar="RECORDS",
+        help="range records held while a blocked link drains (oldest dropped beyond it)",
+    )
     p.add_argument(
         "--log-level", default="info", choices=("debug", "info", "warning", "error"),
         help="log level",

@@ -13,11 +13,15 @@ One asyncio ``TaskGroup`` runs:
   parser and each frame to ``RangePipeline``, and puts the ``RangeUpdate`` on a
   bounded drop-oldest queue; on a loss (unplug, read error, silence) it
   closes, reports ``reopening`` and reopens, with a fresh parser;
-* the **publisher task**: encodes and publishes records with Zenoh
-  ``CongestionControl.DROP`` (and ``express``), so a slow network drops
-  records instead of stalling the loop; with no session or no link it still
-  takes every record off the queue and counts it as ``unsent``, so the tag
-  keeps being read while the network is away;
+* the **publisher task**: encodes the records and hands them to the publisher;
+  range records go out with Zenoh ``CongestionControl.BLOCK`` (and ``express``),
+  so a congested link delays them instead of dropping them, from the thread of an
+  ``edge.sender.BlockingSender``: the event loop only appends to its bounded
+  buffer, so a blocked ``put`` never stalls the serial read (``--ranges-congestion
+  drop`` publishes them with ``DROP`` from the loop instead: a slow network then
+  drops records); health records are ``DROP`` (the next one says the same). With
+  no session or no link it still takes every record off the queue and counts it
+  as ``unsent``, so the tag keeps being read while the network is away;
 * the **tick task** (4 Hz): advances the progress counter and publishes
   ``EdgeHealth`` every ``health_period_s`` and ``STATUS=`` when it changes;
 * the **watchdog task**: sends ``WATCHDOG=1`` every third of ``WATCHDOG_USEC``
@@ -102,27 +106,54 @@ class Publisher(Protocol):
         """True while at least one router or peer is linked (records can leave)."""
 
 
+RANGES_CONGESTION = ("block", "drop")
+"""The congestion policies of the range records (``--ranges-congestion``)."""
+
+SEND_BUFFER = 3000
+"""Range records held while a ``block`` put waits (5 minutes at 10 Hz, 30 s at 10x)."""
+
+CLOSE_DRAIN_S = 2.0
+"""How long closing waits for the sender's buffer to leave."""
+
+
 class ZenohPublisher:
     """Zenoh publishers for ranges and health, plus the liveliness token.
 
     Args:
         opts: Session options (config file, endpoints, scouting).
         robot: Robot id (one key chunk).
+        ranges_congestion: ``block`` (default: no record dropped on a congested
+            link; puts happen on a ``BlockingSender`` thread) or ``drop`` (puts from
+            the caller, records dropped when the link's queue is full).
+        send_buffer: Capacity of the ``block`` sender's buffer.
 
     Raises:
         ConfigError: the session cannot be opened.
+        EdgeError: the publishers cannot be declared, or a bad policy.
     """
 
-    def __init__(self, opts: ZenohOptions, robot: str) -> None:
+    def __init__(
+        self,
+        opts: ZenohOptions,
+        robot: str,
+        ranges_congestion: str = "block",
+        send_buffer: int = SEND_BUFFER,
+    ) -> None:
         import zenoh
 
+        from edge.sender import BlockingSender
         from shared.zenoh_session import open_session
 
+        if ranges_congestion not in RANGES_CONGESTION:
+            raise EdgeError(
+                f"ranges congestion {ranges_congestion!r}: expected one of {RANGES_CONGESTION}"
+            )
         self.session: Any = open_session(opts)
         try:
             drop = zenoh.CongestionControl.DROP
+            cc = zenoh.CongestionControl.BLOCK if ranges_congestion == "block" else drop
             self._ranges = self.session.declare_publisher(
-                keys.ranges(robot), congestion_control=drop, express=True
+                keys.ranges(robot), congestion_control=cc, express=True
             )
             self._health = self.session.declare_publisher(
                 keys.health(robot), congestion_control=drop
@@ -131,10 +162,26 @@ class ZenohPublisher:
         except Exception as err:
             self.session.close()  # type: ignore[no-untyped-call,unused-ignore]
             raise EdgeError(f"cannot declare Zenoh publishers: {err}") from err
+        self.sender: BlockingSender | None = (
+            BlockingSender(self._ranges.put, send_buffer, name="uwb-edge-ranges")
+            if ranges_congestion == "block" else None
+        )
+
+    @property
+    def drops(self) -> int:
+        """Range records the sender's buffer discarded (full while the link blocked)."""
+        return self.sender.dropped if self.sender is not None else 0
 
     def put_range(self, data: bytes) -> None:
-        """Publish one encoded range record (never blocks: DROP congestion control)."""
-        self._ranges.put(data)
+        """Publish one encoded range record; never blocks the caller.
+
+        ``block``: queued to the sender thread. ``drop``: put here, which waits at most
+        the config's ``drop.wait_before_drop`` and then drops.
+        """
+        if self.sender is not None:
+            self.sender.submit(data)
+        else:
+            self._ranges.put(data)
 
     def put_health(self, data: bytes) -> None:
         """Publish one encoded health record."""
@@ -146,7 +193,9 @@ class ZenohPublisher:
         return bool(info.routers_zid()) or bool(info.peers_zid())
 
     def close(self) -> None:
-        """Undeclare the token and publishers, then close the session."""
+        """Let the sender's buffer leave (bounded wait), undeclare, close the session."""
+        if self.sender is not None and not self.sender.drain(CLOSE_DRAIN_S):
+            log.warning("closing: %d range records not sent (link blocked)", len(self.sender))
         for what in (self._token, self._ranges, self._health):
             with contextlib.suppress(Exception):
                 what.undeclare()  # type: ignore[no-untyped-call,unused-ignore]
@@ -227,6 +276,7 @@ class EdgeDaemon:
         self._stop = asyncio.Event()
         self._last_status = ""
         self._clock_offset_ns = 0
+        self._closed_pub_drops = 0
         self._stopping = False
         self._session_open = asyncio.Event()
         self._first_try = asyncio.Event()
@@ -243,8 +293,10 @@ class EdgeDaemon:
 
     @property
     def drops(self) -> int:
-        """Chunks and records dropped by full queues since start."""
-        return self.queue.drops + self.source.drops
+        """Chunks and records dropped by full queues since start (the sender's too)."""
+        # A publisher with its own buffer (ZenohPublisher's sender) counts its drops.
+        pub_drops = int(getattr(self.publisher, "drops", 0)) + self._closed_pub_drops
+        return self.queue.drops + self.source.drops + pub_drops
 
     async def run(self) -> int:
         """Run until stopped; return the process exit code (0 after an orderly stop).
@@ -287,7 +339,7 @@ class EdgeDaemon:
         return code
 
     async def _close_publisher(self) -> None:
-        pub, self.publisher = self.publisher, None
+        pub = self.publisher
         if pub is None:
             return
         try:
@@ -295,6 +347,8 @@ class EdgeDaemon:
                 await asyncio.to_thread(pub.close)
         except TimeoutError:
             log.error("closing Zenoh took longer than %.1f s; leaving", self.shutdown_timeout_s)
+        self._closed_pub_drops += int(getattr(pub, "drops", 0))  # final, after its drain
+        self.publisher = None
 
     async def _stopper(
         self,
@@ -434,7 +488,7 @@ class EdgeDaemon:
             if not self.queue and self.publisher is not None and not self.queue.closed:
                 # Fast path: nothing waiting, so send now from this task instead of
                 # waking the publisher task (one event-loop hop less per record;
-                # put never blocks: DROP congestion control).
+                # put_range never blocks: a BLOCK put runs on the sender's thread).
                 self._send(update)
             else:
                 self.queue.put_nowait(update)
@@ -675,14 +729,29 @@ def wedge_from_env() -> float | None:
 
 
 def run_daemon(
-    site: SiteConfig, source_url: str, robot: str, zenoh: ZenohOptions, **kwargs: Any
+    site: SiteConfig,
+    source_url: str,
+    robot: str,
+    zenoh: ZenohOptions,
+    ranges_congestion: str = "block",
+    send_buffer: int = SEND_BUFFER,
+    **kwargs: Any,
 ) -> int:
     """Build and run the daemon with a Zenoh publisher; return the exit code.
 
+    ``ranges_congestion`` and ``send_buffer`` go to ``ZenohPublisher``.
+
     Raises:
         SourceError: the source URL is invalid.
+        EdgeError: a bad congestion policy or buffer size.
         ConfigError: Zenoh cannot be opened.
     """
+    if ranges_congestion not in RANGES_CONGESTION:
+        raise EdgeError(
+            f"ranges congestion {ranges_congestion!r}: expected one of {RANGES_CONGESTION}"
+        )
+    if send_buffer < 1:
+        raise EdgeError(f"send buffer must be >= 1 record, got {send_buffer}")
     from edge.sources import create_source
     from shared.zenoh_session import build_config
 
@@ -693,7 +762,7 @@ def run_daemon(
     daemon = EdgeDaemon(
         site,
         source,
-        lambda: ZenohPublisher(zenoh, robot),
+        lambda: ZenohPublisher(zenoh, robot, ranges_congestion, send_buffer),
         wedge_after_s=wedge_from_env(),
         **kwargs,
     )

@@ -22,7 +22,7 @@ from shared import keys
 from shared.certs import FleetCerts, fleet_acl, fleet_robots, generate_fleet
 from shared.zenoh_session import ZenohOptions, open_session
 from tools.faults.procs import free_port
-from tools.fleet import FleetRouter, run_fleet, tls_endpoint
+from tools.fleet import TIMING_REASONS, Congestion, FleetRouter, run_fleet, tls_endpoint
 
 zenoh = pytest.importorskip("zenoh")
 
@@ -169,6 +169,19 @@ def test_a_companion_cannot_read_another_robots_pose_and_ros_cannot_forge_it(
     assert not theirs.items, "robot A's companion received robot B's /tf"
 
 
+def _lists_ok(name: str, f: dict[str, Any], min_share: float) -> None:
+    """Every empty list was refused for late inputs, never by the loop's logic.
+
+    On a loaded machine (or behind a squeezed link) ranges and poses arrive late, and the
+    companion is right to refuse them (``stale``, ``edge_stale``, ``pose_stale``): how many
+    such cycles there are depends on the load, not on the code. Any other reason for an
+    empty list (``no_range``, ``unknown_anchor``, ``pose_glitch``...) is a fault, even once.
+    """
+    reasons = f["empty_list_reasons"]
+    assert set(reasons) <= TIMING_REASONS, (name, reasons)
+    assert f["landmark_nonempty_share"] > min_share, (name, f)
+
+
 def test_short_soak_of_three_robots_through_one_router(tmp_path: Path) -> None:
     fig = run_fleet(list(ROBOTS), seconds=4.0, rate_x=10.0, sample_s=0.5, work=tmp_path)
     print(f"\nFLEET {fig}")
@@ -177,6 +190,34 @@ def test_short_soak_of_three_robots_through_one_router(tmp_path: Path) -> None:
         assert f["exit_codes"] == [0, 0], (name, f)
         assert f["edge_restarts"] == 0 and f["out_of_order"] == 0, (name, f)
         assert f["seq_gaps"] == 0 and f["seq_gaps_observer_window"] == 0, (name, f)
-        assert f["ranges_at_companion"] > 0 and f["landmark_nonempty_share"] > 0.9, (name, f)
+        assert f["ranges_at_companion"] > 0, (name, f)
+        _lists_ok(name, f, 0.5)
         assert f["rss_growth_edge_mb"] < 5 and f["rss_growth_companion_mb"] < 5, (name, f)
     assert 0 < fig["router_cpu_percent"] < 100
+
+
+SQUEEZE = Congestion(squeeze_every_s=6.0, squeeze_s=3.0)
+"""The edges' shared link: 2 Mbit/s, 20 ms, squeezed to 16 kbit/s for 3 s every 6 s."""
+
+
+@pytest.mark.timeout(150)
+def test_a_squeezed_link_at_10x_gaps_no_record_and_the_rogue_is_refused(tmp_path: Path) -> None:
+    """BLOCK: every record of the three robots arrives, late by at most the squeeze."""
+    fig = run_fleet(list(ROBOTS), seconds=14.0, rate_x=10.0, sample_s=0.5, work=tmp_path,
+                    congestion=SQUEEZE, rogue=True)  # fmt: skip
+    print(f"\nFLEET_CONGESTED {fig}")
+    assert fig["squeezes"] >= 2 and fig["ranges_congestion"] == "block"
+    for name, f in fig["robots"].items():
+        assert f["exit_codes"] == [0, 0], (name, f)
+        assert f["edge_restarts"] == 0 and f["out_of_order"] == 0, (name, f)
+        assert f["seq_gaps"] == 0 and f["seq_gaps_observer_window"] == 0, (name, f)
+        assert f["queue_drops"] == 0, (name, f)
+        assert f["records_observer_window"] > 0.9 * f["tag_lines"], (name, f)
+        # Late, not lost: the backlog of a squeeze leaves once the link is back.
+        assert 1000 * SQUEEZE.squeeze_s * 0.5 < f["latency_p99_ms"], (name, f)
+        assert f["latency_max_ms"] < 1000 * SQUEEZE.squeeze_s + 3000, (name, f)
+        _lists_ok(name, f, 0.2)
+        assert f["forged_records_received"] == 0, (name, f)
+    assert fig["rogue_own_received"] > 0, "the rogue's own records never arrived"
+    assert fig["rogue_records_sent"] > 0
+    assert fig["rogue_records_refused"] == fig["rogue_records_sent"]
