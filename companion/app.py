@@ -28,8 +28,19 @@ for the worker: one arriving while another is still pending replaces it, and one
 finds the queue full is dropped (both counted, ``scan_drops``), so scans never take more
 than one queue place from the ranges and the pose, and never block a Zenoh thread.
 
+Robot inputs (``companion.ros.inputwatch.StampWatch``, one per stream): an odometry
+message or a scan whose header stamp is not after the last one's, on an unchanged clock,
+was overtaken on the way: it is refused and counted (``odom_out_of_order``,
+``scan_out_of_order``); a step of the robot's clock (arrival minus stamp moving by more
+than a second) is accepted and counted (``clock_steps``). With the relay on, odometry
+silent for ``companion.odom_timeout_s`` after its first message makes every cycle
+publish an empty list with reason ``odom_stale`` (counted, ``odom_stale_cycles``) until it
+flows again: Cartographer, remapped to the relay, is getting no odometry either.
+
 Threading: Zenoh callbacks only enqueue (bytes, arrival time); one worker thread decodes,
-runs the loop and publishes, so the loop needs no lock. A full queue drops the newest
+runs the loop and publishes, so the loop needs no lock. A queue half full sheds arriving
+poses (``/tf``, ``tracked_pose``; counted, ``pose_shed``), keeping the other half for
+the range records, the odometry and the rest; a full queue drops the newest
 item and counts it (``queue_drops``); an exception while handling one message is logged
 and counted (``cycle_errors``), never fatal.
 
@@ -53,6 +64,7 @@ import msgspec
 from companion.core.loop import CompanionLoop, Notice, Output, Published
 from companion.errors import CompanionError
 from companion.ros.bridge import BridgeConfig, ZenohBridge
+from companion.ros.inputwatch import StampWatch, header_stamp_ns
 from companion.ros.markers import MarkerStream
 from companion.ros.messages import RosCodec, get_codec
 from companion.ros.odometry import relay_odometry
@@ -61,7 +73,7 @@ from companion.ros.scan import feed_scan
 from shared import keys
 from shared.config import SiteConfig
 from shared.errors import RecordError
-from shared.records import CompanionStatus, decode_health, decode_range_update
+from shared.records import CompanionStatus, Reason, decode_health, decode_range_update
 from shared.records import encode as encode_record
 
 if TYPE_CHECKING:
@@ -132,7 +144,15 @@ class CompanionApp:
         self._status_pub: Any = None
         self._lock = threading.Lock()  # guards the shell's counters read by other threads
         self._counters = {"queue_drops": 0, "cycle_errors": 0, "odom_relayed": 0,
-                          "odom_errors": 0, "scans": 0, "scan_errors": 0, "scan_drops": 0}
+                          "odom_errors": 0, "scans": 0, "scan_errors": 0, "scan_drops": 0,
+                          "odom_out_of_order": 0, "scan_out_of_order": 0, "clock_steps": 0,
+                          "odom_stale_cycles": 0, "pose_shed": 0}
+        self._shed_at = max(1, site.companion.queue_size // 2)
+        cc0 = site.companion
+        self._odom_watch = StampWatch(round(cc0.odom_timeout_s * 1e9))
+        self._scan_watch = StampWatch(round(cc0.odom_timeout_s * 1e9))
+        self._odom_stale = False  # the last cycle said odom_stale (worker only)
+        self._published: CompanionStatus | None = None  # the last status published
         self._scan_pending: bytes | None = None  # the newest scan not yet handled (_lock)
         self._scan_said = False  # the first good scan was logged (worker only)
         self._scale_said = 1.0  # the odometry scale last logged (worker only)
@@ -146,7 +166,7 @@ class CompanionApp:
     @property
     def last_status(self) -> CompanionStatus | None:
         """The last status record published."""
-        return self.loop.last_status
+        return self._published or self.loop.last_status
 
     # ----------------------------------------------------------------- lifecycle
     def start(self) -> None:
@@ -258,6 +278,19 @@ class CompanionApp:
         self._put((kind, payload, self._clock()))
 
     def _raw_handler(self, kind: str) -> Callable[[bytes], None]:
+        if kind in ("tf", "pose"):
+            def on_pose(data: bytes) -> None:
+                # A worker behind (a starved CPU, a burst of late records after a congested
+                # link) sheds poses before anything else: the loop cycles at max_rate_hz on
+                # a 20-200 Hz pose stream, so the next pose serves as well, while a range
+                # record dropped is a gap.
+                if self._q.qsize() >= self._shed_at:
+                    self._count("pose_shed")
+                    return
+                self._put((kind, data, self._clock()))
+
+            return on_pose
+
         def handler(data: bytes) -> None:
             self._put((kind, data, self._clock()))
 
@@ -268,7 +301,20 @@ class CompanionApp:
         # pending, and put a marker on the queue only when there was none, so 40 Hz of
         # scans behind a slow worker cost one queue place and one scan of memory.
         now = self._clock()
+        try:
+            stamp = header_stamp_ns(data)
+        except CompanionError:
+            stamp = None  # feed_scan says why, on the worker
         with self._lock:
+            # Order is judged here, at arrival, not on the worker: a scan overtaken on the
+            # way would otherwise replace the newer one waiting in the slot.
+            if stamp is not None:
+                verdict = self._scan_watch.on_message(stamp, now)
+                if verdict == "out_of_order":
+                    self._counters["scan_out_of_order"] += 1
+                    return
+                if verdict == "clock_step":
+                    self._counters["clock_steps"] += 1
             replaced = self._scan_pending is not None
             if replaced:
                 self._counters["scan_drops"] += 1
@@ -301,7 +347,7 @@ class CompanionApp:
                 self.loop.bridge_text = (b.config.kind if b.config.kind == "ros2dds"
                                          else f"rmw_zenoh hash={b.hash_source}")
             try:
-                self._emit(self._handle(kind, payload, now))
+                self._emit(self._handle(kind, payload, now), now)
             except Exception:  # the daemon must survive anything one message does
                 self._count("cycle_errors")
                 log.exception("companion: error handling a %s message", kind)
@@ -351,6 +397,21 @@ class CompanionApp:
             return [Notice("warning", f"{what} dropped (#{n}): {err}")]
         return []
 
+    def _in_order(self, watch: StampWatch, data: bytes, now: int, what: str,
+                  counter: str, errors: str) -> list[Output] | None:
+        """None when the message may go on; else the outputs of refusing it."""
+        try:
+            verdict = watch.on_message(header_stamp_ns(data), now)
+        except CompanionError as err:
+            return self._dropped(errors, what, err)
+        if verdict == "out_of_order":
+            return self._dropped(counter, what, CompanionError(
+                "its stamp is not after the last one's (overtaken on the way)"))
+        if verdict == "clock_step":  # accepted: the stream goes on on its new clock
+            self._count("clock_steps")
+            log.warning("the robot's clock stepped (seen on the %s stamps)", what)
+        return None
+
     def _feed_scan(self, now: int) -> list[Output]:
         with self._lock:
             data, self._scan_pending = self._scan_pending, None
@@ -372,6 +433,10 @@ class CompanionApp:
         rec = self.recorder
         if rec is not None:
             rec.write_odometry(now, payload)
+        refused = self._in_order(self._odom_watch, payload, now, "odometry message",
+                                 "odom_out_of_order", "odom_errors")
+        if refused is not None:
+            return refused
         try:
             cdr = relay_odometry(self._codec, payload, self.loop)
         except CompanionError as err:
@@ -387,11 +452,30 @@ class CompanionApp:
             return [Notice("info", f"odometry relay: distance scale now {scale:.4f}")]
         return []
 
-    def _emit(self, outputs: list[Output]) -> None:
+    def _odom_gate(self, o: Published, now: int) -> Published:
+        """``o``, or its empty ``odom_stale`` version while the relayed odometry is silent."""
+        stale = self.loop.relay is not None and self._odom_watch.stale(now)
+        if stale != self._odom_stale:
+            self._odom_stale = stale
+            if stale:
+                log.warning("no wheel odometry for %.2f s (odom_stale): publishing empty "
+                            "landmark lists", self._odom_watch.age_ns(now) / 1e9)
+            else:
+                log.info("wheel odometry flowing again: landmarks resume")
+        if not stale or self.loop.mode == "baseline":
+            return o
+        self._count("odom_stale_cycles")
+        status = msgspec.structs.replace(o.status, reason=Reason.ODOM_STALE.value, anchor=None,
+                                         weight=0.0, factors=None, landmarks=0)
+        return msgspec.structs.replace(o, landmarks=(), status=status)
+
+    def _emit(self, outputs: list[Output], now: int) -> None:
         for o in outputs:
             if isinstance(o, Notice):
                 (log.warning if o.level == "warning" else log.info)("%s", o.text)
                 continue
+            o = self._odom_gate(o, now)
+            self._published = o.status
             cdr = self._codec.encode_landmark_list(o.stamp_ns, o.frame, o.landmarks)
             if self._bridge is not None:
                 self._bridge.publish_landmarks(cdr)

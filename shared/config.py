@@ -537,6 +537,10 @@ class CompanionConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         edge_timeout_s: No range record for this long (arrival time) = ``edge_stale``.
         pose_timeout_s: No pose for this long (arrival time) after the first one = the
             pose source stalled: empty lists with reason ``pose_stale`` at ``max_rate_hz``.
+        odom_timeout_s: With the odometry relay on: no wheel odometry for this long
+            (arrival time) after the first message = the topic stopped (Cartographer,
+            remapped to the relay, gets none either): empty lists with reason
+            ``odom_stale``.
         clock_tolerance_ms: Clock offset beyond which the status flags the clocks.
         clock_window: Records in the clock-offset window.
         discover_timeout_s: rmw_zenoh: how long to wait for Cartographer's tokens at start.
@@ -559,6 +563,7 @@ class CompanionConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     max_rate_hz: _Positive = 20.0
     edge_timeout_s: _Positive = 0.3
     pose_timeout_s: _Positive = 0.5
+    odom_timeout_s: _Positive = 0.5
     clock_tolerance_ms: _NonNegative = 200.0
     clock_window: _AtLeast1 = 50
     discover_timeout_s: _NonNegative = 1.0

@@ -224,6 +224,8 @@ class Reason(StrEnum):
     From the loop (``companion.core.loop``): ``edge_lost`` (the edge's liveliness token went),
     ``edge_stale`` (no range record for ``companion.edge_timeout_s``), ``pose_stale`` (no
     pose for ``companion.pose_timeout_s``), ``no_pose`` (the pose could not be looked up).
+    From the companion's shell (``companion.app``): ``odom_stale`` (the odometry relay is on
+    and no wheel odometry arrived for ``companion.odom_timeout_s``).
     """
 
     BASELINE = "baseline"
@@ -243,6 +245,7 @@ class Reason(StrEnum):
     EDGE_STALE = "edge_stale"
     POSE_STALE = "pose_stale"
     NO_POSE = "no_pose"
+    ODOM_STALE = "odom_stale"
 
 
 class CompanionStatus(msgspec.Struct, array_like=True, frozen=True, tag="s", tag_field="k"):

@@ -44,6 +44,19 @@ error figures, the optimizations: sim time and pose correction, and ``wall0_ns``
 accepted by the pose graph, optimizations, true-error stats; odometry and scan messages
 published, relayed odometry messages consumed, refused and relay timeouts).
 
+Faults on the robot's side (sim times; for the fault tests of the real-library loop):
+
+* ``--stop-odometry T:D``: no odometry message for sim times in ``[T, T + D)`` (the
+  wheel-odometry node dies, or its topic stops);
+* ``--clock-step T:S`` (repeatable): from sim time ``T`` on, every stamp the stand-in
+  publishes (``/tf``, odometry, scans, truth) is ``S`` seconds later (an NTP step of the
+  robot's clock; a later step of ``-S`` undoes it). Landmark lists coming back are read
+  with the step in force;
+* ``--swap-scans T`` (repeatable): the first two scans due at or after ``T`` go out in
+  reverse order, so the older one arrives after the newer (scans out of order).
+
+The final line lists the faults applied (``faults``: sim time, wall clock ns, what).
+
 Usage::
 
     python -m tools.sim.zenoh_cartographer --scenario paper-corridor --seed 1 \\
@@ -85,6 +98,30 @@ odometry again (``--relay-timeout``)."""
 MIN_STEP_M = 1e-3
 """Raw travel a relayed increment must span before its scale is measured: standing still or
 turning on the spot carries no scale."""
+
+
+def _sim_window(text: str) -> tuple[float, float]:
+    """``"T:D"`` (sim seconds) as ``(T, D)``; argparse type of ``--stop-odometry``."""
+    t, sep, d = text.partition(":")
+    try:
+        a, b = float(t), float(d)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected T:D in sim seconds") from None
+    if not sep or not (math.isfinite(a) and a >= 0 and b > 0):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected T:D with T >= 0 and D > 0")
+    return a, b
+
+
+def _sim_step(text: str) -> tuple[float, float]:
+    """``"T:S"`` (sim time, step in stamp seconds); argparse type of ``--clock-step``."""
+    t, sep, d = text.partition(":")
+    try:
+        a, b = float(t), float(d)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected T:S in seconds") from None
+    if not sep or not (math.isfinite(a) and math.isfinite(b) and a >= 0 and b != 0):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected T:S with T >= 0 and S != 0")
+    return a, b
 
 
 def _quat_z(yaw: float) -> tuple[float, float, float, float]:
@@ -308,6 +345,14 @@ def main(argv: Sequence[str] | None = None) -> int:
                         "takes the raw odometry again")
     p.add_argument("--robot", default=None,
                    help="also publish the true pose on uwbcarto/<robot>/sim/truth (for the view)")
+    p.add_argument("--stop-odometry", type=_sim_window, default=None, metavar="T:D",
+                   help="fault: no odometry for sim times in [T, T+D)")
+    p.add_argument("--clock-step", type=_sim_step, action="append", default=[],
+                   metavar="T:S", help="fault: from sim time T every stamp is S s later "
+                   "(repeatable)")
+    p.add_argument("--swap-scans", type=float, action="append", default=[], metavar="T",
+                   help="fault: the first two scans due at or after sim time T go out in "
+                   "reverse order (repeatable)")
     args = p.parse_args(argv)
     if args.time_scale <= 0:
         p.error("--time-scale must be > 0")
@@ -417,6 +462,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         tag = VirtualTag(args.tag, anchors=anchors, rate_hz=0.0, mode="tlv")
         tag.start()
 
+    steps = sorted(args.clock_step)  # (sim time, stamp seconds), applied in order
+    swaps = sorted(args.swap_scans)
+    faults: list[list[Any]] = []
+    offset_ns = 0  # the robot clock's step in force
+    held_scan: tuple[bytes, int] | None = None  # a swapped scan waiting for its successor
+    odom_was_off = False
     n_lists = n_nonempty = n_bad = 0
     n_relay_said = 0
     seen: dict[str, int] = {}  # observations per landmark id
@@ -443,6 +494,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             delay = mono0 + t / scale - time.monotonic()
             if delay > 0 and stop.wait(delay):
                 break
+            while steps and steps[0][0] <= t:
+                step = steps.pop(0)
+                offset_ns += round(step[1] * 1e9)
+                faults.append([round(t, 3), time.time_ns(), f"clock step {step[1]:+g} s"])
             while u < radio.t.size and radio.t[u] <= t:
                 if tag is not None:
                     cols = np.flatnonzero(np.isfinite(radio.measured[u]))
@@ -467,7 +522,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                     seen[e.id] = seen.get(e.id, 0) + 1
                 if lst.landmarks or args.cartographer == "real":
                     # Real: every list, empty ones too (the library's landmark sensor).
-                    ts = max((lst.stamp_ns - wall0) / 1e9 * scale, last_lm_t)
+                    # The stamp is on the robot's clock: the step in force comes off.
+                    ts = max((lst.stamp_ns - offset_ns - wall0) / 1e9 * scale, last_lm_t)
                     last_lm_t = ts
                     carto.add_landmarks(ts, [
                         Observation(ts, e.id, (e.x, e.y, e.z), e.translation_weight)
@@ -496,7 +552,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                           f"s (sim) at t = {t:.1f} s: Cartographer takes the raw odometry",
                           file=sys.stderr, flush=True)
             carto.advance(k, t, odometry_scale)
-            stamp = time.time_ns()
+            stamp = time.time_ns() + offset_ns
             raw = Rigid2(float(odo.x[k]), float(odo.y[k]), float(odo.yaw[k]))
             if odom_pub is not None:
                 # The robot's own odom→base_link (its wheel odometry); Cartographer's map→odom
@@ -510,7 +566,13 @@ def main(argv: Sequence[str] | None = None) -> int:
                 Transform(stamp, "map", "odom", m2o.x, m2o.y, 0.0, *_quat_z(m2o.yaw)),
                 Transform(stamp, "odom", frame, lx, ly, 0.0, *_quat_z(lyaw)),
             ]), stamp)
-            if odom_pub is not None and follower is not None:
+            odom_off = args.stop_odometry is not None and (
+                args.stop_odometry[0] <= t < args.stop_odometry[0] + args.stop_odometry[1])
+            if odom_off != odom_was_off:
+                odom_was_off = odom_off
+                faults.append([round(t, 3), time.time_ns(), "odometry stopped" if odom_off
+                               else "odometry resumed"])
+            if odom_pub is not None and follower is not None and not odom_off:
                 # Twist: the last increment (body frame) per stamp second.
                 dt = (t - float(truth.t[k - 1])) / scale if k > 0 else 0.0
                 v = ((float(odo.dx[k - 1]), float(odo.dy[k - 1]), float(odo.dyaw[k - 1]))
@@ -524,12 +586,21 @@ def main(argv: Sequence[str] | None = None) -> int:
                     and scans.t[scan_i] <= t + 1e-9:
                 # Stamped at its first reading, on this cycle's /tf clock.
                 s_stamp = stamp + round((float(scans.t[scan_i]) + first_ray - t) / scale * 1e9)
-                scan_pub.put(codec.encode_laser_scan(laser_scan(
+                cdr = codec.encode_laser_scan(laser_scan(
                     scans, scan_i, period_s=period, resolution_deg=lidar.angular_resolution_deg,
                     fov_deg=lidar.fov_deg, range_min=lidar.min_range_m,
                     range_max=lidar.max_range_m, lidar_pose=site.robot.lidar_pose,
-                    stamp_ns=s_stamp, time_scale=scale)), s_stamp)
+                    stamp_ns=s_stamp, time_scale=scale))
                 scan_i += 1
+                if held_scan is None and swaps and swaps[0] <= float(scans.t[scan_i - 1]):
+                    swaps.pop(0)
+                    held_scan = (cdr, s_stamp)  # goes out after the next one
+                    continue
+                scan_pub.put(cdr, s_stamp)
+                if held_scan is not None:
+                    scan_pub.put(*held_scan)
+                    faults.append([round(t, 3), time.time_ns(), "scans swapped"])
+                    held_scan = None
             if truth_pub is not None:
                 # The true pose, stamped like /tf, so the view can draw both at one time.
                 truth_pub.put(codec.encode_pose_stamped(PoseStamped(
@@ -594,7 +665,7 @@ def main(argv: Sequence[str] | None = None) -> int:
            "odometry_relayed": follower.consumed if follower is not None else 0,
            "odometry_relayed_bad": follower.bad if follower is not None else 0,
            "odometry_relay_timeouts": follower.timeouts if follower is not None else 0,
-           "odometry_scale": round(odometry_scale, 5)})
+           "odometry_scale": round(odometry_scale, 5), "faults": faults})
     return 0
 
 

@@ -1,0 +1,289 @@
+"""``run_loop``: the simulator with the real Cartographer library and the real edge and companion.
+
+Loopback, Zenoh peers (scouting off): the companion listens, the live stand-in
+(``tools.sim.zenoh_cartographer --cartographer real``: the simulated robot, its tag on a pty,
+its wheel odometry and LiDAR, and the real library fed with them and with the companion's
+landmark lists) and the edge connect to it, and an observer session here records every
+``CompanionStatus`` with its arrival time. The stand-in's fault options
+(``--stop-odometry``, ``--clock-step``, ``--swap-scans``) inject the faults on the robot's
+side; ``run_loop`` returns the stand-in's final and trace lines, the statuses and the
+companion's exit counters, and ``sim_wall_ns`` turns a sim time into the wall clock of the
+statuses' arrival.
+
+    python -m tools.faults.realloop [--seed 1] [--scale 2]
+
+runs ``FAULTS`` in one run and a run without them (same seed), and prints each fault's
+figures (``fault_figures``: time to detect and recover, counts, error added) and, last,
+one JSON object with units in the keys.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+REPO = Path(__file__).resolve().parents[2]
+if str(REPO) not in sys.path:
+    sys.path.insert(0, str(REPO))
+
+from shared import keys  # noqa: E402
+from shared.errors import RecordError  # noqa: E402
+from shared.records import CompanionStatus, decode  # noqa: E402
+from tools.faults.procs import Proc, final_counters, free_port, wait_port  # noqa: E402
+
+ROBOT = "realloop"
+SCALE = 2.0
+"""Sim seconds per wall second (the real library must keep up on a loaded machine)."""
+
+OPTIONS = 'odometry_scale = "estimate"\nacross = "walls"\n'
+"""The site's [fusion] options: the stand-in publishes odometry and scans."""
+
+
+def make_site(path: Path, scale: float = SCALE) -> Path:
+    """Write the example site with both options on, top speed scaled (the rate check)."""
+    text = (REPO / "deploy" / "site.example.toml").read_text()
+    if "max_speed_mps = 1.5" not in text or "\n[fusion]\n" not in text:
+        raise RuntimeError("deploy/site.example.toml changed: no max_speed_mps = 1.5 or [fusion]")
+    text = text.replace("max_speed_mps = 1.5", f"max_speed_mps = {1.5 * scale}")
+    lines = []
+    for ln in text.splitlines():
+        key = ln.split("=")[0].strip()
+        # The options are set once, below the [fusion] header.
+        if key in ("odometry_scale", "across") and "=" in ln and not ln.lstrip().startswith("#"):
+            continue
+        lines.append(ln)
+    text = "\n".join(lines) + "\n"
+    path.write_text(text.replace("\n[fusion]\n", f"\n[fusion]\n{OPTIONS}", 1))
+    return path
+
+
+@dataclass
+class LoopRun:
+    """What one run gave."""
+
+    final: dict[str, Any]
+    trace: dict[str, Any]
+    statuses: list[tuple[int, CompanionStatus]]
+    """(arrival wall ns, status)."""
+    counters: dict[str, int]
+    companion_log: str = ""
+    faults: list[list[Any]] = field(default_factory=list)
+
+    def sim_wall_ns(self, t_sim: float) -> int:
+        """The wall clock (ns) at which the stand-in reached sim time ``t_sim``."""
+        return int(self.trace["wall0_ns"] + t_sim / self.trace["time_scale"] * 1e9)
+
+    def fault_t(self, what: str) -> float:
+        """Sim time of the first applied fault whose text starts with ``what``."""
+        return next(float(t) for t, _, w in self.faults if str(w).startswith(what))
+
+    def fault_wall_ns(self, what: str) -> int:
+        """Wall clock (ns) at which the first fault whose text starts with ``what`` began."""
+        return next(int(ns) for _, ns, w in self.faults if str(w).startswith(what))
+
+    def first_status(self, after_ns: int, pred: Any) -> int | None:
+        """Arrival (wall ns) of the first status after ``after_ns`` with ``pred(status)``."""
+        return next((t for t, st in self.statuses if t >= after_ns and pred(st)), None)
+
+    def error_between(self, t0: float, t1: float) -> float:
+        """Mean true position error (m) of the published pose over sim times [t0, t1)."""
+        import numpy as np
+
+        t = np.asarray(self.trace["t"])
+        d = np.asarray(self.trace["est_xy"]) - np.asarray(self.trace["true_xy"])
+        m = (t >= t0) & (t < t1)
+        return float(np.hypot(d[m, 0], d[m, 1]).mean()) if m.any() else float("nan")
+
+
+class StatusProbe:
+    """Every status record of the robot with its arrival wall time."""
+
+    def __init__(self, session: Any, robot: str) -> None:
+        self.lock = threading.Lock()
+        self.items: list[tuple[int, CompanionStatus]] = []
+        self.sub = session.declare_subscriber(keys.status(robot), self._on)
+
+    def _on(self, sample: Any) -> None:
+        t = time.time_ns()
+        with contextlib.suppress(RecordError):
+            rec = decode(sample.payload.to_bytes())
+            if isinstance(rec, CompanionStatus):
+                with self.lock:
+                    self.items.append((t, rec))
+
+    def snapshot(self) -> list[tuple[int, CompanionStatus]]:
+        with self.lock:
+            return list(self.items)
+
+
+def run_loop(
+    work: Path,
+    sim_s: float = 40.0,
+    seed: int = 1,
+    scale: float = SCALE,
+    sim_args: tuple[str, ...] = (),
+    timeout_s: float | None = None,
+) -> LoopRun:
+    """Companion, stand-in (real library) and edge on loopback for ``sim_s`` sim seconds.
+
+    Raises:
+        RuntimeError: a process failed (its log in the message).
+    """
+    from shared.zenoh_session import ZenohOptions, open_session
+
+    work.mkdir(parents=True, exist_ok=True)
+    site = make_site(work / "site.toml", scale)
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    link = work / "uwb0"
+    procs: list[Proc] = []
+    obs = None
+    try:
+        comp = Proc("companion", [
+            sys.executable, "-m", "companion.cli", "run", "--site", str(site), "--mode", "uwb",
+            "--bridge", "ros2dds", "--robot", ROBOT, "--listen", ep, "--no-scouting",
+        ], work)  # fmt: skip
+        procs.append(comp)
+        if not wait_port(port, 30.0):
+            raise RuntimeError("companion did not listen:\n" + comp.output())
+        obs = open_session(ZenohOptions(mode="peer", connect=(ep,), scouting=False))
+        probe = StatusProbe(obs, ROBOT)
+        sim = Proc("sim", [
+            sys.executable, "-m", "tools.sim.zenoh_cartographer", "--scenario", "paper-corridor",
+            "--site", str(site), "--seed", str(seed), "--connect", ep, "--tag", str(link),
+            "--time-scale", str(scale), "--duration", str(sim_s), "--cartographer", "real",
+            *sim_args,
+        ], work, json_lines=True)  # fmt: skip
+        procs.append(sim)
+        end = time.monotonic() + 60.0
+        while time.monotonic() < end and not link.exists() and sim.alive():
+            time.sleep(0.05)
+        if not link.exists():
+            raise RuntimeError("no tag pty:\n" + sim.output())
+        edge = Proc("edge", [
+            sys.executable, "-m", "edge.cli", "run", "--site", str(site),
+            "--source", f"serial://{link}?baud=115200&protocol=dwm1001-lec&listen_s=0.3",
+            "--robot", ROBOT, "--connect", ep, "--mode", "peer", "--no-scouting",
+        ], work)  # fmt: skip
+        procs.append(edge)
+        code = sim.proc.wait(timeout_s or sim_s / scale + 90.0)
+        if code != 0:
+            raise RuntimeError(f"stand-in exit {code}:\n{sim.output()[-3000:]}")
+        with sim.lock:
+            lines = list(sim.lines)
+        final = next((o for o in lines if o.get("kind") == "final"), None)
+        trace = next((o for o in lines if o.get("kind") == "trace"), None)
+        if final is None or trace is None:
+            raise RuntimeError(f"no final line:\n{sim.output()[-3000:]}")
+        statuses = probe.snapshot()
+        edge.stop()
+        comp.stop()
+        out = comp.output()
+        return LoopRun(final, trace, statuses, final_counters(out), out,
+                       list(final.get("faults", [])))
+    finally:
+        for p in procs:
+            p.kill()
+        if obs is not None:
+            with contextlib.suppress(Exception):
+                obs.close()  # type: ignore[no-untyped-call]
+
+
+FAULTS = ("--stop-odometry", "6:2", "--swap-scans", "10", "--swap-scans", "11",
+          "--clock-step", "14:3", "--clock-step", "17:-3")
+"""The robot-side faults of one run (sim s): odometry silent 6-8, two scan pairs swapped at
+10 and 11, the robot's clock 3 s ahead from 14 and back at 17."""
+
+FAULT_SIM_S = 24.0
+"""Sim seconds of a fault run (the faults above, then 7 s to recover)."""
+
+
+def _s(a: int | None, b: int) -> float | None:
+    return None if a is None else round((a - b) / 1e9, 3)
+
+
+def fault_figures(run: LoopRun, base: LoopRun | None = None, window_s: float = 6.0
+                  ) -> dict[str, Any]:
+    """Each fault's figures: time to detect and to recover (wall s), counts, error added.
+
+    ``error_added_m`` is the mean true error over ``window_s`` sim seconds from the fault,
+    minus the same window of ``base`` (a run without faults, same seed); None without one.
+    """
+    def added(t0: float) -> float | None:
+        if base is None:
+            return None
+        return round(run.error_between(t0, t0 + window_s) - base.error_between(t0, t0 + window_s),
+                     3)
+
+    c = run.counters
+    out: dict[str, Any] = {}
+    if any(str(w).startswith("odometry stopped") for _, _, w in run.faults):
+        stop = run.fault_wall_ns("odometry stopped")
+        resume = run.fault_wall_ns("odometry resumed")
+        said = run.first_status(stop, lambda s: s.reason == "odom_stale")
+        back = run.first_status(resume, lambda s: s.reason != "odom_stale")
+        land = run.first_status(resume, lambda s: s.landmarks > 0)
+        out["odometry_stop"] = {
+            "detect_s": _s(said, stop), "recover_s": _s(back, resume),
+            "landmark_again_s": _s(land, resume),
+            "odom_stale_cycles": c.get("odom_stale_cycles", -1),
+            "error_added_m": added(run.fault_t("odometry stopped"))}
+    if any(str(w).startswith("scans swapped") for _, _, w in run.faults):
+        n = sum(1 for _, _, w in run.faults if str(w).startswith("scans swapped"))
+        out["scans_out_of_order"] = {
+            "swapped": n, "refused": c.get("scan_out_of_order", -1),
+            "wall_fixes": c.get("wall_fixes", -1),
+            "error_added_m": added(run.fault_t("scans swapped"))}
+    steps = [(t, ns, str(w)) for t, ns, w in run.faults if str(w).startswith("clock step")]
+    if steps:
+        last = steps[-1][1]
+        land = run.first_status(last, lambda s: s.landmarks > 0)
+        out["clock_step"] = {
+            "steps": [w for _, _, w in steps], "counted": c.get("clock_steps", -1),
+            "landmark_again_after_last_s": _s(land, last),
+            "error_added_m": added(float(steps[0][0]))}
+    out["run"] = {
+        "cycle_errors": c.get("cycle_errors", -1), "seq_gaps": c.get("seq_gaps", -1),
+        "error_mean_m": round(float(run.final["error_mean_m"]), 3),
+        "error_mean_m_without_faults": (round(float(base.final["error_mean_m"]), 3)
+                                        if base is not None else None),
+        "lists": run.final["lists"], "landmark_factors": run.final["landmark_factors"]}
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the faults (and a run without them, same seed); print the figures."""
+    import tempfile
+
+    p = argparse.ArgumentParser(prog="python -m tools.faults.realloop",
+                                description=__doc__.splitlines()[0])
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--scale", type=float, default=SCALE, help="sim seconds per wall second")
+    p.add_argument("--no-baseline", action="store_true", help="skip the run without faults")
+    p.add_argument("--logs", type=Path, default=None, help="keep the processes' logs here")
+    args = p.parse_args(argv)
+    if args.scale <= 0:
+        p.error("--scale must be > 0")
+    with tempfile.TemporaryDirectory(prefix="uwb-realloop-") as td:
+        work = args.logs or Path(td)
+        base = None if args.no_baseline else run_loop(
+            work / "base", FAULT_SIM_S, args.seed, args.scale)
+        run = run_loop(work / "faults", FAULT_SIM_S, args.seed, args.scale, FAULTS)
+    fig = fault_figures(run, base)
+    for name, f in fig.items():
+        print(f"{name}: {f}")
+    print(json.dumps({"seed": args.seed, "time_scale": args.scale, **fig}, sort_keys=True))
+    return 0
+
+
+if __name__ == "__main__":
+    from tools.boundary import run_main
+
+    raise SystemExit(run_main("python -m tools.faults.realloop", main))
