@@ -482,6 +482,7 @@ def run_fleet(
                     "latency_p99_ms": round(_pct(lat, 0.99), 2),
                     "latency_max_ms": round(max(lat), 2) if lat else float("nan"),
                     "queue_drops": counters.get("queue_drops", -1),
+                    "pose_shed": counters.get("pose_shed", -1),
                     "forged_records_received": forged,
                     "rss_edge_start_mb": round(_med(re_[:3]), 2),
                     "rss_growth_edge_mb": round(_med(re_[-3:]) - _med(re_[:3]), 3),
