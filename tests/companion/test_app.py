@@ -402,3 +402,53 @@ def test_status_table_renders_every_field() -> None:
                    "20.0 Hz", "edge 4 ms (ok), Cartographer 2 ms", "ros2dds", "0.2 s ago",
                    "scale 1.1493 from 12 segments"):
         assert needle in text, (needle, text)
+
+
+def test_odometry_that_stops_is_named_within_a_second_and_reordered_odometry_is_refused(
+    world: World,
+) -> None:
+    """The example site relays the odometry: its silence is ``odom_stale``, then recovery."""
+    from companion.ros.messages import Odometry
+
+    world.listen_landmarks("landmark")
+    odom_on = threading.Event()
+    odom_on.set()
+    late: list[int] = []
+
+    def odometry() -> None:
+        x = 0.0
+        while not world.stop.is_set():
+            if odom_on.is_set():
+                t = time.time_ns()
+                x += 0.01
+                world.carto.put("odom", CODEC.encode_odometry(
+                    Odometry(t, "odom", "base_link", x, 0.0, 0.0, 0, 0, 0, 1)))
+                if late:  # a message overtaken on the way: older than the one just sent
+                    world.carto.put("odom", CODEC.encode_odometry(
+                        Odometry(late.pop(), "odom", "base_link", x, 0.0, 0.0, 0, 0, 0, 1)))
+            time.sleep(0.02)
+
+    app = make_app(world)
+    try:
+        assert app.loop.relay is not None, "the example site relays the odometry"
+        world.edge_token(True)
+        world.start_ranges()
+        world.start_poses("tf")
+        world._spawn(odometry)
+        assert nonempty_after(world, 0.0, timeout=5.0)
+        late.append(time.time_ns() - 200_000_000)
+        assert wait_for(lambda: app.counters()["odom_out_of_order"] == 1, 3.0)
+        t0 = time.time_ns()
+        odom_on.clear()
+        assert wait_for(lambda: any(s.reason == "odom_stale" for s in world.statuses), 3.0)
+        with world.lock:
+            said = next(s for s in world.statuses if s.reason == "odom_stale")
+        assert said.landmarks == 0 and said.anchor is None
+        assert (said.stamp_ns - t0) / 1e9 < 1.0, "odom_stale later than 1 s after the stop"
+        t1 = time.monotonic()
+        odom_on.set()
+        assert nonempty_after(world, t1, timeout=3.0)
+        c = app.counters()
+        assert c["odom_stale_cycles"] > 0 and c["odom_errors"] == 0 and c["cycle_errors"] == 0
+    finally:
+        app.stop()
