@@ -1,4 +1,4 @@
-"""``BlockingSender``: order, a bounded buffer while ``put`` blocks, and a daemon that keeps reading."""
+"""``BlockingSender``: order, a bounded buffer while ``put`` blocks, a daemon that keeps reading."""
 
 import asyncio
 import threading
@@ -117,7 +117,7 @@ class SenderPublisher:
 @pytest.mark.timeout(30)
 @pytest.mark.parametrize("capacity", [2000, 20])
 def test_the_serial_read_goes_on_while_the_link_blocks(tmp_path: Path, capacity: int) -> None:
-    """1 s of stalled link: the tag is still read; a big buffer loses nothing, a small one counts."""
+    """1 s of stalled link: the tag is still read; a big buffer loses nothing, a small counts."""
     link = Link()
     pub = SenderPublisher(link, capacity)
 

@@ -156,7 +156,8 @@ def test_every_companion_knob_is_settable_from_the_file() -> None:
 
     knobs = {"mode": "ai", "pose_source": "tracked_pose", "map_frame": "m", "odom_frame": "",
              "base_frame": "base_footprint", "max_rate_hz": 10.0, "edge_timeout_s": 0.5,
-             "pose_timeout_s": 1.0, "odom_timeout_s": 0.8, "clock_tolerance_ms": 50.0, "clock_window": 10,
+             "pose_timeout_s": 1.0, "odom_timeout_s": 0.8, "clock_tolerance_ms": 50.0,
+             "clock_window": 10,
              "discover_timeout_s": 2.0, "queue_size": 100, "markers_hz": 1.0,
              "odom_in_topic": "wheel/odom", "odom_out_topic": "/odom_fixed",
              "scan_topic": "front/scan"}
