@@ -212,7 +212,10 @@ def test_a_squeezed_link_at_10x_gaps_no_record_and_the_rogue_is_refused(tmp_path
         assert f["edge_restarts"] == 0 and f["out_of_order"] == 0, (name, f)
         assert f["seq_gaps"] == 0 and f["seq_gaps_observer_window"] == 0, (name, f)
         assert f["queue_drops"] == 0, (name, f)
-        assert f["records_observer_window"] > 0.9 * f["tag_lines"], (name, f)
+        # Every line read in the window arrived, but for those still queued behind the
+        # last squeeze when it closed: at most a squeeze's worth (100 records/s) plus 1 s.
+        in_flight = 100 * (SQUEEZE.squeeze_s + 1.0)
+        assert f["records_observer_window"] + in_flight >= f["tag_lines"], (name, f)
         # Late, not lost: the backlog of a squeeze leaves once the link is back.
         assert 1000 * SQUEEZE.squeeze_s * 0.5 < f["latency_p99_ms"], (name, f)
         assert f["latency_max_ms"] < 1000 * SQUEEZE.squeeze_s + 3000, (name, f)
