@@ -59,6 +59,10 @@ class _Bucket:
         with self.lock:
             self._refill()
             self.rate = rate_bps
+            if rate_bps is not None:
+                # The new rate holds at once: no burst saved up at the old one (a squeeze
+                # to 0 passes nothing), at most 20 ms of the new one.
+                self.tokens = min(self.tokens, rate_bps * 0.02)
 
     def _refill(self) -> None:
         now = time.monotonic()
