@@ -10,11 +10,12 @@ side; ``run_loop`` returns the stand-in's final and trace lines, the statuses an
 companion's exit counters, and ``sim_wall_ns`` turns a sim time into the wall clock of the
 statuses' arrival.
 
-    python -m tools.faults.realloop [--seed 1] [--scale 2]
+    python -m tools.faults.realloop [--seed 1] [--scale 2] [--restart-companion T]
 
 runs ``FAULTS`` in one run and a run without them (same seed), and prints each fault's
 figures (``fault_figures``: time to detect and recover, counts, error added) and, last,
-one JSON object with units in the keys.
+one JSON object with units in the keys; ``--restart-companion T`` runs a companion crash
+at sim time ``T`` instead of ``FAULTS``.
 """
 
 from __future__ import annotations
@@ -130,8 +131,13 @@ def run_loop(
     scale: float = SCALE,
     sim_args: tuple[str, ...] = (),
     timeout_s: float | None = None,
+    restart_companion_at: float | None = None,
 ) -> LoopRun:
     """Companion, stand-in (real library) and edge on loopback for ``sim_s`` sim seconds.
+
+    ``restart_companion_at``: once the stand-in reports that sim time, the companion is
+    killed (SIGKILL: a crash) and started again on the same port; the fault is listed as
+    ``companion killed`` / ``companion started`` with wall clock times.
 
     Raises:
         RuntimeError: a process failed (its log in the message).
@@ -146,10 +152,10 @@ def run_loop(
     procs: list[Proc] = []
     obs = None
     try:
-        comp = Proc("companion", [
-            sys.executable, "-m", "companion.cli", "run", "--site", str(site), "--mode", "uwb",
-            "--bridge", "ros2dds", "--robot", ROBOT, "--listen", ep, "--no-scouting",
-        ], work)  # fmt: skip
+        comp_cmd = [sys.executable, "-m", "companion.cli", "run", "--site", str(site),
+                    "--mode", "uwb", "--bridge", "ros2dds", "--robot", ROBOT, "--listen", ep,
+                    "--no-scouting"]  # fmt: skip
+        comp = Proc("companion", comp_cmd, work)
         procs.append(comp)
         if not wait_port(port, 30.0):
             raise RuntimeError("companion did not listen:\n" + comp.output())
@@ -173,6 +179,24 @@ def run_loop(
             "--robot", ROBOT, "--connect", ep, "--mode", "peer", "--no-scouting",
         ], work)  # fmt: skip
         procs.append(edge)
+        extra: list[list[Any]] = []
+        if restart_companion_at is not None:
+            t_now = 0.0
+            end = time.monotonic() + (timeout_s or sim_s / scale + 90.0)
+            while sim.alive() and time.monotonic() < end:
+                with sim.lock:
+                    t_now = max((float(o["t"]) for o in sim.lines
+                                 if o.get("kind") == "progress"), default=0.0)
+                if t_now >= restart_companion_at:
+                    break
+                time.sleep(0.02)
+            extra.append([t_now, time.time_ns(), "companion killed"])
+            comp.proc.kill()
+            comp.proc.wait()
+            old_log = comp.output()
+            comp = Proc("companion2", comp_cmd, work)
+            procs.append(comp)
+            extra.append([t_now, time.time_ns(), "companion started"])
         code = sim.proc.wait(timeout_s or sim_s / scale + 90.0)
         if code != 0:
             raise RuntimeError(f"stand-in exit {code}:\n{sim.output()[-3000:]}")
@@ -186,8 +210,10 @@ def run_loop(
         edge.stop()
         comp.stop()
         out = comp.output()
-        return LoopRun(final, trace, statuses, final_counters(out), out,
-                       list(final.get("faults", [])))
+        if restart_companion_at is not None:
+            out = old_log + "\n--- restarted\n" + out
+        faults = sorted(list(final.get("faults", [])) + extra, key=lambda f: int(f[1]))
+        return LoopRun(final, trace, statuses, final_counters(out), out, faults)
     finally:
         for p in procs:
             p.kill()
@@ -249,6 +275,18 @@ def fault_figures(run: LoopRun, base: LoopRun | None = None, window_s: float = 6
             "steps": [w for _, _, w in steps], "counted": c.get("clock_steps", -1),
             "landmark_again_after_last_s": _s(land, last),
             "error_added_m": added(float(steps[0][0]))}
+    if any(str(w) == "companion killed" for _, _, w in run.faults):
+        killed = run.fault_wall_ns("companion killed")
+        started = run.fault_wall_ns("companion started")
+        before = [st for t, st in run.statuses if t < killed and st.landmarks > 0]
+        land = run.first_status(started, lambda s: s.landmarks > 0)
+        after = [st for t, st in run.statuses if t >= started and st.landmarks > 0]
+        out["companion_restart"] = {
+            "landmark_again_s": _s(land, started), "outage_s": _s(land, killed),
+            "odometry_scale_before": round(before[-1].odometry_scale, 4) if before else None,
+            "odometry_scale_after": round(after[0].odometry_scale, 4) if after else None,
+            "relayed_odometry_refused_by_cartographer": run.final["odometry_relayed_bad"],
+            "error_added_m": added(run.fault_t("companion killed"))}
     out["run"] = {
         "cycle_errors": c.get("cycle_errors", -1), "seq_gaps": c.get("seq_gaps", -1),
         "error_mean_m": round(float(run.final["error_mean_m"]), 3),
@@ -267,6 +305,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--scale", type=float, default=SCALE, help="sim seconds per wall second")
     p.add_argument("--no-baseline", action="store_true", help="skip the run without faults")
+    p.add_argument("--restart-companion", type=float, default=None, metavar="T",
+                   help="instead of FAULTS: kill the companion at sim time T, start it again")
     p.add_argument("--logs", type=Path, default=None, help="keep the processes' logs here")
     args = p.parse_args(argv)
     if args.scale <= 0:
@@ -275,7 +315,11 @@ def main(argv: list[str] | None = None) -> int:
         work = args.logs or Path(td)
         base = None if args.no_baseline else run_loop(
             work / "base", FAULT_SIM_S, args.seed, args.scale)
-        run = run_loop(work / "faults", FAULT_SIM_S, args.seed, args.scale, FAULTS)
+        if args.restart_companion is not None:
+            run = run_loop(work / "faults", FAULT_SIM_S, args.seed, args.scale,
+                           restart_companion_at=args.restart_companion)
+        else:
+            run = run_loop(work / "faults", FAULT_SIM_S, args.seed, args.scale, FAULTS)
     fig = fault_figures(run, base)
     for name, f in fig.items():
         print(f"{name}: {f}")
