@@ -12,7 +12,12 @@ Usage::
 
     python -m tools.evaluate.paired --scenario paper-corridor --first-seed 10 --seeds 20 \\
         before=uwb:side.source=pose after=uwb [--recommended] [--cartographer real --set K=V ...] \\
-        [--jobs N] [--json OUT.json]
+        [--pace X] [--set world.KEY=VALUE ...] [--jobs N] [--json OUT.json]
+
+``--set world.KEY=VALUE`` sets a field of the scenario's ``[world]`` table (what the truth
+does that the site file does not say; ``world.realistic=true`` for every perturbation at its
+realistic magnitude); ``--pace X`` runs the real library paced at X times real time
+(``tools.sim.library_backend``; default instant).
 
 The last line printed is one JSON object: per variant the worst per-seed ratio to
 baseline (mean and max) and how many seeds were worse.
@@ -40,16 +45,20 @@ def _variant(text: str) -> tuple[str, str, dict[str, Any]]:
 
 
 def _seed_row(args: tuple[str, int, list[tuple[str, str, dict[str, Any]]], bool, str,
-                          dict[str, Any], str]) -> tuple[dict[str, Any], str]:
+                          dict[str, Any], str, float | None, dict[str, Any]]
+              ) -> tuple[dict[str, Any], str]:
     """Baseline and every variant on one seed's world: the row and its printed line."""
     from tools.evaluate.corridor import _predictor
     from tools.sim.family import load_any
     from tools.sim.lockstep import make_world, run_episode
-    from tools.sim.scenario import with_fusion, with_overrides, with_profile
+    from tools.sim.scenario import with_fusion, with_overrides, with_profile, with_world
 
-    scenario, seed, variants, recommended, cartographer, overrides, profile = args
+    scenario, seed, variants, recommended, cartographer, overrides, profile, pace, world_set = args
     member = scenario.startswith("family:") and scenario.count(":") == 1
-    ls = with_overrides(load_any(f"{scenario}:{seed}" if member else scenario), seed=seed)
+    ls = with_overrides(load_any(f"{scenario}:{seed}" if member else scenario), seed=seed,
+                        pace=pace)
+    if world_set:
+        ls = with_world(ls, **world_set)
     if profile != "site":
         ls = with_profile(ls, profile)  # type: ignore[arg-type]
     ov = dict(overrides)
@@ -83,15 +92,18 @@ def _seed_row(args: tuple[str, int, list[tuple[str, str, dict[str, Any]]], bool,
 def run(scenario: str, seeds: list[int], variants: list[tuple[str, str, dict[str, Any]]],
         recommended: bool, cartographer: str = "virtual",
         overrides: dict[str, Any] | None = None, jobs: int = 1,
-        profile: str = "site") -> dict[str, Any]:
+        profile: str = "site", pace: float | None = None,
+        world: dict[str, Any] | None = None) -> dict[str, Any]:
     """Run baseline and every variant on each seed's world; per-seed errors and worst ratios.
 
     ``jobs`` > 1 runs seeds in that many worker processes (each seed's runs stay in one
     worker, on one world); the rows come back in seed order. ``profile`` other than
     ``site`` runs the site with that Cartographer profile (``corridor``, ``defaults``).
+    ``pace`` runs the real library paced (``with_overrides``); ``world`` sets fields of
+    the scenario's ``[world]`` table (``tools.sim.scenario.with_world``).
     """
-    todo = [(scenario, s, variants, recommended, cartographer, dict(overrides or {}), profile)
-            for s in seeds]
+    todo = [(scenario, s, variants, recommended, cartographer, dict(overrides or {}), profile,
+             pace, dict(world or {})) for s in seeds]
     rows: list[dict[str, Any]] = []
     if jobs > 1 and len(todo) > 1:
         from tools.evaluate.paired import _seed_row as worker  # by module path, also from __main__
@@ -121,14 +133,14 @@ def run(scenario: str, seeds: list[int], variants: list[tuple[str, str, dict[str
             "worse_seeds": worse,
         }
     return {"scenario": scenario, "seeds": seeds, "recommended": recommended, "profile": profile,
-            "cartographer": cartographer,
+            "cartographer": cartographer, "pace": pace or 0.0, "world": dict(world or {}),
             "baseline_mean_error_m": sum(r["baseline"][0] for r in rows) / len(rows),
             "variants": summary, "rows": rows}
 
 
 def main(argv: list[str] | None = None) -> int:
     """Command line (see the module docstring)."""
-    from tools.sim.cli import parse_overrides
+    from tools.sim.cli import parse_overrides, split_world
 
     p = argparse.ArgumentParser(prog="python -m tools.evaluate.paired", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -143,14 +155,19 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--cartographer", choices=("virtual", "real"), default="virtual")
     p.add_argument("--profile", choices=("site", "corridor", "defaults"), default="site",
                    help="the Cartographer profile the site deploys (default: the site's own)")
-    p.add_argument("--set", action="append", default=[], help="real: Lua option KEY=VALUE")
+    p.add_argument("--set", action="append", default=[],
+                   help="real: Lua option KEY=VALUE; world.KEY=VALUE: a [world] field")
+    p.add_argument("--pace", type=float, default=None,
+                   help="real: simulated time at this multiple of real time, background "
+                        "threads running (default: instant, reproducible)")
     p.add_argument("--jobs", type=int, default=1, help="seeds run in parallel processes")
     p.add_argument("--json", type=Path, default=None,
                    help="also write the whole document, per-seed rows included, here")
     a = p.parse_args(argv)
+    lua, world = split_world(parse_overrides(a.set))
     doc = run(a.scenario, list(range(a.first_seed, a.first_seed + a.seeds)),
               [_variant(v) for v in a.variants], a.recommended, a.cartographer,
-              parse_overrides(a.set), a.jobs, a.profile)
+              lua, a.jobs, a.profile, a.pace, world)
     for name, s in doc["variants"].items():
         print(f"{name}: mean {s['mean_error_m']:.2f} m (baseline "
               f"{doc['baseline_mean_error_m']:.2f}); worst per-seed ratio to baseline: mean "

@@ -36,8 +36,50 @@ CartographerOption = Annotated[
 SetOption = Annotated[
     list[str] | None,
     typer.Option("--set", help="real only: Cartographer option KEY=VALUE (Lua path), "
-                 "repeatable"),
+                 "repeatable; world.KEY=VALUE sets a field of the scenario's [world] table "
+                 "(world.realistic=true: every perturbation at its realistic magnitude)"),
 ]
+PaceOption = Annotated[
+    float | None,
+    typer.Option("--pace", help="real only: simulated time at this multiple of real time "
+                 "while the library's background threads run (optimizations land late, as on "
+                 "a robot; not reproducible). Default: instant, each datum waits until the "
+                 "pose graph is idle"),
+]
+
+WORLD_PREFIX = "world."
+"""``--set`` keys with this prefix are ``[world]`` fields, not Cartographer options."""
+
+
+def split_world(overrides: dict[str, float | int | bool | str]
+                ) -> tuple[dict[str, float | int | bool | str], dict[str, object]]:
+    """Split ``--set`` items into Cartographer options and ``[world]`` fields.
+
+    A ``world.KEY`` value that is a bracketed list (``world.lidar_pose=[0.1,0,0]``) is read
+    as a JSON array; every other value as ``parse_overrides`` typed it.
+
+    Raises:
+        shared.errors.ConfigError: an empty world key or a list that is not valid JSON.
+    """
+    from shared.errors import ConfigError
+
+    lua: dict[str, float | int | bool | str] = {}
+    world: dict[str, object] = {}
+    for key, value in overrides.items():
+        if not key.startswith(WORLD_PREFIX):
+            lua[key] = value
+            continue
+        name = key[len(WORLD_PREFIX):]
+        if not name:
+            raise ConfigError(f"--set {key}: name a [world] field, e.g. world.bend_deg=1")
+        if isinstance(value, str) and value.startswith("["):
+            try:
+                world[name] = json.loads(value)
+            except ValueError as err:
+                raise ConfigError(f"--set {key}={value}: not a list of numbers") from err
+        else:
+            world[name] = value
+    return lua, world
 
 
 def parse_overrides(items: list[str] | None) -> dict[str, float | int | bool | str]:
@@ -93,32 +135,37 @@ def run(
     ] = True,
     cartographer: CartographerOption = CartographerKind.virtual,
     set_: SetOption = None,
+    pace: PaceOption = None,
     map_: Annotated[
         bool, typer.Option("--map", help="real only: final optimization, then write the "
                            "occupancy grid (map.png) and its map quality (map.json)")
     ] = False,
 ) -> None:
     """Run one lockstep episode and write estimate.tum, truth.tum, status.jsonl, summary.json."""
+    from tools.sim.family import load_any
     from tools.sim.lockstep import run_episode
+    from tools.sim.scenario import with_world
 
-    overrides = parse_overrides(set_)
+    overrides, world = split_world(parse_overrides(set_))
     if cartographer is CartographerKind.real:
         from tools.sim.library_backend import require
 
         require()  # exit 2 with "run `make cartographer`" before any work
-    elif overrides or map_:
-        typer.echo("--set and --map need --cartographer real", err=True)
+    elif overrides or map_ or pace:
+        typer.echo("--set (other than world.*), --pace and --map need --cartographer real",
+                   err=True)
         raise typer.Exit(2)
 
+    loaded = load_any(scenario)
+    if world:
+        loaded = with_world(loaded, **world)
     predictor = None
     if mode is Mode.ai:
         from companion.predictor import load_predictor
-        from tools.sim.scenario import load_scenario
 
-        site = load_scenario(scenario).site
-        predictor = load_predictor(site.fusion, model)
+        predictor = load_predictor(loaded.site.fusion, model)
     ep = run_episode(
-        scenario,
+        loaded,
         mode.value,  # type: ignore[arg-type]
         seed=seed,
         frozen=frozen or None,
@@ -128,6 +175,7 @@ def run(
         cartographer=cartographer.value,  # type: ignore[arg-type]
         overrides=overrides or None,
         want_map=map_,
+        pace=pace,
     )
     s = ep.write(out)
     if map_:

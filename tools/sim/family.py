@@ -14,6 +14,12 @@ indices ``K .. K+N-1``.
 Which indices the training used is the training's business (``tools.train`` draws from
 ``TRAIN_BASE`` up); evaluation defaults to indices below it.
 
+The ``perturbed`` family is the ``corridor`` family's members in a world that is not
+their site file: each member also draws a ``[world]`` table (``tools.sim.scenario.WorldTable``)
+in which every perturbation is on with probability one half, at 0.5–2× its realistic
+magnitude (``REALISTIC``), so member N of ``perturbed`` is member N of ``corridor`` plus
+survey errors, walls that are off, people and so on.
+
 A scenario spec ``family:NAME:INDEX`` (e.g. ``family:corridor:12``) names one member
 wherever a scenario file or name is accepted by ``load_any``.
 """
@@ -24,6 +30,7 @@ import math
 from collections.abc import Callable
 from pathlib import Path
 
+import msgspec
 import numpy as np
 
 from shared.config import (
@@ -36,6 +43,7 @@ from shared.config import (
 )
 from shared.errors import ConfigError
 from tools.sim.scenario import (
+    REALISTIC,
     AnchorRadio,
     CartographerTable,
     LoadedScenario,
@@ -45,8 +53,10 @@ from tools.sim.scenario import (
     RadioConfig,
     ScanMatchingConfig,
     Scenario,
+    WorldTable,
     check_scenario,
     load_scenario,
+    resolve_world,
 )
 
 SPEC_PREFIX = "family:"
@@ -57,6 +67,9 @@ TRAIN_BASE = 100_000
 
 _STREAM = 0x5EED_FA17
 """Mixed into the generator seed so a family index and a world seed never share a stream."""
+
+_WORLD_STREAM = 0x5EED_3012
+"""The ``perturbed`` family's own stream for its ``[world]`` draws (``corridor``'s untouched)."""
 
 
 def _site(rng: np.random.Generator, name: str) -> tuple[SiteConfig, float]:
@@ -161,7 +174,36 @@ def corridor(index: int) -> Scenario:
     )
 
 
-FAMILIES: dict[str, Callable[[int], Scenario]] = {"corridor": corridor}
+def perturbed_world(index: int) -> WorldTable:
+    """The ``[world]`` of member ``index`` of the ``perturbed`` family.
+
+    Each perturbation of ``REALISTIC`` is on with probability 1/2, at a magnitude drawn
+    uniformly in 0.5–2× its realistic one (counts rounded, at least 1); signs and
+    directions are drawn per seed as in any ``[world]``.
+    """
+    rng = np.random.default_rng([_WORLD_STREAM, index])
+    fields: dict[str, float | int] = {}
+    for name, value in REALISTIC.items():
+        on = rng.uniform() < 0.5
+        factor = float(rng.uniform(0.5, 2.0))
+        if not on:
+            fields[name] = type(value)(0)
+        elif isinstance(value, int):
+            fields[name] = max(1, round(value * factor))
+        else:
+            fields[name] = round(value * factor, 4)
+    return WorldTable(**fields)  # type: ignore[arg-type]
+
+
+def perturbed(index: int) -> Scenario:
+    """Member ``index`` of the ``perturbed`` family: ``corridor(index)`` in a drawn world."""
+    s = corridor(index)
+    return msgspec.structs.replace(
+        s, name="family-perturbed", world=perturbed_world(index),
+        description=s.description.replace("generated corridor", "perturbed corridor"))
+
+
+FAMILIES: dict[str, Callable[[int], Scenario]] = {"corridor": corridor, "perturbed": perturbed}
 """Family name → generator of its member scenarios."""
 
 
@@ -223,4 +265,6 @@ def describe(loaded: LoadedScenario) -> dict[str, object]:
         "slip_rate_per_100m": sc.odometry.slip_rate_per_100m,
         "offsets_m": dict(sc.radio.offsets_m),
         "outages": len(sc.radio.outages),
+        "world": {k: getattr(resolve_world(sc.world), k) for k in REALISTIC
+                  if getattr(resolve_world(sc.world), k)},
     }

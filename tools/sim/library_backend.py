@@ -29,8 +29,15 @@
   the frozen landmarks are written with the site's dock (``companion.ros.pbstream``), as a
   deployment's ``uwb-carto anchors-pbstream`` would, right or wrong.
 
-Runs are reproducible: the driver waits until Cartographer's background work for each
-piece of data is done before simulated time advances (``deterministic=True``).
+Runs are reproducible by default (instant mode): the driver waits until Cartographer's
+background work for each piece of data is done before simulated time advances
+(``deterministic=True``). With ``[cartographer] pace = X`` (or ``--pace X``) the run is
+*paced*: nothing waits for the pose graph, and each cycle's data is fed no earlier than
+``X`` times real time after the first (the loop sleeps until then), so the library's
+background threads (constraint search, global optimization) run while simulated time
+advances and their results reach the published pose as late as this machine makes them,
+as on a robot. Paced runs depend on the machine and its load and are not reproducible; a
+cycle the loop could not keep up with is fed late (``pace_max_lag_s`` says by how much).
 
 ``tools.sim.real_run.run_real(scenario, seed, mode, overrides)`` is the one-call Python
 entry point (it lives above ``tools.sim.lockstep``, which this module sits under).
@@ -39,6 +46,7 @@ entry point (it lives above ``tools.sim.lockstep``, which this module sits under
 from __future__ import annotations
 
 import tempfile
+import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -247,8 +255,13 @@ class RealBackend:
             self._tmp = tempfile.TemporaryDirectory(prefix="uwb-carto-real-")
             load_state = write_frozen_pbstream(loaded, Path(self._tmp.name) / "anchors.pbstream")
         self._api = api
+        self.pace = float(loaded.cartographer.pace)
+        """Simulated seconds per real second (0: instant, deterministic)."""
+        self.pace_max_lag_s = 0.0
+        """Paced runs: the most (wall-clock s) a cycle was fed after its scheduled moment."""
+        self._wall0: float | None = None
         self._carto = api.RealCartographer(self.overrides, load_state=load_state,
-                                           deterministic=True)
+                                           deterministic=self.pace <= 0.0)
         self._scan_i = 0
         self._k = -1
         self._map_to_odom: Pose2 = (0.0, 0.0, 0.0)
@@ -289,6 +302,8 @@ class RealBackend:
         what the published pose is composed with.
         """
         c = self._carto
+        if self.pace > 0.0:
+            self._keep_pace(t)
         if k > 0 and (odometry_scale != 1.0 or self._odom[k - 1] != self._raw[k - 1]):
             self._odom[k] = scale_increment(self._raw[k - 1], self._raw[k], self._odom[k - 1],
                                             odometry_scale)
@@ -299,7 +314,10 @@ class RealBackend:
         while self._scan_i < sc.count and sc.t[self._scan_i] <= t + 1e-9:
             ts, pts, offs = sc.scan(self._scan_i)
             if pts.shape[0]:
-                c.add_scan(ts, pts, offs)
+                if sc.origin != (0.0, 0.0):
+                    c.add_scan(ts, pts, offs, origin=sc.origin)
+                else:
+                    c.add_scan(ts, pts, offs)
             self._scan_i += 1
         local = c.local_pose()
         n_opt = c.num_optimizations
@@ -319,6 +337,18 @@ class RealBackend:
                 _compose(self._node_l2g, pose_l), _inverse(self._odom_at(t_s))), odom)))
         else:
             self.node_anchored.append((t, *self._pose))
+
+    def _keep_pace(self, t: float) -> None:
+        # Cycle data arrive at their scheduled wall-clock moment; the background threads work
+        # in the meantime (the GIL is free while this thread sleeps).
+        now = time.perf_counter()
+        if self._wall0 is None:
+            self._wall0 = now - t / self.pace
+        due = self._wall0 + t / self.pace
+        if due > now:
+            time.sleep(due - now)
+        else:
+            self.pace_max_lag_s = max(self.pace_max_lag_s, now - due)
 
     def _newest_node_l2g(self) -> Pose2:
         # Right after an optimization (deterministic runs) the newest node is in it.

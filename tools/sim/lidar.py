@@ -31,34 +31,90 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tools.sim.scenario import LoadedScenario
+from tools.sim.perturb import WORLD_STREAM as _WORLD_STREAM
+from tools.sim.perturb import TrueWorld, cast_people, dropout_mask, people_xy, true_world
+from tools.sim.scenario import LoadedScenario, world_is_site
 from tools.sim.world import Truth
 
 
 def corridor_segments(loaded: LoadedScenario) -> np.ndarray:
-    """The corridor's walls as line segments in the map frame.
+    """The corridor's walls as line segments where they really stand (site frame).
+
+    The site's corridor with the scenario's features; with a ``[world]`` table the true
+    walls (``tools.sim.perturb``): the left wall ``width_error`` farther out, glass panels
+    left out (rays pass), open doorways into rooms, and the whole rotated, shifted and bent.
 
     Returns:
         (M, 4) array of ``x0, y0, x1, y1``.
     """
+    if world_is_site(loaded.scenario.world):
+        return _nominal_segments(loaded, None)
+    w = true_world(loaded)
+    segs = _nominal_segments(loaded, w)
+    return _warp_segments(segs, w) if w.warps else segs
+
+
+def _nominal_segments(loaded: LoadedScenario, w: TrueWorld | None) -> np.ndarray:
     corridor, li = loaded.site.corridor, loaded.scenario.lidar
     xa = corridor.origin_m - li.end_margin_m
     xb = corridor.origin_m + corridor.length_m + li.end_margin_m
-    w = corridor.width_m
-    segs: list[tuple[float, float, float, float]] = [(xa, 0.0, xa, w), (xb, 0.0, xb, w)]
-    for side, y_wall, outward in (("right", 0.0, -1.0), ("left", w, 1.0)):
-        feats = sorted((f for f in li.features if f.side == side), key=lambda f: f.x_m)
-        x = xa
-        for f in feats:
+    w_left = corridor.width_m + (w.width_error if w is not None else 0.0)
+    segs: list[tuple[float, float, float, float]] = [(xa, 0.0, xa, w_left),
+                                                     (xb, 0.0, xb, w_left)]
+    for side, y_wall, outward in (("right", 0.0, -1.0), ("left", w_left, 1.0)):
+        # Openings in the wall, in x order: recesses (a box behind), open doorways (a room
+        # behind) and glass panels (nothing the LiDAR sees).
+        openings: list[tuple[float, float]] = []
+        for f in li.features:
+            if f.side != side:
+                continue
             a, b = f.x_m - f.width_m / 2.0, f.x_m + f.width_m / 2.0
             # A recess opens the wall and goes outward; a box stands on the wall, inward.
             y_far = y_wall + (outward if f.kind == "recess" else -outward) * f.depth_m
             if f.kind == "recess":
-                segs.append((x, y_wall, a, y_wall))
-                x = b
+                openings.append((a, b))
             segs += [(a, y_wall, a, y_far), (a, y_far, b, y_far), (b, y_far, b, y_wall)]
+        if w is not None:
+            for d_side, x in w.doors:
+                if d_side != side:
+                    continue
+                h, r = w.door_width / 2.0, w.room_width / 2.0
+                openings.append((x - h, x + h))
+                y_back = y_wall + outward * w.room_depth
+                segs += [(x - r, y_wall, x - r, y_back), (x - r, y_back, x + r, y_back),
+                         (x + r, y_back, x + r, y_wall), (x - r, y_wall, x - h, y_wall),
+                         (x + h, y_wall, x + r, y_wall)]
+            openings += [(a, b) for g_side, a, b in w.glass if g_side == side]
+        x = xa
+        for a, b in sorted(openings):
+            if a > x:
+                segs.append((x, y_wall, a, y_wall))
+            x = max(x, b)
         segs.append((x, y_wall, xb, y_wall))
     return np.array(segs, dtype=float)
+
+
+def _warp_segments(segs: np.ndarray, w: TrueWorld) -> np.ndarray:
+    """Segments of the nominal corridor where the true one stands (split at the bend)."""
+    out = [segs]
+    if w.bend:
+        k = w.bend_at
+        x0, x1 = segs[:, 0], segs[:, 2]
+        cross = (np.minimum(x0, x1) < k) & (np.maximum(x0, x1) > k)
+        if cross.any():
+            c = segs[cross]
+            f = (k - c[:, 0]) / (c[:, 2] - c[:, 0])
+            yk = c[:, 1] + f * (c[:, 3] - c[:, 1])
+            # Each crossing segment becomes its piece before the knee, its piece after (turned
+            # with it) and a short join across the gap the turn opens on the outer side.
+            before = np.stack([c[:, 0], c[:, 1], np.full_like(yk, k), yk], axis=1)
+            after = np.stack([np.full_like(yk, k + 1e-9), yk, c[:, 2], c[:, 3]], axis=1)
+            join = np.stack([np.full_like(yk, k), yk, np.full_like(yk, k + 1e-9), yk], axis=1)
+            out = [segs[~cross], before, after, join]
+    allsegs = np.concatenate(out)
+    ax, ay = w.warp_points(allsegs[:, 0], allsegs[:, 1])
+    bx, by = w.warp_points(allsegs[:, 2], allsegs[:, 3])
+    return np.stack([ax, ay, bx, by], axis=1)
 
 
 def cast_rays(origins: np.ndarray, angles: np.ndarray, segments: np.ndarray) -> np.ndarray:
@@ -96,6 +152,8 @@ class LidarTrace:
         points: (P, 2) returns in the tracking frame at each ray's own time (m).
         time_offset: (P,) each point's time relative to its scan's ``t`` (s, ≤ 0).
         rays_per_scan: Rays cast per scan (returns may be fewer).
+        origin: The LiDAR's position in the tracking frame as the robot's description
+            gives it (the points were turned into the tracking frame with that mount).
     """
 
     t: np.ndarray
@@ -103,6 +161,7 @@ class LidarTrace:
     points: np.ndarray
     time_offset: np.ndarray
     rays_per_scan: int
+    origin: tuple[float, float] = (0.0, 0.0)
 
     @property
     def count(self) -> int:
@@ -139,6 +198,7 @@ def simulate_lidar(loaded: LoadedScenario, truth: Truth, rng: np.random.Generato
     """
     li = loaded.scenario.lidar
     segs = corridor_segments(loaded)
+    w = None if world_is_site(loaded.scenario.world) else true_world(loaded)
     local = ray_angles(li.fov_deg, li.angular_resolution_deg)
     n_ray = local.size
     period = 1.0 / li.rate_hz
@@ -146,6 +206,11 @@ def simulate_lidar(loaded: LoadedScenario, truth: Truth, rng: np.random.Generato
     offsets = -period + period * (np.arange(n_ray) + 1) / n_ray
     t_end = np.arange(period, float(truth.t[-1]) + 1e-9, period)
     yaw_u = np.unwrap(truth.yaw)
+    mount = w is not None and w.mount_differs
+    lost = None
+    if w is not None and w.lidar_dropout:
+        lost = dropout_mask(w, t_end.size * n_ray, np.random.default_rng(
+            [loaded.scenario.seed, _WORLD_STREAM, 0x44524F50]))
     pts: list[np.ndarray] = []
     offs: list[np.ndarray] = []
     counts = np.zeros(t_end.size, dtype=np.int64)
@@ -155,15 +220,36 @@ def simulate_lidar(loaded: LoadedScenario, truth: Truth, rng: np.random.Generato
         x, y = np.interp(tr, truth.t, truth.x), np.interp(tr, truth.t, truth.y)
         yaw = np.interp(tr, truth.t, yaw_u)
         ang = np.tile(local, te.size)
-        r = cast_rays(np.stack([x, y], axis=1), yaw + ang, segs)
+        if mount:
+            assert w is not None
+            # Rays leave the true mount; the returns are reported through the told one.
+            mx, my, myaw = w.mount_true
+            x, y = x + np.cos(yaw) * mx - np.sin(yaw) * my, y + np.sin(yaw) * mx + np.cos(yaw) * my
+            yaw = yaw + myaw
+        origins = np.stack([x, y], axis=1)
+        r = cast_rays(origins, yaw + ang, segs)
+        if w is not None and w.people:
+            px, py = people_xy(w, tr)
+            r = np.minimum(r, cast_people(origins, yaw + ang, px, py, w.people_radius))
         r = r + li.range_sigma_m * rng.standard_normal(r.size)
         keep = np.isfinite(r) & (r >= li.min_range_m) & (r <= li.max_range_m)
         if li.dropout_probability > 0:
             keep &= rng.uniform(size=r.size) >= li.dropout_probability
-        pts.append(np.stack([r * np.cos(ang), r * np.sin(ang)], axis=1)[keep])
+        if lost is not None:
+            keep &= ~lost[c0 * n_ray:c0 * n_ray + r.size]
+        rk, ak = r[keep], ang[keep]
+        p = np.stack([rk * np.cos(ak), rk * np.sin(ak)], axis=1)
+        if mount:
+            assert w is not None
+            tx, ty, tyaw = w.mount_told
+            c, s_ = math.cos(tyaw), math.sin(tyaw)
+            p = np.stack([tx + c * p[:, 0] - s_ * p[:, 1], ty + s_ * p[:, 0] + c * p[:, 1]],
+                         axis=1)
+        pts.append(p)
         offs.append(np.tile(offsets, te.size)[keep])
         counts[c0:c0 + te.size] = keep.reshape(te.size, n_ray).sum(axis=1)
     start = np.concatenate([[0], np.cumsum(counts)])
     points = np.concatenate(pts) if pts else np.zeros((0, 2))
     time_offset = np.concatenate(offs) if offs else np.zeros(0)
-    return LidarTrace(t_end, start, points, time_offset, n_ray)
+    origin = (w.mount_told[0], w.mount_told[1]) if w is not None else (0.0, 0.0)
+    return LidarTrace(t_end, start, points, time_offset, n_ray, origin)

@@ -45,7 +45,13 @@ from shared.records import CompanionStatus
 from tools.sim.backend import Backend, Kind, VirtualBackend
 from tools.sim.metrics import Stats, position_errors, stats, write_tum
 from tools.sim.pose_graph import Observation, OptimizationRecord, VirtualCartographer
-from tools.sim.radio import RadioTrace, simulate_radio, tag_positions, true_ranges
+from tools.sim.radio import (
+    RadioTrace,
+    simulate_radio,
+    tag_positions,
+    true_anchor_xyz,
+    true_ranges,
+)
 from tools.sim.scenario import LoadedScenario, load_scenario, with_overrides
 from tools.sim.smoother import SmootherResult, smooth
 from tools.sim.world import (
@@ -222,6 +228,9 @@ class Summary(msgspec.Struct, frozen=True):
         overrides: Cartographer option overrides given to the real library.
         warnings: What went wrong for the whole run (``run_warnings``): a landmark mode
             that sent no landmark, a start-pose mismatch, site warnings.
+        pace: The real backend's pace (simulated s per real s; 0 = instant).
+        pace_max_lag_s: Paced runs: the most a cycle was fed after its scheduled
+            wall-clock moment (the machine could not keep up then).
     """
 
     scenario: str
@@ -253,6 +262,8 @@ class Summary(msgspec.Struct, frozen=True):
     smoother_zone: Stats | None = None
     overrides: dict[str, float | int | bool | str] = msgspec.field(default_factory=dict)
     warnings: list[str] = msgspec.field(default_factory=list)
+    pace: float = 0.0
+    pace_max_lag_s: float = 0.0
 
 
 def run_warnings(mode: str, records: list[CycleRecord]) -> list[str]:
@@ -446,6 +457,8 @@ class Episode:
             upstream_commit=self.backend.upstream_commit,
             overrides=dict(getattr(self.backend, "overrides", {})),
             warnings=run_warnings(self.mode, self.records),
+            pace=float(getattr(self.backend, "pace", 0.0)),
+            pace_max_lag_s=float(getattr(self.backend, "pace_max_lag_s", 0.0)),
         )
 
     def write(self, out: Path) -> Summary:
@@ -493,6 +506,7 @@ def run_episode(
     overrides: dict[str, float | int | bool | str] | None = None,
     want_map: bool = False,
     observation_hook: ObservationHook | None = None,
+    pace: float | None = None,
 ) -> Episode:
     """Run one lockstep episode.
 
@@ -521,6 +535,9 @@ def run_episode(
         observation_hook: Called with each cycle's ground truth and the fusion's
             observations; what it returns goes to Cartographer instead (the records keep
             the fusion's own LandmarkLists).
+        pace: Overrides ``cartographer.pace`` (``real`` only): 0 = instant (each datum
+            waits until the pose graph is idle), X > 0 = simulated time at X times real
+            time with the library's background threads running (``tools.sim.library_backend``).
 
     Raises:
         tools.sim.library_backend.NotBuiltError: ``real`` asked for but not built.
@@ -531,7 +548,8 @@ def run_episode(
     if boost_policy is not None and mode != "ai":
         raise ValueError("boost_policy needs mode 'ai'")
     loaded = scenario if isinstance(scenario, LoadedScenario) else load_scenario(scenario)
-    loaded = with_overrides(loaded, seed=seed, frozen=frozen, optimize_every=optimize_every)
+    loaded = with_overrides(loaded, seed=seed, frozen=frozen, optimize_every=optimize_every,
+                            pace=pace)
     wall0 = time.perf_counter()
     if world is None:
         world = make_world(loaded)
@@ -563,7 +581,7 @@ def run_episode(
     scan_i = 0
     # True ranges at the pose times, for the per-cycle truth.
     tag = tag_positions(truth, truth.t, site.robot.tag_height_m, site.robot.tag_offset_m[:2])
-    rng_true = true_ranges(site, tag)
+    rng_true = true_ranges(site, tag, true_anchor_xyz(loaded))
     raw_err = [math.nan] * n_anchor
     filt_err = [math.nan] * n_anchor
     nlos = [False] * n_anchor
@@ -657,6 +675,9 @@ def make_backend(kind: Kind, loaded: LoadedScenario, truth: Truth, odometry: Odo
     if kind == "virtual":
         if overrides or want_map:
             raise ValueError("Cartographer overrides and maps need the real backend "
+                             "(--cartographer real)")
+        if loaded.cartographer.pace > 0.0:
+            raise ValueError("a paced run (cartographer.pace > 0) needs the real backend "
                              "(--cartographer real)")
         return VirtualBackend(loaded, truth, odometry)
     if kind == "real":

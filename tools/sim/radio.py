@@ -18,7 +18,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from shared.config import SiteConfig
-from tools.sim.scenario import LoadedScenario, RadioConfig
+from tools.sim.perturb import true_world
+from tools.sim.scenario import LoadedScenario, RadioConfig, world_is_site
 from tools.sim.world import EPOCH_NS, Truth
 
 
@@ -77,11 +78,24 @@ def tag_positions(
     return np.stack([x, y, np.full_like(x, tag_height)], axis=1)
 
 
-def true_ranges(site: SiteConfig, tag_xyz: np.ndarray) -> np.ndarray:
-    """True 3D tag-to-anchor ranges, (N × anchors)."""
-    a = np.array([[an.x, an.y, an.z] for an in site.anchors])
+def true_ranges(site: SiteConfig, tag_xyz: np.ndarray,
+                anchor_xyz: np.ndarray | None = None) -> np.ndarray:
+    """True 3D tag-to-anchor ranges, (N × anchors).
+
+    ``anchor_xyz`` (anchors × 3) is where the anchors really stand (``true_anchor_xyz``);
+    None: at the site's surveyed positions.
+    """
+    a = np.array([[an.x, an.y, an.z] for an in site.anchors]) if anchor_xyz is None \
+        else anchor_xyz
     r: np.ndarray = np.linalg.norm(tag_xyz[:, None, :] - a[None, :, :], axis=2)
     return r
+
+
+def true_anchor_xyz(loaded: LoadedScenario) -> np.ndarray | None:
+    """Where the anchors really stand (the ``[world]``'s survey error); None: as surveyed."""
+    if world_is_site(loaded.scenario.world):
+        return None
+    return true_world(loaded).anchor_xyz
 
 
 def _nlos_states(n: int, cfg: RadioConfig, rng: np.random.Generator) -> np.ndarray:
@@ -131,7 +145,9 @@ def simulate_radio(loaded: LoadedScenario, truth: Truth, rng: np.random.Generato
     t = np.arange(0.0, t_end + 1e-9, period)
     n = t.size
     tag = tag_positions(truth, t, site.robot.tag_height_m, site.robot.tag_offset_m[:2])
-    true_r = true_ranges(site, tag)
+    # The radio measures to the anchors where they stand; the lines print the configured
+    # (surveyed) positions, as the anchors were set up with them.
+    true_r = true_ranges(site, tag, true_anchor_xyz(loaded))
 
     # Per-anchor models (radio.anchors); the draws are the same as with one shared model,
     # so a scenario without per-anchor parameters keeps its worlds.

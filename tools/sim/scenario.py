@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 import msgspec
+import numpy as np
 
 from companion.cartographer import SHIPPED, options_of, profile_of
 from shared.config import DockConfig, FrameConfig, SiteConfig, load_site, replace_fusion
@@ -280,6 +281,10 @@ class CartographerConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True
             σ = 1/(√2·w) per node, instead of the ``between_sigma_*`` model.
         chain_rotation_weight: The same for the two rotation weights (with
             ``chain_translation_weight``; None = Cartographer's 1e5).
+        pace: Real backend only. 0 (default): instant, each datum waits until the pose
+            graph is idle (reproducible). X > 0: paced, simulated time advances at X times
+            real time while the library's background threads run, so optimizations land
+            as late as the machine makes them (as on a robot; not reproducible).
     """
 
     node_distance_m: float = 0.2
@@ -295,6 +300,7 @@ class CartographerConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True
     optimization_delay_s: float = 0.0
     chain_translation_weight: float | None = None
     chain_rotation_weight: float | None = None
+    pace: float = 0.0
 
 
 class CartographerTable(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -305,7 +311,8 @@ class CartographerTable(msgspec.Struct, frozen=True, forbid_unknown_fields=True)
     so a scenario runs what a deployment of its site runs; a field given here overrides it
     (sweeps, ablations). ``resolve_cartographer`` gives the resolved ``CartographerConfig``,
     whose docstring describes each field; the ``between_sigma_*``, ``extra_iterations``
-    and ``optimization_delay_s`` fields belong to the virtual model only.
+    and ``optimization_delay_s`` fields belong to the virtual model only, ``pace`` to the
+    real backend only.
     """
 
     node_distance_m: float | None = None
@@ -321,6 +328,7 @@ class CartographerTable(msgspec.Struct, frozen=True, forbid_unknown_fields=True)
     optimization_delay_s: float = 0.0
     chain_translation_weight: float | None = None
     chain_rotation_weight: float | None = None
+    pace: float = 0.0
 
 
 _OP = "POSE_GRAPH.optimization_problem"
@@ -365,6 +373,7 @@ def resolve_cartographer(table: CartographerTable, site: SiteConfig) -> Cartogra
                                        f"{_OP}.local_slam_pose_translation_weight"),
         chain_rotation_weight=chain(t.chain_rotation_weight,
                                     f"{_OP}.local_slam_pose_rotation_weight"),
+        pace=t.pace,
     )
 
 
@@ -420,6 +429,194 @@ class LidarConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     features: list[LidarFeature] = msgspec.field(default_factory=list)
 
 
+Pose3Deg = tuple[float, float, float]
+"""``(x_m, y_m, yaw_deg)``: a planar pose as the site file writes one."""
+
+
+class WorldTable(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """A scenario's ``[world]`` table: what the truth does that the site file does not say.
+
+    The companion is always given the site file; the simulated truth follows this table:
+    the anchors stand where the survey missed them, the walls the LiDAR sees are off,
+    rotated or bent, the dock is not where the site says, the LiDAR is not mounted where
+    the robot's description says, rays drop out, glass lets rays through, people walk,
+    doors stand open, and the wheel odometry's scale drifts and depends on the turning
+    direction. Every magnitude left out (None) is 0, i.e. the world is the site, unless
+    ``realistic`` is true: then it takes its realistic magnitude (``REALISTIC``; sources in
+    ``tools/sim/scenarios/README.md``). Draws come from the scenario seed, one stream per
+    field (``tools.sim.perturb``), so each perturbation is the same whatever the others do.
+
+    Signed quantities (offsets, angles, drifts) are magnitudes whose sign is drawn per
+    seed while ``random_signs`` is true (the default), and taken as written otherwise.
+
+    Attributes:
+        realistic: Fill every magnitude left out with its realistic value.
+        random_signs: Draw the sign of each signed magnitude from the seed.
+        anchor_survey_sigma_m: σ of each anchor's survey error in x and y (z: half of it),
+            drawn per anchor: the true anchor = the surveyed one + the error.
+        anchor_offsets_m: Fixed per-anchor survey errors ``[dx, dy, dz]`` (true minus
+            surveyed, m) by site anchor id, added to the drawn ones.
+        wall_offset_m: Both side walls (and the robot's lane along them) stand this far
+            across from where ``[corridor]`` says.
+        width_error_m: The left wall (y = width) stands this much farther out.
+        corridor_rotation_deg: The corridor (walls and path) is rotated this much against
+            the site's x axis, about the centre of its start end.
+        bend_deg: The corridor is two straight pieces at this angle: beyond ``bend_at_m``
+            the walls (and the path, over a smooth 2 m) turn by it.
+        bend_at_m: Where the bend is (site x); None: drawn in the middle third.
+        dock_error_m: The dock the site file gives is this far from the true start
+            (direction drawn per seed).
+        dock_error_deg: And this much off in heading.
+        lidar_pose: The LiDAR's mount ``[x_m, y_m, yaw_deg]`` in the tracking frame: written
+            into the site's ``robot.lidar_pose`` (what the robot's description says) and
+            the true mount up to the errors below. None: the site's own.
+        lidar_mount_error_m: The true mount is this far from the told one (direction drawn).
+        lidar_mount_error_deg: And turned this much.
+        lidar_dropout: Fraction of rays lost in runs (dark or specular surfaces), on top
+            of ``lidar.dropout_probability``.
+        lidar_dropout_run_rays: Mean length of a dropout run (rays).
+        glass_fraction: Fraction of the side walls' length that is glass (rays pass).
+        glass_panel_m: Length of one glass panel.
+        people: People walking up and down the corridor (moving obstacles).
+        people_speed_mps: Their mean walking speed (±15 % per person).
+        people_radius_m: A person as the LiDAR's scan plane cuts them (a disc).
+        open_doors: Doorways that open into rooms the LiDAR sees into.
+        door_width_m: Width of an open doorway.
+        room_depth_m: Depth of the room behind it.
+        room_width_m: Width of that room along the corridor.
+        odometry_scale_drift_per_100m: The odometry's scale error changes by this much
+            per 100 m travelled (load, tyre warm-up and wear).
+        odometry_turn_asymmetry: Relative difference of the wheel radii (right − left) the
+            odometry does not know: a distance error that depends on the turning
+            direction and a heading drift per metre (``odometry_track_width_m``).
+        odometry_track_width_m: Wheel track of the differential drive.
+    """
+
+    realistic: bool = False
+    random_signs: bool = True
+    anchor_survey_sigma_m: float | None = None
+    anchor_offsets_m: dict[str, tuple[float, float, float]] = msgspec.field(
+        default_factory=dict)
+    wall_offset_m: float | None = None
+    width_error_m: float | None = None
+    corridor_rotation_deg: float | None = None
+    bend_deg: float | None = None
+    bend_at_m: float | None = None
+    dock_error_m: float | None = None
+    dock_error_deg: float | None = None
+    lidar_pose: Pose3Deg | None = None
+    lidar_mount_error_m: float | None = None
+    lidar_mount_error_deg: float | None = None
+    lidar_dropout: float | None = None
+    lidar_dropout_run_rays: float = 6.0
+    glass_fraction: float | None = None
+    glass_panel_m: float = 2.0
+    people: int | None = None
+    people_speed_mps: float = 1.3
+    people_radius_m: float = 0.2
+    open_doors: int | None = None
+    door_width_m: float = 0.9
+    room_depth_m: float = 3.0
+    room_width_m: float = 3.0
+    odometry_scale_drift_per_100m: float | None = None
+    odometry_turn_asymmetry: float | None = None
+    odometry_track_width_m: float = 0.3
+
+
+REALISTIC: dict[str, float | int] = {
+    "anchor_survey_sigma_m": 0.05,
+    "wall_offset_m": 0.05,
+    "width_error_m": 0.05,
+    "corridor_rotation_deg": 0.3,
+    "bend_deg": 1.0,
+    "dock_error_m": 0.05,
+    "dock_error_deg": 1.0,
+    "lidar_mount_error_m": 0.01,
+    "lidar_mount_error_deg": 1.0,
+    "lidar_dropout": 0.1,
+    "glass_fraction": 0.1,
+    "people": 2,
+    "open_doors": 2,
+    "odometry_scale_drift_per_100m": 0.01,
+    "odometry_turn_asymmetry": 0.001,
+}
+"""Each perturbation's realistic magnitude (``[world] realistic = true``); the sources are in
+``tools/sim/scenarios/README.md``. The robustness sweep runs each alone at this and twice it."""
+
+PERTURBATIONS: tuple[str, ...] = tuple(REALISTIC)
+"""The ``[world]`` magnitudes, in the order of ``REALISTIC``."""
+
+
+def resolve_world(table: WorldTable) -> WorldTable:
+    """The table with every magnitude filled in: its value, else realistic or 0."""
+    changes: dict[str, Any] = {}
+    for name, value in REALISTIC.items():
+        if getattr(table, name) is None:
+            changes[name] = value if table.realistic else type(value)(0)
+    return msgspec.structs.replace(table, **changes) if changes else table
+
+
+def world_is_site(table: WorldTable) -> bool:
+    """True when the table changes nothing: the world is the site (today's simulator)."""
+    w = resolve_world(table)
+    return (all(getattr(w, k) == 0 for k in REALISTIC) and not w.anchor_offsets_m
+            and w.lidar_pose is None)
+
+
+def _check_world(s: Scenario, site: SiteConfig) -> None:
+    w = resolve_world(s.world)
+    ids = {a.id for a in site.anchors}
+    for name in REALISTIC:
+        value = getattr(w, name)
+        if name in ("people", "open_doors"):
+            if not 0 <= value <= 50:
+                raise ConfigError(f"world.{name} must be an integer in [0, 50], got {value}")
+            continue
+        if not math.isfinite(value):
+            raise ConfigError(f"world.{name} must be finite, got {value}")
+        if name in ("lidar_dropout", "glass_fraction"):
+            if not 0.0 <= value < 1.0:
+                raise ConfigError(f"world.{name} must be in [0, 1), got {value}")
+        elif name in ("anchor_survey_sigma_m", "dock_error_m", "lidar_mount_error_m") and (
+                value < 0.0):
+            raise ConfigError(f"world.{name} must be >= 0, got {value}")
+    limits = {"corridor_rotation_deg": 10.0, "bend_deg": 30.0, "dock_error_deg": 45.0,
+              "lidar_mount_error_deg": 45.0, "odometry_scale_drift_per_100m": 0.5,
+              "odometry_turn_asymmetry": 0.1, "anchor_survey_sigma_m": 2.0,
+              "dock_error_m": 2.0, "lidar_mount_error_m": 0.5}
+    for name, limit in limits.items():
+        if abs(getattr(w, name)) > limit:
+            raise ConfigError(f"world.{name} must be within ±{limit:g}, got {getattr(w, name)}")
+    width = site.corridor.width_m
+    for name in ("wall_offset_m", "width_error_m"):
+        if abs(getattr(w, name)) >= width / 2.0:
+            raise ConfigError(f"world.{name} must be less than half the corridor width "
+                              f"({width / 2.0:g} m), got {getattr(w, name)}")
+    for name in ("lidar_dropout_run_rays", "glass_panel_m", "people_speed_mps",
+                 "people_radius_m", "door_width_m", "room_depth_m", "room_width_m",
+                 "odometry_track_width_m"):
+        value = getattr(w, name)
+        if not (math.isfinite(value) and value > 0):
+            raise ConfigError(f"world.{name} must be > 0, got {value}")
+    if w.door_width_m >= w.room_width_m:
+        raise ConfigError("world.door_width_m must be < world.room_width_m")
+    x0, length = site.corridor.origin_m, site.corridor.length_m
+    if w.bend_at_m is not None and not x0 < w.bend_at_m < x0 + length:
+        raise ConfigError(f"world.bend_at_m must lie inside the corridor ({x0:g}, "
+                          f"{x0 + length:g}) m, got {w.bend_at_m}")
+    for aid, off in w.anchor_offsets_m.items():
+        if aid not in ids:
+            raise ConfigError(f"world.anchor_offsets_m names unknown anchor {aid!r}")
+        if not all(math.isfinite(v) and abs(v) <= 5.0 for v in off):
+            raise ConfigError(f"world.anchor_offsets_m.{aid} must be finite and within ±5 m")
+    if w.lidar_pose is not None:
+        lx, ly, lyaw = w.lidar_pose
+        if not (all(math.isfinite(v) for v in w.lidar_pose) and abs(lx) <= 10.0
+                and abs(ly) <= 10.0 and abs(lyaw) <= 360.0):
+            raise ConfigError("world.lidar_pose must be [x_m, y_m, yaw_deg] within ±10 m, "
+                              f"±360°, got {list(w.lidar_pose)}")
+
+
 class SmootherConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """The non-causal reference smoother.
 
@@ -458,7 +655,10 @@ class Scenario(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             test the start-pose check, or the old "map frame = site frame" assumption
             with ``x_m = y_m = yaw_deg = 0``). None (default): the simulator writes the
             true start pose (``true_start``) into the site's ``[frame.dock]``, whatever
-            the site file says, because the scenario decides where the robot starts.
+            the site file says, because the scenario decides where the robot starts
+            (off by ``world.dock_error_m``/``dock_error_deg`` when the world says so).
+        world: What the truth does that the site file does not say (``WorldTable``);
+            absent: the world is the site.
     """
 
     name: str
@@ -476,6 +676,7 @@ class Scenario(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     lidar: LidarConfig = msgspec.field(default_factory=LidarConfig)
     smoother: SmootherConfig = msgspec.field(default_factory=SmootherConfig)
     site_dock: DockConfig | None = None
+    world: WorldTable = msgspec.field(default_factory=WorldTable)
 
 
 class LoadedScenario(msgspec.Struct, frozen=True):
@@ -555,6 +756,8 @@ def _check(s: Scenario, site: SiteConfig) -> None:
         raise ConfigError("motion.one_way needs motion.laps = 1")
     if c.optimize_every_n_nodes < 1:
         raise ConfigError("cartographer.optimize_every_n_nodes must be >= 1")
+    if not (math.isfinite(c.pace) and c.pace >= 0.0):
+        raise ConfigError(f"cartographer.pace must be >= 0 (0 = instant), got {c.pace}")
     if r.spike_max_m < r.spike_min_m:
         raise ConfigError("radio.spike_max_m must be >= radio.spike_min_m")
     for i, st in enumerate(m.stops):
@@ -575,6 +778,7 @@ def _check(s: Scenario, site: SiteConfig) -> None:
             if not 0.0 <= value < 1.0:
                 raise ConfigError(f"radio.anchors.{aid}.{name} must be in [0, 1), got {value}")
     _check_lidar(s, site)
+    _check_world(s, site)
     for table, keys in (("radio.offsets_m", r.offsets_m), ("radio.device_ids", r.device_ids)):
         for k in keys:
             if k not in ids:
@@ -621,7 +825,8 @@ def true_start(s: Scenario, site: SiteConfig) -> DockConfig:
     """Where the simulated robot really starts: its dock, Cartographer's map frame.
 
     Position ``(motion.start_x_m, lane)`` (the weave is 0 there), heading
-    ``motion.start_yaw_deg`` or the path's heading (the weave's slope at the start).
+    ``motion.start_yaw_deg`` or the path's heading (the weave's slope at the start); in a
+    ``[world]`` whose corridor stands elsewhere, that pose where the corridor really is.
     """
     m = s.motion
     lane = m.lane_y_m if m.lane_y_m is not None else site.corridor.width_m / 2.0
@@ -630,7 +835,47 @@ def true_start(s: Scenario, site: SiteConfig) -> DockConfig:
     else:
         slope = m.weave_amplitude_m * 2.0 * math.pi / m.weave_period_m
         yaw_deg = math.degrees(math.atan2(slope, 1.0))
-    return DockConfig(x_m=m.start_x_m, y_m=lane, yaw_deg=yaw_deg)
+    if world_is_site(s.world):
+        return DockConfig(x_m=m.start_x_m, y_m=lane, yaw_deg=yaw_deg)
+    from tools.sim.perturb import scenario_world
+
+    w = scenario_world(s, site)
+    if not w.warps:
+        return DockConfig(x_m=m.start_x_m, y_m=lane, yaw_deg=yaw_deg)
+    x, y, yaw = w.warp_path(*(np.array([v]) for v in (m.start_x_m, lane,
+                                                      math.radians(yaw_deg))))
+    return DockConfig(x_m=float(x[0]), y_m=float(y[0]), yaw_deg=math.degrees(float(yaw[0])))
+
+
+def claimed_dock(s: Scenario, site: SiteConfig) -> DockConfig:
+    """The start pose the simulator writes into the site's ``[frame.dock]``.
+
+    ``site_dock`` when the scenario gives one, else the true start (``true_start``), off by
+    the world's dock error (``world.dock_error_m``/``dock_error_deg``, drawn per seed).
+    """
+    if s.site_dock is not None:
+        return s.site_dock
+    start = true_start(s, site)
+    if world_is_site(s.world):
+        return start
+    from tools.sim.perturb import scenario_world
+
+    dx, dy, dyaw = scenario_world(s, site).dock_error
+    if not (dx or dy or dyaw):
+        return start
+    yaw = math.degrees(math.remainder(math.radians(start.yaw_deg) + dyaw, 2.0 * math.pi))
+    return DockConfig(x_m=start.x_m + dx, y_m=start.y_m + dy, yaw_deg=yaw)
+
+
+def _world_site(s: Scenario, site: SiteConfig) -> SiteConfig:
+    # What the world writes into the site the companion gets: the dock it claims, and the
+    # LiDAR mount the robot's description gives.
+    frame = FrameConfig(name=site.frame.name, dock=claimed_dock(s, site))
+    site = msgspec.structs.replace(site, frame=frame)
+    if s.world.lidar_pose is not None:
+        robot = msgspec.structs.replace(site.robot, lidar_pose=tuple(s.world.lidar_pose))
+        site = msgspec.structs.replace(site, robot=robot)
+    return site
 
 
 def _resolve_site(
@@ -651,10 +896,10 @@ def _resolve_site(
     for a in site.anchors:
         dev = s.radio.device_ids.get(a.id)
         anchors.append(msgspec.structs.replace(a, device_id=dev) if dev else a)
-    # The site's start pose: the true one unless the scenario makes the site file wrong.
-    dock = s.site_dock if s.site_dock is not None else true_start(s, site)
-    frame = FrameConfig(name=site.frame.name, dock=dock)
-    return msgspec.structs.replace(site, anchors=anchors, frame=frame), site.frame.dock
+    # The site's start pose: the true one unless the scenario (or its world) makes the
+    # site file wrong.
+    declared = site.frame.dock
+    return _world_site(s, msgspec.structs.replace(site, anchors=anchors)), declared
 
 
 def parse_scenario(text: str | bytes, source: str = "<scenario>", base: Path | None = None) -> (
@@ -726,18 +971,58 @@ def with_overrides(
     seed: int | None = None,
     frozen: bool | None = None,
     optimize_every: int | None = None,
+    pace: float | None = None,
 ) -> LoadedScenario:
-    """A copy with the seed, landmark freezing or optimization cadence replaced."""
+    """A copy with the seed, landmark freezing, optimization cadence or pace replaced.
+
+    Raises:
+        ConfigError: ``optimize_every`` < 1 or a negative ``pace``.
+    """
     s = loaded.scenario
     carto = s.cartographer
+    if pace is not None:
+        if not (math.isfinite(pace) and pace >= 0.0):
+            raise ConfigError(f"pace must be >= 0 (0 = instant), got {pace}")
+        carto = msgspec.structs.replace(carto, pace=float(pace))
     if frozen is not None:
         carto = msgspec.structs.replace(carto, frozen_landmarks=frozen)
     if optimize_every is not None:
         if optimize_every < 1:
             raise ConfigError("optimize_every must be >= 1")
         carto = msgspec.structs.replace(carto, optimize_every_n_nodes=optimize_every)
-    s = msgspec.structs.replace(s, cartographer=carto, seed=s.seed if seed is None else seed)
+    new_seed = s.seed if seed is None else seed
+    s = msgspec.structs.replace(s, cartographer=carto, seed=new_seed)
+    if new_seed != loaded.scenario.seed and not world_is_site(s.world):
+        # The world's draws (dock error, signs) follow the seed: so does the site's dock.
+        return msgspec.structs.replace(loaded, scenario=s, site=_world_site(s, loaded.site))
     return msgspec.structs.replace(loaded, scenario=s)
+
+
+def with_world(loaded: LoadedScenario, **fields: Any) -> LoadedScenario:
+    """A copy whose ``[world]`` table has these fields replaced, validated like the file.
+
+    ``with_world(ls, realistic=True)`` puts every perturbation at its realistic magnitude;
+    ``with_world(ls, bend_deg=2 * REALISTIC["bend_deg"])`` one alone at twice it (fields
+    given explicitly win over ``realistic``). The site's dock and LiDAR mount follow.
+
+    Raises:
+        ConfigError: an unknown field or a bad value, naming ``world.<field>``.
+    """
+    if not fields:
+        return loaded
+    s = loaded.scenario
+    data = {**msgspec.structs.asdict(s.world), **fields}
+    try:
+        table = msgspec.convert(data, WorldTable)
+    except msgspec.ValidationError as err:
+        raise ConfigError(f"{loaded.source}: world: {err}") from err
+    s = msgspec.structs.replace(s, world=table)
+    site = _world_site(s, loaded.site)
+    try:
+        _check_world(s, site)
+    except ConfigError as err:
+        raise ConfigError(f"{loaded.source}: {err}") from err
+    return msgspec.structs.replace(loaded, scenario=s, site=site)
 
 
 def with_fusion(loaded: LoadedScenario, fields: Sequence[tuple[str, Any]]) -> LoadedScenario:

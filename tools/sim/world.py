@@ -26,7 +26,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tools.sim.scenario import LoadedScenario, MotionConfig
+from tools.sim.perturb import TrueWorld, scenario_world
+from tools.sim.scenario import LoadedScenario, MotionConfig, world_is_site
 
 EPOCH_NS = 1_767_225_600_000_000_000
 """Sim time 0 on the wire (2026-01-01T00:00:00Z): stamps look like real UNIX-epoch ns."""
@@ -276,6 +277,11 @@ def make_truth(loaded: LoadedScenario) -> Truth:
     # Outside turns the heading follows the path tangent.
     not_turn = phase != PHASE_TURN
     yaw_u[not_turn] = path_yaw[not_turn]
+    if not world_is_site(sc.world):
+        # The robot drives along the corridor as it really stands ([world]).
+        w = scenario_world(sc, site)
+        if w.warps:
+            x, y, yaw_u = w.warp_path(x, y, yaw_u)
     yaw = np.asarray(wrap(yaw_u))
     speed = np.zeros(n)
     step = np.hypot(np.diff(x), np.diff(y))
@@ -334,6 +340,8 @@ def make_odometry(loaded: LoadedScenario, truth: Truth, rng: np.random.Generator
         o.yaw_noise_rad_per_sqrt_m**2 * dist + o.yaw_noise_rad_per_sqrt_rad**2 * np.abs(bth)
     ) * rng.standard_normal(n - 1)
     odth = bth * (1.0 + yaw_scale) + yaw_noise
+    if not world_is_site(sc.world):
+        odx, odth = _world_odometry(scenario_world(sc, site), truth, bx, bth, odx, odth)
 
     # Integrate the wheel odometry (its own frame, starting at the true start pose).
     ox, oy, oth = np.empty(n), np.empty(n), np.empty(n)
@@ -372,6 +380,25 @@ def make_odometry(loaded: LoadedScenario, truth: Truth, rng: np.random.Generator
         ox, oy, oth, np.concatenate([slip, pad]), float(scale), float(gain), lx, ly, lth,
         dock,
     )
+
+
+def _world_odometry(w: TrueWorld, truth: Truth, bx: np.ndarray, bth: np.ndarray,
+                    odx: np.ndarray, odth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The ``[world]``'s odometry errors on top of the per-run model.
+
+    A scale error that drifts with distance travelled, and unequal wheel radii: when the
+    odometry takes the right wheel's radius as ``1 + a/2`` and the left's as ``1 − a/2``
+    times the true ones, each wheel's travel is reported that much long or short, so per
+    step the reported distance is off by ``a·b·dθ/4`` (the turn's sign decides) and the
+    reported heading by ``a·ds/b`` (``b`` the wheel track).
+    """
+    if w.scale_drift_per_m:
+        odx = odx + bx * w.scale_drift_per_m * truth.s[:-1]
+    a = w.turn_asymmetry
+    if a:
+        odx = odx + a * w.track_width * bth / 4.0
+        odth = odth + a * bx / w.track_width
+    return odx, odth
 
 
 def _ar1(n: int, rho: float, sigma_innov: float, rng: np.random.Generator) -> np.ndarray:
