@@ -26,7 +26,13 @@ import typer
 from companion.cli import check_config
 from shared.errors import UwbCartoError
 from tools.boundary import report
-from tools.sim.cli import CartographerKind, CartographerOption, SetOption, parse_overrides
+from tools.sim.cli import (
+    CartographerKind,
+    CartographerOption,
+    SetOption,
+    parse_overrides,
+    split_world,
+)
 
 app = typer.Typer(
     name="uwb-carto-dev",
@@ -219,14 +225,15 @@ def evaluate_cmd(
         raise ConfigError(f"--sweep-cadences/--sweep-weights: {err}") from err
     if model is not None and not model.is_file():
         raise ConfigError(f"--model {model}: no such file")
+    lua, world = split_world(parse_overrides(set_))
     rc = cmd_evaluate(
         scenario or [], seeds, out, as_json=as_json, frozen=frozen,
         optimize_every=optimize_every, weight_scale=weight_scale, jobs=jobs, sweep=sweep,
         sweep_seeds=sweep_seeds, sweep_cadences=cadences, sweep_weights=weights,
         sweep_mode=sweep_mode.value, model=None if model is None else str(model),
         plots=not no_plots, cartographer=cartographer.value,
-        overrides=parse_overrides(set_), family=family, count=count, first_seed=first_seed,
-        fusion=tuple(parse_overrides(fusion).items()),
+        overrides=lua, family=family, count=count, first_seed=first_seed,
+        fusion=tuple(parse_overrides(fusion).items()), world=tuple(world.items()),
     )
     raise typer.Exit(int(rc))
 

@@ -48,12 +48,14 @@ def cmd_evaluate(
     overrides: dict[str, float | int | bool | str] | None = None,
     family: str | None = None, count: int = 20,
     fusion: Sequence[tuple[str, Any]] = (),
+    world: Sequence[tuple[str, Any]] = (),
 ) -> int:
     """Run the Table I evaluation (and optionally the sweep); print, plot, write JSON.
 
     ``family``/``count``: also ``count`` generated members of a scenario family
     (``tools.sim.family``), indices ``first_seed ..``; without ``scenarios`` only those.
-    ``fusion``: ``FusionConfig`` fields replaced in every site (``corridor.Settings``).
+    ``fusion``: ``FusionConfig`` fields replaced in every site (``corridor.Settings``);
+    ``world``: ``[world]`` fields replaced in every scenario (the same).
     """
     from tools.evaluate import corridor
     from tools.evaluate.plots import scenario_figures
@@ -68,7 +70,7 @@ def cmd_evaluate(
     settings = corridor.Settings(frozen=True if frozen else None, optimize_every=optimize_every,
                                  weight_scale=weight_scale, model=model,
                                  cartographer=cartographer, overrides=ov,
-                                 fusion=tuple(fusion))
+                                 fusion=tuple(fusion), world=tuple(world))
     command = "uwb-carto-dev " + " ".join(sys.argv[1:]) if sys.argv else ""
     text_out = sys.stderr if as_json else sys.stdout
     doc, results = corridor.evaluate(scenarios, seeds, settings, out, jobs, progress,

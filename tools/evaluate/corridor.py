@@ -56,6 +56,8 @@ class Settings:
             pairs, a name as ``shared.config.replace_fusion`` takes it (e.g.
             ``(("side.source", "pose"),)`` for the paper's bearing side), so a
             before/after comparison is one flag, not two checkouts.
+        world: ``[world]`` fields replaced in every scenario, as ``(name, value)`` pairs
+            (``tools.sim.scenario.with_world``; e.g. ``(("realistic", True),)``).
     """
 
     frozen: bool | None = None
@@ -65,6 +67,7 @@ class Settings:
     cartographer: str = "virtual"
     overrides: tuple[tuple[str, float | int | bool | str], ...] = ()
     fusion: tuple[tuple[str, Any], ...] = ()
+    world: tuple[tuple[str, Any], ...] = ()
 
     def tag(self) -> str:
         """A short directory-safe name of these settings."""
@@ -77,6 +80,8 @@ class Settings:
             parts.append(self.cartographer)
         if self.overrides:
             parts.append(hashlib.sha256(repr(self.overrides).encode()).hexdigest()[:8])
+        if self.world:
+            parts.append("world" + hashlib.sha256(repr(self.world).encode()).hexdigest()[:8])
         return "-".join(parts)
 
 
@@ -162,7 +167,7 @@ def run_job(job: Job) -> JobResult:
     from tools.sim.family import load_any
     from tools.sim.lockstep import make_world, run_episode
     from tools.sim.metrics import position_errors, stats, write_tum
-    from tools.sim.scenario import with_fusion, with_overrides
+    from tools.sim.scenario import with_fusion, with_overrides, with_world
 
     w0 = time.perf_counter()
     st = job.settings
@@ -170,6 +175,7 @@ def run_job(job: Job) -> JobResult:
         load_any(job.scenario), seed=job.seed, frozen=st.frozen,
         optimize_every=st.optimize_every,
     )
+    loaded = with_world(loaded, **dict(st.world))
     loaded = _scaled(with_fusion(loaded, st.fusion), st.weight_scale)
     world = make_world(loaded)
     site = loaded.site

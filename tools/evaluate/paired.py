@@ -73,8 +73,12 @@ def _seed_row(args: tuple[str, int, list[tuple[str, str, dict[str, Any]]], bool,
     world = make_world(ls)
     kw: dict[str, Any] = {"world": world, "with_smoother": False,
                           "cartographer": cartographer, "overrides": ov}
-    b = run_episode(ls, "baseline", **kw).summary().error
+    bs = run_episode(ls, "baseline", **kw).summary()
+    b = bs.error
     row: dict[str, Any] = {"seed": seed, "baseline": [b.mean, b.max]}
+    if ls.cartographer.pace > 0:
+        # Paced runs: how far behind its schedule each run fell (machine load).
+        row["pace_max_lag_s"] = {"baseline": bs.pace_max_lag_s}
     line = f"{scenario[:24]:24} {seed:5d} baseline {b.mean:6.2f} {b.max:6.2f} |"
     for name, mode, fields in variants:
         fields = dict(fields)
@@ -82,8 +86,11 @@ def _seed_row(args: tuple[str, int, list[tuple[str, str, dict[str, Any]]], bool,
         lv = with_fusion(ls, tuple(fields.items()))
         pred = _predictor(lv.site, None if model is None else str(model)) if mode == "ai" \
             else None
-        e = run_episode(lv, mode, predictor=pred, **kw).summary().error  # type: ignore[arg-type]
+        es = run_episode(lv, mode, predictor=pred, **kw).summary()  # type: ignore[arg-type]
+        e = es.error
         row[name] = [e.mean, e.max]
+        if "pace_max_lag_s" in row:
+            row["pace_max_lag_s"][name] = es.pace_max_lag_s
         flag = "!" if e.mean > b.mean or e.max > b.max else " "
         line += f" {name} {e.mean:6.2f} {e.max:6.2f}{flag}"
     return row, line
