@@ -351,7 +351,8 @@ class RealBackend:
             self.pace_max_lag_s = max(self.pace_max_lag_s, now - due)
 
     def _newest_node_l2g(self) -> Pose2:
-        # Right after an optimization (deterministic runs) the newest node is in it.
+        # Right after an optimization (deterministic runs) the newest node is in it; in a
+        # paced run it may be newer than the optimization, and carries its insertion pose.
         glob = self._carto.node_poses()
         if not len(glob):
             return self._node_l2g

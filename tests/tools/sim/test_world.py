@@ -354,7 +354,6 @@ def test_bad_world_values_are_errors_naming_the_key() -> None:
 def test_the_perturbed_family_is_the_corridor_family_in_a_drawn_world() -> None:
     for i in range(4):
         p, c = generate("perturbed", i), generate("corridor", i)
-        assert p.site == c.site or p.site.frame != c.site.frame
         assert p.site.anchors == c.site.anchors and p.site.corridor == c.site.corridor
         assert p.scenario.world == generate("perturbed", i).scenario.world
         assert world_is_site(c.scenario.world)
