@@ -139,11 +139,6 @@ class TrueWorld:
         return bool(self.rotation or self.offset_y or self.bend)
 
     @property
-    def walls_differ(self) -> bool:
-        """Whether the LiDAR's walls differ from the site's corridor in any way."""
-        return bool(self.warps or self.width_error or self.glass or self.doors)
-
-    @property
     def mount_differs(self) -> bool:
         """Whether the LiDAR is off the tracking origin or mounted elsewhere than told."""
         return self.mount_told != (0.0, 0.0, 0.0) or self.mount_true != self.mount_told
