@@ -29,6 +29,7 @@ from tools.boundary import report
 from tools.sim.cli import (
     CartographerKind,
     CartographerOption,
+    PaceOption,
     SetOption,
     parse_overrides,
     split_world,
@@ -199,6 +200,7 @@ def evaluate_cmd(
     no_plots: Annotated[bool, typer.Option("--no-plots", help="skip the figures")] = False,
     cartographer: CartographerOption = CartographerKind.virtual,
     set_: SetOption = None,
+    pace: PaceOption = None,
     family: Annotated[
         str | None,
         typer.Option("--family", help="also COUNT generated scenarios of this family "
@@ -234,6 +236,7 @@ def evaluate_cmd(
         plots=not no_plots, cartographer=cartographer.value,
         overrides=lua, family=family, count=count, first_seed=first_seed,
         fusion=tuple(parse_overrides(fusion).items()), world=tuple(world.items()),
+        pace=pace,
     )
     raise typer.Exit(int(rc))
 

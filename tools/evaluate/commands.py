@@ -49,13 +49,15 @@ def cmd_evaluate(
     family: str | None = None, count: int = 20,
     fusion: Sequence[tuple[str, Any]] = (),
     world: Sequence[tuple[str, Any]] = (),
+    pace: float | None = None,
 ) -> int:
     """Run the Table I evaluation (and optionally the sweep); print, plot, write JSON.
 
     ``family``/``count``: also ``count`` generated members of a scenario family
     (``tools.sim.family``), indices ``first_seed ..``; without ``scenarios`` only those.
     ``fusion``: ``FusionConfig`` fields replaced in every site (``corridor.Settings``);
-    ``world``: ``[world]`` fields replaced in every scenario (the same).
+    ``world``: ``[world]`` fields replaced in every scenario (the same); ``pace``: the
+    real library paced at that multiple of real time (``corridor.Settings``).
     """
     from tools.evaluate import corridor
     from tools.evaluate.plots import scenario_figures
@@ -66,11 +68,15 @@ def cmd_evaluate(
         from tools.sim.library_backend import require
 
         require()  # NotBuiltError (exit 2, "run `make cartographer`") before any work
+    if pace and cartographer != "real":
+        from shared.errors import ConfigError
+
+        raise ConfigError("--pace needs --cartographer real")
     ov = tuple(sorted((overrides or {}).items()))
     settings = corridor.Settings(frozen=True if frozen else None, optimize_every=optimize_every,
                                  weight_scale=weight_scale, model=model,
                                  cartographer=cartographer, overrides=ov,
-                                 fusion=tuple(fusion), world=tuple(world))
+                                 fusion=tuple(fusion), world=tuple(world), pace=pace)
     command = "uwb-carto-dev " + " ".join(sys.argv[1:]) if sys.argv else ""
     text_out = sys.stderr if as_json else sys.stdout
     doc, results = corridor.evaluate(scenarios, seeds, settings, out, jobs, progress,

@@ -58,6 +58,8 @@ class Settings:
             before/after comparison is one flag, not two checkouts.
         world: ``[world]`` fields replaced in every scenario, as ``(name, value)`` pairs
             (``tools.sim.scenario.with_world``; e.g. ``(("realistic", True),)``).
+        pace: ``real`` only: the library paced at this multiple of real time (None: the
+            scenario's ``cartographer.pace``, normally instant).
     """
 
     frozen: bool | None = None
@@ -68,6 +70,7 @@ class Settings:
     overrides: tuple[tuple[str, float | int | bool | str], ...] = ()
     fusion: tuple[tuple[str, Any], ...] = ()
     world: tuple[tuple[str, Any], ...] = ()
+    pace: float | None = None
 
     def tag(self) -> str:
         """A short directory-safe name of these settings."""
@@ -82,6 +85,8 @@ class Settings:
             parts.append(hashlib.sha256(repr(self.overrides).encode()).hexdigest()[:8])
         if self.world:
             parts.append("world" + hashlib.sha256(repr(self.world).encode()).hexdigest()[:8])
+        if self.pace:
+            parts.append(f"pace{self.pace:g}")
         return "-".join(parts)
 
 
@@ -173,7 +178,7 @@ def run_job(job: Job) -> JobResult:
     st = job.settings
     loaded = with_overrides(
         load_any(job.scenario), seed=job.seed, frozen=st.frozen,
-        optimize_every=st.optimize_every,
+        optimize_every=st.optimize_every, pace=st.pace,
     )
     loaded = with_world(loaded, **dict(st.world))
     loaded = _scaled(with_fusion(loaded, st.fusion), st.weight_scale)
