@@ -23,6 +23,23 @@ def datasets() -> Path:
     return DATASETS
 
 
+def real_cartographer_built() -> bool:
+    """Whether the real Cartographer library and its driver are built (``make cartographer``)."""
+    try:
+        from tools.sim.library_backend import require
+
+        require()
+    except Exception:  # any failure to load it means: not usable here
+        return False
+    return True
+
+
+needs_real_cartographer = pytest.mark.skipif(
+    not real_cartographer_built(),
+    reason="the real Cartographer is not built (run `make cartographer`)")
+"""Skips a test that needs the built library, saying how to build it."""
+
+
 CORRIDOR_OPTIONS = ("odometry_scale", "across")
 """The example site's two corridor options, on in the file as shipped."""
 

@@ -15,21 +15,13 @@ from pathlib import Path
 
 import pytest
 
+from tests.conftest import needs_real_cartographer as needs_real
+
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(300)]
 
 
-def _built() -> bool:
-    try:
-        from tools.sim.library_backend import require
-
-        require()
-    except Exception:
-        return False
-    return True
 
 
-needs_real = pytest.mark.skipif(not _built(), reason="the real Cartographer is not built "
-                                "(run `make cartographer`)")
 
 
 @needs_real

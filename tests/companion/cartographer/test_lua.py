@@ -23,6 +23,7 @@ from companion.cartographer import (
     ros_options,
 )
 from shared.config import CartographerSettings, ConfigError, SiteConfig, load_site, parse_site
+from tests.conftest import needs_real_cartographer as needs_real
 
 REPO = Path(__file__).resolve().parents[3]
 SITE = REPO / "deploy" / "site.example.toml"
@@ -104,18 +105,8 @@ def test_cartographer_config_writes_the_files(tmp_path: Path) -> None:
 
 # --- against the real library (its own Lua dictionary) -------------------------------------
 
-def _built() -> bool:
-    try:
-        import tools.cartographer as api
-
-        api.require()
-    except Exception:
-        return False
-    return True
 
 
-needs_real = pytest.mark.skipif(not _built(), reason="the real Cartographer is not built "
-                                "(run `make cartographer`)")
 
 
 @needs_real

@@ -10,7 +10,8 @@ from pathlib import Path
 
 import msgspec
 import numpy as np
-import pytest
+
+from tests.conftest import needs_real_cartographer as needs_real
 
 REPO = Path(__file__).resolve().parents[3]
 
@@ -28,19 +29,8 @@ def test_real_when_not_built_is_exit_2_naming_make_cartographer(tmp_path: Path) 
         assert not (tmp_path / "o" / "summary.json").exists()
 
 
-def _built() -> bool:
-    try:
-        from tools.sim.library_backend import require
-
-        require()
-    except Exception:
-        return False
-    return True
 
 
-BUILT = _built()
-needs_real = pytest.mark.skipif(not BUILT, reason="the real Cartographer is not built "
-                                "(run `make cartographer`)")
 
 SITE = REPO / "deploy" / "site.example.toml"
 # A shorter run (36 m out and back, anchors B and A) with the paper corridor's biased

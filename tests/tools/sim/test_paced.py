@@ -9,18 +9,9 @@ import msgspec
 import pytest
 
 from shared.errors import ConfigError
+from tests.conftest import needs_real_cartographer as needs_real
 from tools.sim.lockstep import run_episode
 from tools.sim.scenario import LoadedScenario, load_scenario, parse_scenario, with_overrides
-
-
-def _built() -> bool:
-    try:
-        from tools.sim.library_backend import require
-
-        require()
-    except Exception:
-        return False
-    return True
 
 
 def _short(duration: float) -> LoadedScenario:
@@ -29,7 +20,7 @@ def _short(duration: float) -> LoadedScenario:
         ls.scenario, duration_s=duration))
 
 
-@pytest.mark.skipif(not _built(), reason="the real Cartographer is not built (make cartographer)")
+@needs_real
 def test_a_paced_run_keeps_to_its_pace_and_still_localises() -> None:
     ls = _short(12.0)
     ep = run_episode(ls, "uwb", seed=1, cartographer="real", pace=4.0,
@@ -44,7 +35,7 @@ def test_a_paced_run_keeps_to_its_pace_and_still_localises() -> None:
     assert s.pace_max_lag_s >= 0.0
 
 
-@pytest.mark.skipif(not _built(), reason="the real Cartographer is not built (make cartographer)")
+@needs_real
 def test_instant_is_the_default_and_reproducible() -> None:
     ls = _short(6.0)
     a = run_episode(ls, "uwb", seed=2, cartographer="real", with_smoother=False)
