@@ -113,18 +113,94 @@ def _sort(events: list[Scan | Odometry | ParseError], scans: list[Scan],
 Input = tuple[float, int, int, Pose2 | Scan]
 """(feed time, order within equal times, kind 0 odometry / 1 scan, payload)."""
 
-RETIME_WINDOW = 5
-"""Scans averaged per feed time when a log's timestamps are bunched."""
+RETIME_WINDOW = 21
+"""Scans averaged per feed time when a log's timestamps are bunched (about 4 s of intel).
+
+Cartographer's extrapolator turns the robot by the previous interval's odometry angular
+velocity times the new interval (``PoseExtrapolator``: the extrapolation tracker keeps the
+rate set at the last pose), so its predicted turn is right only when the feed intervals are
+in proportion to the true ones. The window is long enough to spread the intel log's bursts
+(several scans within 1 ms after a pause of up to 0.6 s) as evenly as the laser's own
+steady rate would, while the log's real pauses of seconds still show (tools/carmen/README.md
+counts the predicted turns outside the scan matcher's window for each window length)."""
+
+LATE_WINDOW = 30
+"""Scans back (about 6 s of intel) where a late scan may be put back."""
+LATE_LOOKAHEAD = 4
+"""Scans ahead in which the odometry must come back to where it was before a late scan."""
+LATE_MIN_STEP = 0.08
+"""Pose distance from the previous scan (m, radians at 0.5 m) below which a scan is in order:
+about one scan's step of these robots (0.3 m/s at 5 Hz)."""
+POSE_DISTANCE_M_PER_RAD = 0.5
+"""Weight of a heading difference in ``pose_distance`` (a point 0.5 m from the robot)."""
+
+
+def pose_distance(a: Pose2, b: Pose2) -> float:
+    """Planar distance plus ``POSE_DISTANCE_M_PER_RAD`` times the wrapped heading difference."""
+    dth = (a[2] - b[2] + math.pi) % (2.0 * math.pi) - math.pi
+    return math.hypot(a[0] - b[0], a[1] - b[1]) + POSE_DISTANCE_M_PER_RAD * abs(dth)
+
+
+def acquisition_order(poses: list[Pose2]) -> tuple[list[int], list[int]]:
+    """The order scans were taken in, from their odometry, and the indices of late scans.
+
+    The intel log's stamps are the time each message was handled, not taken: some scans
+    arrived seconds late, each with the odometry pose of its own (earlier) moment, and
+    sorting by stamp put them among younger scans. There the odometry jumps back and forth
+    (turning on the spot, by tens of degrees between consecutive scans, alternately), while
+    each such scan's ranges match its own odometry (the shift between two scans' ranges is
+    their odometry heading change): the scan and its pose belong together, only the order
+    is wrong. Fed in stamp order, Cartographer's extrapolator predicts each of them (and the
+    scan after it) from the wrong neighbour, far outside the scan matcher's search window,
+    and the wrong matches go into the submaps.
+
+    A scan is late when its pose is more than ``LATE_MIN_STEP`` from the scan before it, lies
+    on the path of the last ``LATE_WINDOW`` scans (putting it between two of them lengthens the
+    path by under 0.3 of that step), and the path comes back to the scan before it within
+    ``LATE_LOOKAHEAD`` scans (a robot that turns round does not come back). It is put where
+    it fits. A log without late scans keeps its order.
+
+    Args:
+        poses: Each scan's odometry pose, in stamp order.
+
+    Returns:
+        The scan indices in acquisition order, and the indices of the scans moved.
+    """
+    out: list[int] = []
+    late: list[int] = []
+    n = len(poses)
+    for i, p in enumerate(poses):
+        if len(out) < 2:
+            out.append(i)
+            continue
+        front = poses[out[-1]]
+        step = pose_distance(front, p)
+        best: tuple[float, int] | None = None
+        if step > LATE_MIN_STEP and any(
+                pose_distance(front, poses[k]) < 0.5 * step
+                for k in range(i + 1, min(n, i + 1 + LATE_LOOKAHEAD))):
+            for j in range(max(1, len(out) - LATE_WINDOW), len(out)):
+                a, b = poses[out[j - 1]], poses[out[j]]
+                cost = pose_distance(a, p) + pose_distance(p, b) - pose_distance(a, b)
+                if best is None or cost < best[0]:
+                    best = (cost, j)
+        if best is not None and best[0] < 0.3 * step:
+            out.insert(best[1], i)
+            late.append(i)
+        else:
+            out.append(i)
+    return out, late
 
 
 def bunched(t: npt.NDArray[np.float64]) -> bool:
     """Whether scan stamps come in bursts: over 0.5 % of the intervals under a tenth of the mean.
 
-    The intel log's stamps are the logging computer's, written in bursts: 1 % of its scan
-    intervals are under 1 ms (median 97 ms), and its ODOM stream's median interval is 1 ms
-    with 0.2 m steps. Cartographer's extrapolator divides odometry and pose differences by
-    these intervals, gets velocities of hundreds of m/s and local SLAM falls apart. The
-    other logs' intervals are within 1 % of their median.
+    The intel log's stamps are the logging computer's, written in bursts: many of its scan
+    intervals are under 1 ms, yet the odometry step per scan is the same whatever the
+    interval (the laser ran at a steady rate), and its ODOM stream comes in bursts too.
+    Cartographer's extrapolator divides odometry and pose differences by these intervals,
+    gets velocities of hundreds of m/s and local SLAM falls apart. The other logs' intervals
+    are steady.
     """
     if len(t) < 20:
         return False
@@ -132,38 +208,121 @@ def bunched(t: npt.NDArray[np.float64]) -> bool:
     return bool(np.mean(d < 0.1 * np.mean(d)) > 0.005)
 
 
-def feed_times(log: LogData) -> npt.NDArray[np.float64]:
-    """The time each scan is fed at: its stamp, or for a bunched log a moving average.
+@dataclass(frozen=True)
+class Timeline:
+    """When and in which order a log's scans are fed, and the stamps they are reported at.
 
-    The average over ``RETIME_WINDOW`` neighbouring stamps spreads a burst evenly over the
-    time it stands for; it is non-decreasing like the stamps, and made strictly increasing.
-    Outputs are reported at the original stamps (the benchmark's keys).
+    Attributes:
+        order: Scan indices (into ``LogData.scans``) in feed order.
+        stamps: Each fed scan's own stamp (the benchmark's key), in feed order.
+        acquired: The time each fed scan was taken: its stamp, or for a late scan the
+            stamps of its new neighbours interpolated; non-decreasing.
+        feed: The time each scan is fed at: ``acquired``, or for a bunched log its moving
+            average over ``RETIME_WINDOW`` scans; strictly increasing when re-timed.
+        late: Scans put back by ``acquisition_order``.
+        bunched: The stamps were bunched (``feed`` is the moving average).
     """
-    t = np.array([s.t for s in log.scans], dtype=np.float64)
-    if not bunched(t):
-        return t
-    k = RETIME_WINDOW
-    pad = np.concatenate([np.full(k // 2, t[0]), t, np.full(k // 2, t[-1])])
-    f = np.convolve(pad, np.ones(k) / k, mode="valid")
-    for i in range(1, len(f)):
-        f[i] = max(f[i], f[i - 1] + 1e-4)
-    return f
+
+    order: npt.NDArray[np.int64]
+    stamps: npt.NDArray[np.float64]
+    acquired: npt.NDArray[np.float64]
+    feed: npt.NDArray[np.float64]
+    late: int
+    bunched: bool
+
+    @property
+    def retimed(self) -> bool:
+        """Whether scans are fed at other times or in another order than their stamps."""
+        return self.late > 0 or self.bunched
+
+    def stamp_of(self, feed_t: npt.ArrayLike) -> npt.NDArray[np.float64]:
+        """The stamp of the scan fed nearest to each feed time (exact at scan feed times)."""
+        f = np.asarray(feed_t, dtype=np.float64)
+        j = np.clip(np.searchsorted(self.feed, f), 1, max(len(self.feed) - 1, 1))
+        if len(self.feed) < 2:
+            return np.full(f.shape, self.stamps[0] if len(self.stamps) else math.nan)
+        j = np.where(np.abs(self.feed[j - 1] - f) <= np.abs(self.feed[j] - f), j - 1, j)
+        return np.asarray(self.stamps[j], dtype=np.float64)
+
+    def to_acquired(self, traj: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+        """A trajectory keyed by scan stamps (a run's TUM) on the acquisition time axis.
+
+        Each row moves by the shift of the scan whose stamp is nearest to its time, and the
+        rows are sorted again: the trajectory in the order the robot went, as a truth that
+        is interpolated over time (the UWB ranges) needs it.
+        """
+        if not self.retimed or not len(traj) or not len(self.stamps):
+            return traj
+        by_stamp = np.argsort(self.stamps, kind="stable")
+        s = self.stamps[by_stamp]
+        shift = (self.acquired - self.stamps)[by_stamp]
+        t = traj[:, 0]
+        j = np.clip(np.searchsorted(s, t), 1, max(len(s) - 1, 1)) if len(s) > 1 else \
+            np.zeros(len(t), dtype=np.int64)
+        if len(s) > 1:
+            j = np.where(np.abs(s[j - 1] - t) <= np.abs(s[j] - t), j - 1, j)
+        out = traj.copy()
+        out[:, 0] = t + shift[j]
+        return out[np.argsort(out[:, 0], kind="stable")]
+
+    def acquired_at(self, feed_t: float) -> float:
+        """The acquisition time that a feed time stands for (monotonic)."""
+        if not self.retimed:
+            return feed_t
+        return float(np.interp(feed_t, self.feed, self.acquired))
 
 
-def inputs(log: LogData, times: npt.NDArray[np.float64] | None = None) -> list[Input]:
+def timeline(log: LogData) -> Timeline:
+    """The feed order and times of a log: late scans put back, bunched stamps spread out.
+
+    Late scans (``acquisition_order``) are taken at their new neighbours' stamps
+    interpolated by position; when the result is bunched (``bunched``) the feed times are its
+    moving average over ``RETIME_WINDOW`` scans, which spreads a burst evenly over the time
+    it stands for; either way they are made strictly increasing. A log in order with steady
+    stamps is fed at its stamps. Outputs are reported at the scans' own stamps (the
+    benchmark's keys).
+    """
+    stamps_file = np.array([s.t for s in log.scans], dtype=np.float64)
+    order_l, late = acquisition_order([s.odom for s in log.scans])
+    order = np.asarray(order_l, dtype=np.int64)
+    stamps = stamps_file[order]
+    acquired = stamps.copy()
+    if late:
+        moved = np.zeros(len(order), dtype=bool)
+        moved[np.isin(order, late)] = True
+        pos = np.arange(len(order), dtype=np.float64)
+        acquired[moved] = np.interp(pos[moved], pos[~moved], stamps[~moved])
+    acquired = np.maximum.accumulate(acquired)
+    is_bunched = bunched(acquired)
+    if is_bunched:
+        k = RETIME_WINDOW
+        pad = np.concatenate([np.full(k // 2, acquired[0]), acquired,
+                              np.full(k // 2, acquired[-1])])
+        feed = np.convolve(pad, np.ones(k) / k, mode="valid")
+    else:
+        feed = acquired.copy()
+    if late or is_bunched:
+        for i in range(1, len(feed)):
+            feed[i] = max(feed[i], feed[i - 1] + 1e-4)
+    return Timeline(order, stamps, acquired, feed, len(late), is_bunched)
+
+
+def inputs(log: LogData, tl: Timeline | None = None) -> list[Input]:
     """The log's odometry and scans in the order they are fed (time, odometry first).
 
-    With re-timed scans (``times`` differs from the stamps) the odometry is the pose on
-    each scan's line at the scan's feed time: the ODOM stream's own stamps are bunched too.
+    In stamp order and time (``tl.retimed`` false) the odometry is the log's ``ODOM`` stream
+    when it has one, else the pose on each scan's line. A re-timed or re-ordered log gets the
+    pose on each scan's line at the scan's feed time: the ODOM stream's stamps are bunched
+    and its late messages out of order like the scans'.
     """
-    ft = np.array([s.t for s in log.scans]) if times is None else times
-    retimed = times is not None and not np.array_equal(times, [s.t for s in log.scans])
+    tl = tl or timeline(log)
+    scans = [log.scans[int(i)] for i in tl.order]
     items: list[Input] = []
-    if log.odometry and not retimed:
+    if log.odometry and not tl.retimed:
         items += [(o.t, 0, 0, o.pose) for o in log.odometry]
     else:
-        items += [(float(t), 0, 0, s.odom) for t, s in zip(ft, log.scans, strict=True)]
-    items += [(float(t), 1, 1, s) for t, s in zip(ft, log.scans, strict=True)]
+        items += [(float(t), 0, 0, s.odom) for t, s in zip(tl.feed, scans, strict=True)]
+    items += [(float(t), 1, 1, s) for t, s in zip(tl.feed, scans, strict=True)]
     items.sort(key=lambda it: (it[0], it[1]))
     # Cartographer refuses odometry that does not advance in time (its extrapolator needs
     # increasing stamps); a repeated stamp in the log is dropped.
@@ -271,12 +430,10 @@ def run_log(log: LogData, overrides: Mapping[str, OptionValue], *,
     local: list[tuple[float, float, float, float]] = []
     n_seen = 0
     lost = 0
-    ft = feed_times(log)
-    stamps = np.array([s.t for s in log.scans], dtype=np.float64)
-    retimed = not np.array_equal(ft, stamps)
-    feed = inputs(log, ft)
+    tl = timeline(log)
+    feed = inputs(log, tl)
     for i, (t, _o, kind, payload) in enumerate(feed):
-        hook.before(float(np.interp(t, ft, stamps)) if retimed else t, carto)
+        hook.before(tl.acquired_at(t), carto)
         if kind == 0:
             assert isinstance(payload, tuple)
             pose = hook.odometry(t, payload)
@@ -296,8 +453,7 @@ def run_log(log: LogData, overrides: Mapping[str, OptionValue], *,
                 local.append((ts, *pl))
                 pose_pub = compose(carto.map_to_odom, pl)
                 published.append((ts, *pose_pub))
-                hook.published(float(np.interp(ts, ft, stamps)) if retimed else ts, pose_pub,
-                               carto, ts)
+                hook.published(tl.acquired_at(ts), pose_pub, carto, ts)
         if progress is not None and i % 2000 == 0:
             progress(i, len(feed))
     carto.finish_trajectory()
@@ -316,15 +472,20 @@ def run_log(log: LogData, overrides: Mapping[str, OptionValue], *,
     pub = np.asarray(published, dtype=np.float64).reshape(-1, 4)
     ng = carto.node_poses()
     nl = carto.local_node_poses()
-    if retimed:
-        # Back to the log's stamps (feed time -> stamp is monotonic, exact at scans).
-        for arr in (loc, pub, ng, nl):
-            arr[:, 0] = np.interp(arr[:, 0], ft, stamps)
+    opt = optimized_at_scans(loc, ng, nl)  # in feed time, where nodes and scans are ordered
+    arrays = [pub, loc, ng, opt]
+    if tl.retimed:
+        # Back to each scan's own stamp (exact at scans), in stamp order as TUM files are.
+        for a in arrays:
+            a[:, 0] = tl.stamp_of(a[:, 0])
+        arrays = [a[np.argsort(a[:, 0], kind="stable")] for a in arrays]
+    pub, loc, ng, opt = arrays
     return RunResult(
         published=pub,
-        local=loc, nodes=ng, optimized=optimized_at_scans(loc, ng, nl), wall_s=wall,
+        local=loc, nodes=ng, optimized=opt, wall_s=wall,
         optimizations=n_opt, overrides=dict(carto.overrides), grid=carto.occupancy_grid(),
-        lost_results=lost, extra={"use_odometry": use_odometry, "retimed": retimed})
+        lost_results=lost, extra={"use_odometry": use_odometry, "retimed": tl.retimed,
+                                  "late_scans": tl.late, "bunched": tl.bunched})
 
 
 def write_tum(path: Path, traj: npt.NDArray[np.float64]) -> None:

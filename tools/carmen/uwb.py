@@ -362,7 +362,10 @@ def setup_uwb(log: LogData, ref: npt.NDArray[np.float64], mode: str, site: str, 
         LogError: no reference map, a bad site file, or the UWB fit data absent.
     """
     from companion.ros.pbstream import write_site_pbstream
+    from tools.carmen.run import timeline
 
+    # The reference is keyed by scan stamps; the ranges follow the robot in acquisition time.
+    ref = timeline(log).to_acquired(ref)
     grid = load_grid(reference_map)
     rng = np.random.default_rng([seed, 0x55574221])
     anchors = place_anchors(ref, grid) if site == "auto" else _site_toml(Path(site))

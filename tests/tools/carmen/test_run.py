@@ -147,17 +147,130 @@ def test_settings() -> None:
 
 
 def test_bunched_stamps_are_spread_and_odometry_follows_the_scans() -> None:
-    from tools.carmen.run import bunched, feed_times
+    from tools.carmen.run import bunched, timeline
 
     t = np.repeat(np.arange(50) * 0.2, 2) + np.tile([0.0, 0.0008], 50)  # pairs 0.8 ms apart
     t = np.asarray(t, dtype=np.float64)
-    scans = [_scan(float(v), (float(i), 0.0, 0.0)) for i, v in enumerate(t)]
+    scans = [_scan(float(v), (0.05 * i, 0.0, 0.0)) for i, v in enumerate(t)]
     log = LogData("x", None, scans, [], [], ReaderStats())
     assert bunched(t) and not bunched(np.arange(100, dtype=np.float64) * 0.2)
-    ft = feed_times(log)
+    tl = timeline(log)
+    assert tl.bunched and tl.late == 0 and list(tl.order) == list(range(100))
+    ft = tl.feed
     d = np.diff(ft)
     assert (d > 0).all() and np.percentile(d, 5) > 0.05  # bursts spread out
     assert abs(ft[50] - t[50]) < 0.3
-    feed = inputs(log, ft)
+    feed = inputs(log, tl)
     odo = [(tt, p) for tt, _o, k, p in feed if k == 0]
     assert len(odo) == len(scans) and [tt for tt, _ in odo] == list(ft)
+    np.testing.assert_array_equal(tl.stamp_of(ft), t)  # reported at the scans' own stamps
+
+
+def _straight(n: int, step: float = 0.06) -> list[tuple[float, float, float]]:
+    return [(step * i, 0.0, 0.0) for i in range(n)]
+
+
+def test_a_late_scan_is_put_back_where_its_odometry_belongs() -> None:
+    from tools.carmen.run import acquisition_order
+
+    poses = _straight(40)
+    # Scan 20 was taken between scans 15 and 16 but stamped after scan 19 (arrived late).
+    late = (0.06 * 15.5, 0.0, 0.0)
+    seq = [*poses[:20], late, *poses[20:]]
+    order, moved = acquisition_order(seq)
+    assert moved == [20]
+    assert order[:16] == list(range(16)) and order[16] == 20 and order[17] == 16
+    assert sorted(order) == list(range(41))
+
+
+def test_turning_on_the_spot_with_late_scans_interleaved() -> None:
+    from tools.carmen.run import acquisition_order
+
+    th = [math.radians(5.0 * i) for i in range(30)]
+    # Two scans from 10 scans back arrive between younger ones (the intel log's -46/+51 deg).
+    seq = ([(0.0, 0.0, a) for a in th[:20]] + [(0.0, 0.0, th[10] + 0.01)]
+           + [(0.0, 0.0, th[20])] + [(0.0, 0.0, th[11] + 0.01)]
+           + [(0.0, 0.0, a) for a in th[21:]])
+    order, moved = acquisition_order(seq)
+    assert moved == [20, 22]
+    assert order.index(20) == order.index(10) + 1 and order.index(22) == order.index(11) + 1
+    turns = np.diff(np.unwrap([seq[i][2] for i in order]))
+    assert np.all(turns > -1e-9) and np.all(np.degrees(turns) < 5.01)
+
+
+def test_a_robot_that_turns_round_or_jumps_is_not_reordered() -> None:
+    from tools.carmen.run import acquisition_order
+
+    # Forward 2 m, then back along the same line: each backward pose lies on the path, but
+    # the path does not come back to where it turned.
+    fwd = _straight(34)
+    back = [(x, 0.0, 0.0) for x, _, _ in reversed(fwd[:-1])]
+    order, moved = acquisition_order(fwd + back)
+    assert moved == [] and order == list(range(len(fwd) + len(back)))
+    # A dropped stretch (a step of 0.5 m) and heading bursts of a stale odometry are in order.
+    poses = _straight(20) + [(1.14 + 0.5 + 0.06 * i, 0.0, 0.0) for i in range(20)]
+    poses += [(poses[-1][0], 0.0, math.radians(40.0 * (i // 3))) for i in range(12)]
+    order, moved = acquisition_order(poses)
+    assert moved == [] and order == list(range(len(poses)))
+
+
+def test_timeline_of_a_late_scan_and_the_trajectory_in_acquisition_time() -> None:
+    from tools.carmen.run import timeline
+
+    t = np.arange(40, dtype=np.float64) * 0.2
+    poses = _straight(40)
+    seq = [*poses[:20], (0.06 * 15.5, 0.0, 0.0), *poses[20:]]
+    stamps = [*t[:20], 3.85, *t[20:]]  # the late one stamped just after 3.8
+    log = LogData("x", None, [_scan(s, p) for s, p in zip(stamps, seq, strict=True)], [], [],
+                  ReaderStats())
+    tl = timeline(log)
+    assert tl.late == 1 and not tl.bunched and tl.retimed
+    k = list(tl.order).index(20)
+    assert tl.stamps[k] == 3.85  # reported at its own stamp
+    assert 3.0 < tl.acquired[k] < 3.2  # fed between the scans it was taken between
+    assert (np.diff(tl.feed) > 0).all()
+    np.testing.assert_array_equal(tl.stamp_of(tl.feed), tl.stamps)
+    # The feed: odometry from each scan's line, scans in acquisition order.
+    feed = inputs(log, tl)
+    scans = [p for _t, _o, kind, p in feed if kind == 1]
+    assert [s.odom for s in scans] == [seq[i] for i in tl.order]  # type: ignore[union-attr]
+    # A trajectory keyed by stamps (a TUM), on the acquisition time axis: x increases.
+    traj = np.column_stack([stamps, [p[0] for p in seq], np.zeros(41), np.zeros(41)])
+    acq = tl.to_acquired(traj)
+    assert (np.diff(acq[:, 0]) > 0).all() and (np.diff(acq[:, 1]) > 0).all()
+
+
+def test_run_outputs_are_keyed_by_the_scans_own_stamps() -> None:
+    from tools.cartographer import available
+
+    if not available():
+        pytest.skip("the real Cartographer is not built (make cartographer)")
+    from tools.carmen.options import overrides_for
+    from tools.carmen.run import run_log
+
+    # A corridor 4 m wide seen by a 1 deg laser; the robot drives along it; one scan late.
+    n = 60
+    xs = 0.05 * np.arange(n)
+    ang = np.radians(np.arange(-90, 90, 1.0))
+
+    def cloud(x: float) -> np.ndarray:
+        pts = []
+        for a in ang:
+            c, s = math.cos(a), math.sin(a)
+            r = min(2.0 / abs(s) if abs(s) > 1e-6 else 1e9, (10.0 - x) / c if c > 1e-6 else 1e9)
+            if r < 30:
+                pts.append((r * c, r * s))
+        return np.asarray(pts)
+
+    order = [*list(range(30)), 25, *list(range(30, n))]
+    stamps = [0.2 * i for i in range(30)] + [5.85] + [0.2 * i for i in range(30, n)]
+    scans = [Scan(float(s), 1, cloud(float(xs[i])), 180, 0, (float(xs[i]), 0.0, 0.0),
+                  (float(xs[i]), 0.0, 0.0), "FLASER") for s, i in zip(stamps, order, strict=True)]
+    log = LogData("x", None, scans, [], [], ReaderStats())
+    res = run_log(log, overrides_for("full"))
+    assert res.extra["late_scans"] == 1
+    for arr in (res.published, res.local, res.optimized):
+        assert (np.diff(arr[:, 0]) >= 0).all()
+        assert set(np.round(arr[:, 0], 6)) <= set(np.round(stamps, 6))
+    late = res.optimized[np.argmin(np.abs(res.optimized[:, 0] - 5.85))]
+    assert abs(late[1] - xs[25]) < 0.1  # the late scan's pose is its own, not its stamp's
