@@ -19,6 +19,7 @@ from tools.carmen.run import (
     read_tum,
     run_log,
     summary_json,
+    timeline,
     write_map,
     write_tum,
 )
@@ -122,6 +123,9 @@ def cmd_run(log_path: Path, out: Path, *, relations: Path | None = None,
     trajs = {"optimized": res.optimized}
     if ref is not None:
         trajs = {"reference": ref, "optimized": res.optimized, "published": res.published}
+    # Drawn in the order the robot went (a late scan's stamp is not where it was).
+    tl = timeline(log)
+    trajs = {k: tl.to_acquired(v) for k, v in trajs.items()}
     write_map(out / "map.png", res.grid, trajs,
               f"{log.name}  slam={slam}  mode={mode}  ({len(log.scans)} scans)")
     rel_opt = rel_pub = None
@@ -159,9 +163,11 @@ def cmd_run(log_path: Path, out: Path, *, relations: Path | None = None,
             "angle_min_deg": math.degrees(log.layout.angle_min),
             "increment_deg": math.degrees(log.layout.increment),
             "max_range_m": log.layout.max_range, "reason": log.layout.reason},
-        "odometry_source": "ODOM" if log.odometry else "FLASER",
+        "odometry_source": "ODOM" if log.odometry and not res.extra["retimed"] else "FLASER",
         "use_odometry": res.extra["use_odometry"],
         "retimed": res.extra["retimed"],
+        "late_scans": res.extra["late_scans"],
+        "bunched_stamps": res.extra["bunched"],
         "overrides": res.overrides,
         **({"uwb": extra} if extra else {}),
     })
