@@ -307,6 +307,31 @@ def timeline(log: LogData) -> Timeline:
     return Timeline(order, stamps, acquired, feed, len(late), is_bunched)
 
 
+def predicted_turn_error_deg(log: LogData, order: npt.ArrayLike,
+                             feed: npt.ArrayLike) -> npt.NDArray[np.float64]:
+    """How far Cartographer's extrapolated turn of each scan is from its odometry's (deg).
+
+    Without an IMU the extrapolator turns by the odometry rate of the previous interval
+    times the new interval (``RETIME_WINDOW``), so scan ``k`` (from the third on) is
+    predicted to turn ``dθ[k-1] · dt[k] / dt[k-1]`` where its odometry turns ``dθ[k]``.
+    Where the error exceeds the real-time correlative matcher's window the match starts
+    from the wrong heading: a property of the feed alone, no SLAM run needed.
+
+    Args:
+        log: The log.
+        order: Scan indices in feed order (``Timeline.order``).
+        feed: Their feed times (``Timeline.feed``), strictly increasing.
+    """
+    idx = np.asarray(order, dtype=np.int64)
+    th = np.array([log.scans[int(i)].odom[2] for i in idx], dtype=np.float64)
+    dth = (np.diff(th) + math.pi) % (2.0 * math.pi) - math.pi
+    dt = np.diff(np.asarray(feed, dtype=np.float64))
+    if len(dth) < 2:
+        return np.zeros(0)
+    pred = dth[:-1] * dt[1:] / dt[:-1]
+    return np.asarray(np.degrees(np.abs(pred - dth[1:])), dtype=np.float64)
+
+
 def inputs(log: LogData, tl: Timeline | None = None) -> list[Input]:
     """The log's odometry and scans in the order they are fed (time, odometry first).
 

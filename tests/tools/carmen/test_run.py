@@ -274,3 +274,16 @@ def test_run_outputs_are_keyed_by_the_scans_own_stamps() -> None:
         assert set(np.round(arr[:, 0], 6)) <= set(np.round(stamps, 6))
     late = res.optimized[np.argmin(np.abs(res.optimized[:, 0] - 5.85))]
     assert abs(late[1] - xs[25]) < 0.1  # the late scan's pose is its own, not its stamp's
+
+
+def test_predicted_turn_error_follows_the_extrapolators_rule() -> None:
+    from tools.carmen.run import predicted_turn_error_deg
+
+    # Turning 5 deg per scan: evenly fed, the last interval's rate predicts every turn; a
+    # burst (two scans 1 ms apart after 0.4 s) makes the prediction 400x too large.
+    scans = [_scan(0.2 * i, (0.0, 0.0, math.radians(5.0 * i))) for i in range(6)]
+    log = LogData("x", None, scans, [], [], ReaderStats())
+    even = predicted_turn_error_deg(log, range(6), [0.2 * i for i in range(6)])
+    np.testing.assert_allclose(even, 0.0, atol=1e-9)
+    burst = predicted_turn_error_deg(log, range(6), [0.0, 0.2, 0.201, 0.6, 0.8, 1.0])
+    assert burst[1] == pytest.approx(5.0 * 0.399 / 0.001 - 5.0)  # scan 3, after the burst
