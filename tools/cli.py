@@ -78,6 +78,8 @@ FORWARDED: dict[tuple[str, str], tuple[str, str]] = {
                            "weight rules over the simulator scenarios."),
     ("", "results"): ("tools.evaluate.results", "Rerun the tables of tools/evaluate/RESULTS.md "
                       "and rewrite their sections in place."),
+    ("", "robustness"): ("tools.evaluate.robustness", "Each [world] perturbation alone "
+                         "(realistic and twice it) and all together: baseline, uwb, options."),
     ("", "framecheck"): ("tools.evaluate.framecheck", "Start-pose check figures: how soon a "
                          "wrong dock is flagged."),
     ("", "calibration"): ("tools.evaluate.calibration", "Range calibration figures of "
@@ -107,6 +109,8 @@ FORWARDED: dict[tuple[str, str], tuple[str, str]] = {
                                 "corridor."),
     ("bench", "view-live"): ("tools.bench.view_live", "`uwb-carto view` following the live "
                              "demo: CPU and memory."),
+    ("faults", "realloop"): ("tools.faults.realloop", "Faults on the real-library loop: "
+                             "odometry stop, scans out of order, clock step, restart."),
     ("faults", "supervisor"): ("tools.faults.supervisor", "Emulated systemd restart and watchdog "
                                "of the real edge daemon."),
     ("faults", "fake-cartographer"): ("tools.faults.fake_cartographer", "A fake Cartographer: "

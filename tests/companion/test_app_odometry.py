@@ -116,10 +116,11 @@ def test_relays_raw_odometry_with_the_estimated_scale(world: World) -> None:
         warm_up(world, "odom", rx)
         first, raw0 = rx.last(), raw_odom(0.0)
         assert (first.x, first.y, first.vx) == (raw0.x, raw0.y, raw0.vx * k)  # first passes
-        for i in (1.0, 2.0, 3.5):
-            world.carto.put("odom", CODEC.encode_odometry(raw_odom(i, stamp=2_000_000_000)))
+        # Stamps increase as a robot's do: one not after the last is refused as overtaken.
+        for n, i in enumerate((1.0, 2.0, 3.5)):
+            world.carto.put("odom", CODEC.encode_odometry(raw_odom(i, stamp=2_000_000_000 + n)))
         assert wait_for(lambda: abs(rx.last().x - (2.0 + 3.5 * k * math.cos(HEADING))) < 1e-9)
-        out, raw = rx.last(), raw_odom(3.5, stamp=2_000_000_000)
+        out, raw = rx.last(), raw_odom(3.5, stamp=2_000_000_002)
         # translation from the first pose scaled by k, along the same heading
         assert out.x == pytest.approx(2.0 + 3.5 * k * math.cos(HEADING), abs=1e-9)
         assert out.y == pytest.approx(1.0 + 3.5 * k * math.sin(HEADING), abs=1e-9)
@@ -152,21 +153,21 @@ def test_bad_odometry_bytes_are_counted_and_the_relay_goes_on(world: World) -> N
         bad = [
             b"\x00garbage",
             b"",
-            CODEC.encode_tf([Transform(1, "odom", "base_link", 0, 0, 0, 0, 0, 0, 1)]),
-            CODEC.encode_odometry(raw_odom(1.0, stamp=3, x=float("nan"))),  # pose refused
-            CODEC.encode_odometry(raw_odom(1.0, stamp=3, x=float("inf"))),
+            CODEC.encode_tf([Transform(2_500_000_000, "odom", "base_link", 0, 0, 0, 0, 0, 0, 1)]),
+            CODEC.encode_odometry(raw_odom(1.0, stamp=3_000_000_000, x=float("nan"))),  # refused
+            CODEC.encode_odometry(raw_odom(1.0, stamp=3_000_000_001, x=float("inf"))),
         ]
         for data in bad:
             world.carto.put("odom", data)
         assert wait_for(lambda: app.counters()["odom_errors"] == len(bad))
         # a good message after them: relayed from the last good pose, the NaN left no trace
-        world.carto.put("odom", CODEC.encode_odometry(raw_odom(2.0, stamp=5)))
-        assert wait_for(lambda: rx.last().stamp_ns == 5)
+        world.carto.put("odom", CODEC.encode_odometry(raw_odom(2.0, stamp=5_000_000_000)))
+        assert wait_for(lambda: rx.last().stamp_ns == 5_000_000_000)
         out = rx.last()
         assert out.x == pytest.approx(2.0 + 2.0 * k * math.cos(HEADING), abs=1e-9)
         with rx.lock:
             stamps = [o.stamp_ns for o, _ in rx.got]
-        assert 3 not in stamps  # nothing was published for the bad ones
+        assert not {3_000_000_000, 3_000_000_001} & set(stamps)  # nothing for the bad ones
         assert all(math.isfinite(o.x) for o, _ in rx.got)
         c = app.counters()
         assert c["odom_errors"] == len(bad) and c["odom_relayed"] == len(stamps)
@@ -192,7 +193,7 @@ def test_rmw_zenoh_relay_keys_attachment_and_humble_publishers(world: World) -> 
         from companion.ros.bridge import encode_attachment
 
         warm_up(world, key, rx, attachment=encode_attachment(1, 1, b"\x02" * 16))
-        world.carto.put(key, CODEC.encode_odometry(raw_odom(1.0)))
+        world.carto.put(key, CODEC.encode_odometry(raw_odom(1.0, stamp=2_000_000_000)))
         assert wait_for(lambda: abs(rx.last().x - (2.0 + k * math.cos(HEADING))) < 1e-9)
         with rx.lock:
             atts = [a for _, a in rx.got]

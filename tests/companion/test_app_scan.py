@@ -207,9 +207,9 @@ def test_a_slow_worker_drops_scans_instead_of_queueing_them(world: World) -> Non
         assert wait_for(lambda: app._scan_pending is None)  # the warm-up is drained
         c0 = app.counters()
         sent = 60
-        data = CODEC.encode_laser_scan(corridor_scan(TRUE_Y, math.pi))
         for _ in range(sent):
-            world.carto.put("scan", data)
+            # Each scan with its own stamp: one not after the last is refused as overtaken.
+            world.carto.put("scan", CODEC.encode_laser_scan(corridor_scan(TRUE_Y, math.pi)))
             # At most one scan waits, so at most one queue place is a scan (nothing else
             # feeds this app's queue here: no edge, no /tf).
             assert app._q.qsize() <= 1

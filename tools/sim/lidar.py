@@ -32,8 +32,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from tools.sim.perturb import WORLD_STREAM as _WORLD_STREAM
-from tools.sim.perturb import TrueWorld, cast_people, dropout_mask, people_xy, true_world
-from tools.sim.scenario import LoadedScenario, world_is_site
+from tools.sim.perturb import TrueWorld, cast_people, dropout_mask, people_xy
+from tools.sim.scenario import LoadedScenario, true_world, world_is_site
 from tools.sim.world import Truth
 
 

@@ -35,7 +35,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from shared.config import SiteConfig
-from tools.sim.scenario import LidarFeature, LoadedScenario, Scenario, WorldTable, resolve_world
+from tools.sim.worldtable import LidarFeature, WorldTable, resolve_world
 
 WORLD_STREAM = 0x574F524C
 """Mixed into the seed for the world's draws (independent of odometry, radio and LiDAR)."""
@@ -300,16 +300,6 @@ def draw_world(table: WorldTable, site: SiteConfig, seed: int,
         turn_asymmetry=signed("odometry_turn_asymmetry", float(w.odometry_turn_asymmetry or 0.0)),
         track_width=float(w.odometry_track_width_m),
     )
-
-
-def scenario_world(s: Scenario, site: SiteConfig) -> TrueWorld:
-    """The true world of a decoded scenario on its site, with the scenario's seed."""
-    return draw_world(s.world, site, s.seed, s.lidar.features)
-
-
-def true_world(loaded: LoadedScenario) -> TrueWorld:
-    """The true world of a loaded scenario (its seed, site and LiDAR features)."""
-    return scenario_world(loaded.scenario, loaded.site)
 
 
 def people_xy(world: TrueWorld, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

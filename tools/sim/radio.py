@@ -18,8 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from shared.config import SiteConfig
-from tools.sim.perturb import true_world
-from tools.sim.scenario import LoadedScenario, RadioConfig, world_is_site
+from tools.sim.scenario import LoadedScenario, RadioConfig, true_world, world_is_site
 from tools.sim.world import EPOCH_NS, Truth
 
 

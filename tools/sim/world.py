@@ -26,8 +26,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tools.sim.perturb import TrueWorld, scenario_world
-from tools.sim.scenario import LoadedScenario, MotionConfig, world_is_site
+from tools.sim.perturb import TrueWorld
+from tools.sim.scenario import LoadedScenario, MotionConfig, scenario_world, world_is_site
 
 EPOCH_NS = 1_767_225_600_000_000_000
 """Sim time 0 on the wire (2026-01-01T00:00:00Z): stamps look like real UNIX-epoch ns."""

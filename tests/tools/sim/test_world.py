@@ -17,7 +17,6 @@ from tools.sim.family import generate, load_any
 from tools.sim.library_backend import LIDAR_STREAM
 from tools.sim.lidar import LidarTrace, corridor_segments, simulate_lidar
 from tools.sim.lockstep import World, make_world
-from tools.sim.perturb import true_world
 from tools.sim.scenario import (
     REALISTIC,
     LoadedScenario,
@@ -25,6 +24,7 @@ from tools.sim.scenario import (
     load_scenario,
     parse_scenario,
     resolve_world,
+    true_world,
     with_overrides,
     with_world,
     world_is_site,
