@@ -40,6 +40,22 @@ needs_real_cartographer = pytest.mark.skipif(
 """Skips a test that needs the built library, saying how to build it."""
 
 
+SHORT_SCENARIO = f'''name = "short"
+description = "36 m out and back, biased odometry"
+site_file = "{SITE_EXAMPLE.as_posix()}"
+[motion]
+far_x_m = 36.0
+[odometry]
+scale_error = -0.13
+scale_error_sd = 0.0
+[[lidar.features]]
+kind = "recess"
+x_m = 12.0
+'''
+"""A shorter run (36 m out and back, anchors B and A) with the paper corridor's biased
+odometry, so Cartographer alone drifts measurably within a test's time budget."""
+
+
 CORRIDOR_OPTIONS = ("odometry_scale", "across")
 """The example site's two corridor options, on in the file as shipped."""
 

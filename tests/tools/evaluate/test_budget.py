@@ -7,6 +7,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
+from tests.conftest import SHORT_SCENARIO
 from tools.evaluate.budget import WORLD_ROWS, _cartographer, settings, true_bearing_hook
 from tools.sim.lockstep import make_world
 from tools.sim.pose_graph import Observation
@@ -144,22 +145,10 @@ def test_expert_gain_row_runs_the_teacher_in_the_loop(monkeypatch) -> None:  # t
 def test_the_rows_change_the_error_they_are_meant_to_change(tmp_path) -> None:  # type: ignore[no-untyped-def]
     # A short virtual run (36 m out and back, the paper corridor's biased odometry) where each
     # of these terms is large: the figures must move, and in the direction the row names.
-    from tests.conftest import REPO
     from tools.evaluate.budget import budget
 
     scn = tmp_path / "short.toml"
-    scn.write_text(f'''name = "short"
-description = "36 m out and back, biased odometry"
-site_file = "{(REPO / "deploy" / "site.example.toml").as_posix()}"
-[motion]
-far_x_m = 36.0
-[odometry]
-scale_error = -0.13
-scale_error_sd = 0.0
-[[lidar.features]]
-kind = "recess"
-x_m = 12.0
-''')
+    scn.write_text(SHORT_SCENARIO)
     rows = ["perfect odometry", "cadence 1", "pose graph's own weights"]
     rec = budget(str(scn), [2], "uwb", True, "virtual", rows=rows)["mean_true_error_m"]
     ref = rec["as is"]

@@ -11,6 +11,7 @@ from pathlib import Path
 import msgspec
 import numpy as np
 
+from tests.conftest import SHORT_SCENARIO as SHORT
 from tests.conftest import needs_real_cartographer as needs_real
 
 REPO = Path(__file__).resolve().parents[3]
@@ -27,26 +28,6 @@ def test_real_when_not_built_is_exit_2_naming_make_cartographer(tmp_path: Path) 
         assert p.returncode == 2, p.stderr
         assert "make cartographer" in p.stderr
         assert not (tmp_path / "o" / "summary.json").exists()
-
-
-
-
-
-SITE = REPO / "deploy" / "site.example.toml"
-# A shorter run (36 m out and back, anchors B and A) with the paper corridor's biased
-# odometry, so pure Cartographer drifts measurably within a test's time budget.
-SHORT = f'''name = "short"
-description = "36 m out and back, biased odometry"
-site_file = "{SITE.as_posix()}"
-[motion]
-far_x_m = 36.0
-[odometry]
-scale_error = -0.13
-scale_error_sd = 0.0
-[[lidar.features]]
-kind = "recess"
-x_m = 12.0
-'''
 
 
 def _short() -> object:
