@@ -78,6 +78,7 @@ class Spy:
         self.got: list[tuple[int, np.ndarray]] = []
         self.lock = threading.Lock()
         self.delay_s = delay_s
+        self.in_flight = 0  # scans inside on_scan now (the worker is busy with one)
 
     def wrap(self, app: CompanionApp) -> None:
         inner = app.loop.on_scan
@@ -85,8 +86,13 @@ class Spy:
         def on_scan(stamp_ns: int, points: np.ndarray) -> None:
             with self.lock:
                 self.got.append((stamp_ns, points))
-            time.sleep(self.delay_s)
-            inner(stamp_ns, points)
+                self.in_flight += 1
+            try:
+                time.sleep(self.delay_s)
+                inner(stamp_ns, points)
+            finally:
+                with self.lock:
+                    self.in_flight -= 1
 
         app.loop.on_scan = on_scan  # type: ignore[method-assign]
 
@@ -199,12 +205,28 @@ def test_no_scan_feed_when_across_pose_or_baseline(world: World, mode: str, acro
         app.stop()
 
 
+def quiet(app: CompanionApp, spy: Spy, hold_s: float = 0.3) -> bool:
+    """True when no scan is pending or being handled and none arrives for ``hold_s``."""
+
+    def seen() -> tuple[int, int, int]:
+        c = app.counters()
+        return c["scans"], c["scan_drops"], c["scan_out_of_order"]
+
+    before = seen()
+    if app._scan_pending is not None or spy.in_flight:
+        return False
+    time.sleep(hold_s)
+    return seen() == before and app._scan_pending is None and not spy.in_flight
+
+
 def test_a_slow_worker_drops_scans_instead_of_queueing_them(world: World) -> None:
     spy = Spy(delay_s=0.1)  # a worker that takes 100 ms per scan, behind 40 Hz scans
     app = walls_app(world, spy=spy)
     try:
         assert put_scans_until(world, "scan", lambda: app.counters()["scans"] > 0)
-        assert wait_for(lambda: app._scan_pending is None)  # the warm-up is drained
+        # The warm-up is drained: nothing pending, the worker idle, and no late warm-up scan
+        # arriving (the counts hold still for longer than one scan takes).
+        assert wait_for(lambda: quiet(app, spy), timeout=10.0)
         c0 = app.counters()
         sent = 60
         for _ in range(sent):
