@@ -310,6 +310,14 @@ class CompanionStatus(msgspec.Struct, array_like=True, frozen=True, tag="s", tag
         odometry_scale: The distance scale the odometry relay applies
             (``fusion.odometry_scale = "estimate"``; 1 while it is not ready or off).
         odometry_segments: Range segments the scale estimate rests on (0 when off).
+        walls_check: The wall fit's self-check (``companion.core.wallcheck``): ``pending``,
+            ``ok``, ``suspended`` or ``off`` (the walls are not where the site says: the
+            across position comes from the pose), "" when ``across`` is not ``walls``.
+        walls_offset_m: The last decisive anchor pass's wall offset (m), NaN before one.
+        scale_check: The odometry scale's self-check (``ScaleEstimator.check``):
+            ``pending``, ``ok`` or ``off`` (its segments disagree: one scale does not fit,
+            the relay applies 1), "" when ``odometry_scale`` is off.
+        option_warning: Why a corridor option stepped back ("" while none has).
     """
 
     v: int
@@ -351,6 +359,10 @@ class CompanionStatus(msgspec.Struct, array_like=True, frozen=True, tag="s", tag
     unknown_ids: tuple[str, ...] = ()
     odometry_scale: float = 1.0
     odometry_segments: int = 0
+    walls_check: str = ""
+    walls_offset_m: float = math.nan
+    scale_check: str = ""
+    option_warning: str = ""
 
 
 Record = RangeUpdate | EdgeHealth | CompanionStatus

@@ -139,6 +139,7 @@ from companion.core.frames import FrameCheck, SiteFrames, drift_tolerant_residua
 from companion.core.rangebias import RangeBias
 from companion.core.rangeside import RangeSide
 from companion.core.stepguard import StepGuard
+from companion.core.wallcheck import WallCheck
 from companion.core.walls import WallFix, WallsConfig, across_from_scan
 from companion.core.weights import compute_weight, geometry_factor
 from companion.core.zones import ZoneMap, ZoneSelector, ZoneState, make_zone_selector
@@ -494,6 +495,10 @@ class FusionCycle:
         self._wall_fix: tuple[int, float] | None = None  # (scan stamp, across), site frame
         self.wall_fixes = 0
         """Scans that gave an across position (``fusion.across = "walls"``)."""
+        self.walls: WallCheck | None = (
+            WallCheck() if self.wants_scans and not self._open else None)
+        """The wall fit's self-check (``companion.core.wallcheck``), None without walls."""
+        self._travel_m = 0.0  # the pose's path length (site frame), for the turn check
         self._glitches = 0
         self._switches = 0
         self._since = -1
@@ -525,16 +530,40 @@ class FusionCycle:
         if across is not None:
             self._wall_fix = (stamp_ns, across)
             self.wall_fixes += 1
+            if fix is not None and self.walls is not None:
+                yaw_rel = pose.yaw if c.axis == "x" else pose.yaw - math.pi / 2
+                self.walls.add_slope(self._travel_m, fix.slope, yaw_rel)
         return fix
 
     def _bearing_pose(self, pose: Pose2D) -> Pose2D:
         """The pose the landmark bearings start from: the walls' across position if fresh."""
-        fix = self._wall_fix
-        if fix is None or abs(pose.stamp_ns - fix[0]) > self._max_age_ns:
+        fix = self._fresh_wall_fix(pose)
+        if fix is None or (self.walls is not None and not self.walls.use):
             return pose
         if self.site.corridor.axis == "x":
             return Pose2D(pose.stamp_ns, pose.x, fix[1], pose.yaw)
         return Pose2D(pose.stamp_ns, fix[1], pose.y, pose.yaw)
+
+    def _fresh_wall_fix(self, pose: Pose2D) -> tuple[int, float] | None:
+        fix = self._wall_fix
+        if fix is None or abs(pose.stamp_ns - fix[0]) > self._max_age_ns:
+            return None
+        return fix
+
+    def _check_walls(self, pose: Pose2D, anchor: AnchorConfig, slant_m: float) -> None:
+        """Feed the wall check one usable range of the zone anchor (``WallCheck.add_range``)."""
+        fix = self._fresh_wall_fix(pose)
+        if self.walls is None or fix is None or not math.isfinite(slant_m):
+            return
+        zmap = self._zmap
+        tx, ty = tag_position(self._robot, pose.x, pose.y, pose.yaw)
+        if zmap.axis == "x":
+            across, a_across = fix[1] + (ty - pose.y), anchor.y
+        else:
+            across, a_across = fix[1] + (tx - pose.x), anchor.x
+        self.walls.add_range(anchor.id, zmap.along(tx, ty), zmap.along(anchor.x, anchor.y),
+                             a_across, anchor.z - self._tag_h, across, slant_m,
+                             smooth_along_m=self._rside.along_m)
 
     # ----------------------------------------------------------------- ranges
     def on_ranges(self, update: RangeUpdate) -> None:
@@ -739,6 +768,7 @@ class FusionCycle:
         if prev is not None:
             dt = (pose.stamp_ns - prev.stamp_ns) * 1e-9
             speed = math.hypot(pose.x - prev.x, pose.y - prev.y) / dt
+            self._travel_m += speed * dt
             max_step = self.site.robot.max_speed_mps * dt * _STEP_SLACK
         along = math.nan
         pred: SidePrediction | None = None
@@ -782,6 +812,8 @@ class FusionCycle:
             self._drift_vel.add(pose.stamp_ns, d.drift_m)
             confidence = sel.range.confidence
             drift_m = d.drift_m
+            if sel.reason is None:
+                self._check_walls(pose, anchor, self._debiased(anchor.id, sel.range.filtered_m))
             drift_v = self._drift_vel.value
             if self._step is not None and sel.reason is None:
                 # Signed: an NLOS bias makes the range longer than the pose's distance.

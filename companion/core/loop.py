@@ -61,7 +61,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from typing import TYPE_CHECKING, Final, Literal
+from typing import TYPE_CHECKING, Any, Final, Literal
 
 import msgspec
 
@@ -248,6 +248,7 @@ class CompanionLoop:
         shells subscribe to the robot's scans, and a replay feeds the recorded ones, only
         then."""
         self._anchor_y = {a.id: a.y for a in site.anchors}
+        self._option_said = ("", "")  # the (walls, scale) reasons last announced
 
     @property
     def odometry_scale(self) -> float:
@@ -573,8 +574,46 @@ class CompanionLoop:
                 status, reason=degraded, anchor=None, weight=0.0, factors=None, landmarks=0
             )
         self._feed_scale(status)
+        self._option_notices(out)
         out.append(self._publish(pose.stamp_ns, landmarks, status, now_ns, res.features))
         return out
+
+    def _check_fields(self) -> dict[str, Any]:
+        """The status fields of the options' self-checks (``CompanionStatus``)."""
+        walls = self.fusion.walls
+        relay = self.relay
+        said = self._option_said
+        return {
+            "walls_check": walls.state if walls is not None else "",
+            "walls_offset_m": (walls.last.offset_m if walls is not None and walls.last
+                               else math.nan),
+            "scale_check": relay.estimator.check if relay is not None else "",
+            "option_warning": "; ".join(r for r in said if r),
+        }
+
+    def _option_reasons(self) -> tuple[str, str]:
+        walls = self.fusion.walls
+        relay = self.relay
+        return (walls.reason if walls is not None else "",
+                relay.estimator.reason if relay is not None else "")
+
+    def _option_notices(self, out: list[Output]) -> None:
+        """A warning when a corridor option steps back, a notice when it resumes.
+
+        Rate-limited by the checks themselves: the wall check changes only at an anchor
+        pass or a turn of the walls, the scale check only when a segment closes.
+        """
+        said = self._option_said
+        now = self._option_reasons()
+        if now == said:
+            return
+        for name, was, reason in (("across = walls", said[0], now[0]),
+                                  ("odometry_scale = estimate", said[1], now[1])):
+            if reason and reason != was:
+                out.append(Notice("warning", f"{name} stepped back: {reason}"))
+            elif was and not reason:
+                out.append(Notice("info", f"{name} back on: its check agrees again"))
+        self._option_said = now
 
     def _publish(
         self,
@@ -605,6 +644,7 @@ class CompanionLoop:
                          else ()),
             odometry_scale=self.odometry_scale,
             odometry_segments=len(self.relay.estimator.segments) if self.relay else 0,
+            **self._check_fields(),
         )
         key = str(status.reason) if status.reason is not None else "landmark"
         self._reasons[key] = self._reasons.get(key, 0) + 1

@@ -23,6 +23,12 @@ estimate only once ``min_segments`` segments are kept and the segments agree (th
 absolute deviation at most ``max_spread``): early segments biased by NLOS episodes or slips
 would otherwise rescale the odometry wrongly for tens of metres.
 
+The self-check. Only the latest ``window`` segments count, so a scale that drifts along
+the run (load, tyre wear) is followed; when they disagree (the spread test above) the
+model of one scale does not fit the odometry and the relay steps back to 1, with the
+reason in ``ScaleEstimator.reason`` (the status stream's ``scale_check`` and
+``option_warning``) until the latest segments agree again.
+
 The relay. ``OdometryRelay`` re-integrates the raw odometry with the translation of each
 increment multiplied by the current scale (rotation untouched), so the odometry
 Cartographer receives is continuous when the scale changes: only later motion is rescaled.
@@ -58,6 +64,7 @@ class ScaleConfig:
         min_segments: Kept segments needed before the relay applies the estimate.
         max_spread: ... and the segments' median absolute deviation must be at most
             this: segments that disagree (NLOS episodes, slips) are not applied yet.
+        window: Only the latest this many segments count (a drifting scale is followed).
     """
 
     min_along_m: float = 2.0
@@ -73,6 +80,7 @@ class ScaleConfig:
     outlier: float = 0.06
     min_segments: int = 3
     max_spread: float = 0.04
+    window: int = 8
 
 
 @dataclass(frozen=True)
@@ -116,8 +124,7 @@ class ScaleEstimator:
     _u: list[float] = field(default_factory=list)
     _yaw0: float = 0.0
     _slope_sign: int = 0
-    # (segment count, last segment) -> (estimate, ready): the relay asks every pose.
-    _cache: tuple[int, object, float, bool] | None = None
+    _cache: tuple[object, float, bool, str] | None = None
 
     def add(self, travel_m: float, yaw: float, anchor: str | None, along_m: float | None) -> None:
         """One cycle.
@@ -178,7 +185,7 @@ class ScaleEstimator:
         self.segments.append(Segment(anchor, k, float(np.ptp(d[keep])), int(keep.sum()), rms))
 
     def _kept(self) -> list[Segment]:
-        segs = self.segments
+        segs = self.segments[-self.config.window:]
         if len(segs) < 3:
             return segs
         out = []
@@ -206,7 +213,7 @@ class ScaleEstimator:
         """Median absolute deviation of the segments' ``k`` (NaN with none)."""
         if not self.segments:
             return math.nan
-        ks = np.array([s.k for s in self.segments])
+        ks = np.array([s.k for s in self.segments[-self.config.window:]])
         return float(np.median(np.abs(ks - np.median(ks))))
 
     @property
@@ -216,18 +223,46 @@ class ScaleEstimator:
         return len(self._kept()) >= cfg.min_segments and self.spread <= cfg.max_spread
 
     @property
+    def check(self) -> str:
+        """``pending`` (too few segments), ``ok`` (applied) or ``off`` (they disagree).
+
+        Off only once the window holds ``min_segments``: before that, disagreeing
+        segments are the estimate not being ready, not the model failing.
+        """
+        return self._cached()[3]
+
+    @property
+    def reason(self) -> str:
+        """Why the estimate is not applied although there are segments ("" otherwise)."""
+        if self.check != "off":
+            return ""
+        ks = ", ".join(f"{s.k:.3f}" for s in self.segments[-self.config.window:])
+        return (f"odometry_scale stepped back to 1: the latest segments disagree (median "
+                f"absolute deviation {self.spread:.3f} > {self.config.max_spread:g}; k = {ks})")
+
+    @property
     def scale(self) -> float:
         """What the relay applies: ``estimate`` once ``ready``, else 1.
 
         Cached until a segment is added (it is read for every odometry pose).
         """
+        _, estimate, ready, _ = self._cached()
+        return estimate if ready else 1.0
+
+    def _cached(self) -> tuple[object, float, bool, str]:
+        # (segment count, last segment) -> (estimate, ready, check): read every pose.
         segs = self.segments
         key = (len(segs), segs[-1] if segs else None)
         c = self._cache
-        if c is None or (c[0], c[1]) != key:
-            c = (key[0], key[1], self.estimate, self.ready)
+        if c is None or c[0] != key:
+            ready = self.ready
+            # Off, not pending, when there are segments enough but they do not agree
+            # (the outlier test may have left too few of them standing).
+            check = ("ok" if ready else "pending"
+                     if len(segs[-self.config.window:]) < self.config.min_segments else "off")
+            c = (key, self.estimate, ready, check)
             self._cache = c
-        return c[2] if c[3] else 1.0
+        return c
 
 
 def scale_increment(prev: tuple[float, float, float], cur: tuple[float, float, float],

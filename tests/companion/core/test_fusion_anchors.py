@@ -62,13 +62,17 @@ def drive(mode: str = "uwb", **fusion: object) -> list[FusionOutput]:
 
 # Status fields added after the pinned commit, at the values the fusion cycle leaves them
 # (the loop sets them): dropped so the digest still pins the algorithm's output.
-_LATER_STATUS_DEFAULTS = [1.0, 0]  # odometry_scale, odometry_segments
+# odometry_scale, odometry_segments, walls_check, walls_offset_m (NaN), scale_check,
+# option_warning.
+_LATER_STATUS_DEFAULTS = [1.0, 0, "", "nan", "", ""]
 
 
 def _pinned(o: FusionOutput) -> object:
     b = msgspec.to_builtins(o)
     st = b["status"]
-    assert st[-len(_LATER_STATUS_DEFAULTS):] == _LATER_STATUS_DEFAULTS
+    later = ["nan" if isinstance(v, float) and math.isnan(v) else v
+             for v in st[-len(_LATER_STATUS_DEFAULTS):]]
+    assert later == _LATER_STATUS_DEFAULTS
     b["status"] = st[: -len(_LATER_STATUS_DEFAULTS)]
     return b
 

@@ -154,3 +154,40 @@ def test_the_relay_refuses_a_non_finite_pose() -> None:
     with pytest.raises(ValueError, match="not finite"):
         relay.relay(math.nan, 0.0, 0.0)
     assert relay.relay(0.1, 0.0, 0.0) == (0.1, 0.0, 0.0)  # the bad pose corrupted nothing
+
+
+def _segment(est: ScaleEstimator, k: float, travel: float) -> float:
+    travel = _drive(est, 11.0, 18.0, k, {"B": 9.0}, travel0=travel + 5.0)
+    est.finish()
+    return travel
+
+
+def test_the_check_says_pending_ok_and_off_with_the_reason() -> None:
+    est = ScaleEstimator()
+    assert est.check == "pending" and est.reason == ""
+    travel = 0.0
+    for _ in range(3):
+        travel = _segment(est, 1.1, travel)
+    assert est.check == "ok" and est.reason == "" and est.scale == pytest.approx(1.1, abs=0.01)
+    # The odometry stops fitting one scale: segments now disagree (slips, a changing load).
+    for k in (0.95, 1.25, 0.85, 1.2, 0.9, 1.3):
+        travel = _segment(est, k, travel)
+    assert est.check == "off" and est.scale == 1.0
+    assert "stepped back to 1" in est.reason and "0.950" in est.reason
+    # Agreeing segments again: the latest window rules, the check clears.
+    for _ in range(est.config.window):
+        travel = _segment(est, 1.05, travel)
+    assert est.check == "ok" and est.reason == ""
+    assert est.scale == pytest.approx(1.05, abs=0.01)
+
+
+def test_a_drifting_scale_is_followed_by_the_latest_segments() -> None:
+    est = ScaleEstimator()
+    travel = 0.0
+    ks = np.linspace(1.00, 1.10, 16)  # 10 % over the run: wear, load
+    for k in ks:
+        travel = _segment(est, float(k), travel)
+    # All sixteen would give ~1.05; the window's eight give the recent ~1.08.
+    window = ks[-est.config.window:]
+    assert est.scale == pytest.approx(float(np.mean(window)), abs=0.01)
+    assert est.scale > float(np.mean(ks)) + 0.015
