@@ -578,7 +578,12 @@ def status_table(st: CompanionStatus, robot: str, age_s: float | None = None) ->
     t.add_row("range", f"horizontal {f(st.horizontal_range_m, ' m')}  age {st.range_age_ms} ms")
     if st.odometry_segments or st.odometry_scale != 1.0:
         t.add_row("odometry", f"scale {st.odometry_scale:.4f} from {st.odometry_segments} "
-                  "segments (relayed)")
+                  f"segments (relayed; check {st.scale_check or '–'})")
+    if st.walls_check:
+        t.add_row("walls", f"{st.walls_check}  offset at the last pass "
+                  f"{f(st.walls_offset_m, ' m')}")
+    if st.option_warning:
+        t.add_row("options", f"[yellow]{st.option_warning}[/yellow]")
     t.add_row("weight", f(st.weight, "", 3))
     if st.factors is not None:
         fa = st.factors

@@ -77,6 +77,9 @@ if TYPE_CHECKING:
     from companion.core.predictor import DriftPredictor
     from companion.core.zones import ZoneSelector
 
+_OPTIONS = ("across = walls", "odometry_scale = estimate")
+"""The corridor options with a self-check, in ``_option_reasons`` order."""
+
 COUNTERS: Final = (
     "ranges", "decode_errors", "out_of_order", "seq_gaps", "edge_restarts", "tf_errors",
     "pose_errors", "cycles", "landmark_lists", "nonempty_lists",
@@ -588,7 +591,8 @@ class CompanionLoop:
             "walls_offset_m": (walls.last.offset_m if walls is not None and walls.last
                                else math.nan),
             "scale_check": relay.estimator.check if relay is not None else "",
-            "option_warning": "; ".join(r for r in said if r),
+            "option_warning": "; ".join(f"{name}: {r}" for name, r in zip(_OPTIONS, said,
+                                                                           strict=True) if r),
         }
 
     def _option_reasons(self) -> tuple[str, str]:
@@ -607,8 +611,7 @@ class CompanionLoop:
         now = self._option_reasons()
         if now == said:
             return
-        for name, was, reason in (("across = walls", said[0], now[0]),
-                                  ("odometry_scale = estimate", said[1], now[1])):
+        for name, was, reason in zip(_OPTIONS, said, now, strict=True):
             if reason and reason != was:
                 out.append(Notice("warning", f"{name} stepped back: {reason}"))
             elif was and not reason:

@@ -27,7 +27,8 @@ The self-check. Only the latest ``window`` segments count, so a scale that drift
 the run (load, tyre wear) is followed; when they disagree (the spread test above) the
 model of one scale does not fit the odometry and the relay steps back to 1, with the
 reason in ``ScaleEstimator.reason`` (the status stream's ``scale_check`` and
-``option_warning``) until the latest segments agree again.
+``option_warning``) until the latest segments agree again. Early segments that disagree
+before the estimate was ever applied are ``pending``, not ``off``.
 
 The relay. ``OdometryRelay`` re-integrates the raw odometry with the translation of each
 increment multiplied by the current scale (rotation untouched), so the odometry
@@ -125,6 +126,7 @@ class ScaleEstimator:
     _yaw0: float = 0.0
     _slope_sign: int = 0
     _cache: tuple[object, float, bool, str] | None = None
+    _was_ready: bool = False
 
     def add(self, travel_m: float, yaw: float, anchor: str | None, along_m: float | None) -> None:
         """One cycle.
@@ -226,7 +228,8 @@ class ScaleEstimator:
     def check(self) -> str:
         """``pending`` (too few segments), ``ok`` (applied) or ``off`` (they disagree).
 
-        Off only once the window holds ``min_segments``: before that, disagreeing
+        Off once the estimate was applied and its latest segments stopped agreeing, or
+        when they still disagree with ``window`` segments in: before that, disagreeing
         segments are the estimate not being ready, not the model failing.
         """
         return self._cached()[3]
@@ -237,8 +240,9 @@ class ScaleEstimator:
         if self.check != "off":
             return ""
         ks = ", ".join(f"{s.k:.3f}" for s in self.segments[-self.config.window:])
-        return (f"odometry_scale stepped back to 1: the latest segments disagree (median "
-                f"absolute deviation {self.spread:.3f} > {self.config.max_spread:g}; k = {ks})")
+        return (f"the latest segments disagree (median absolute deviation "
+                f"{self.spread:.3f} > {self.config.max_spread:g}; k = {ks}): the relay "
+                "applies 1")
 
     @property
     def scale(self) -> float:
@@ -256,10 +260,12 @@ class ScaleEstimator:
         c = self._cache
         if c is None or c[0] != key:
             ready = self.ready
-            # Off, not pending, when there are segments enough but they do not agree
-            # (the outlier test may have left too few of them standing).
-            check = ("ok" if ready else "pending"
-                     if len(segs[-self.config.window:]) < self.config.min_segments else "off")
+            # Early segments that disagree are the estimate not being ready yet (NLOS
+            # episodes, the first slips); it is off when its segments stop agreeing after
+            # it was applied, or still disagree with the window full.
+            self._was_ready = self._was_ready or ready
+            full = len(segs) >= self.config.window
+            check = "ok" if ready else "off" if self._was_ready or full else "pending"
             c = (key, self.estimate, ready, check)
             self._cache = c
         return c

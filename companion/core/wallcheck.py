@@ -15,10 +15,11 @@ from the site's lines there), ``r_i = sqrt((a − y_i + e)² + (s_i − s0)² + 
 anchor's across coordinate, ``s_i`` the pose's along coordinate, ``s0`` where the pose puts
 the closest approach, ``dz`` the anchor's height above the tag; the along offset is taken
 times a scale ``k`` fitted with them, because before the odometry scale is known the pose's
-along increments are off by it). The slant range is fitted,
-not the horizontal one: its noise is the radio's whatever the geometry, so one RMS limit
-fits every anchor. One pass (samples within ``window_m`` of the anchor, on
-both sides of it) is fitted for ``(e, s0, k)`` by Gauss-Newton with one round of outlier
+along increments are off by it). The slant range is fitted, not the horizontal one: its
+noise is the radio's whatever the geometry, so one RMS limit fits every anchor. The along
+coordinate is the pose's own increments without its jumps (an optimization that moves the
+pose mid-pass would bend the pass's shape). One pass (samples within ``window_m`` of the
+anchor, on both sides of it) is fitted for ``(e, s0, k)`` by Gauss-Newton with one round of outlier
 rejection (NLOS, spikes); a poor fit (``max_rms_m``) decides nothing. ``|e|`` beyond
 ``off_m`` by two standard errors turns the walls off (``off``); ``|e| <= on_m``, sure to
 ``max_sigma_m``, turns them on again (``ok``), and so does any sure pass short of off while
@@ -56,6 +57,8 @@ class WallCheckConfig:
     Attributes:
         window_m: A pass takes the samples within this along distance of the anchor.
         min_samples: Samples a pass needs (after outlier rejection).
+        max_samples: A pass is judged at this many samples (a robot parked by an
+            anchor must not grow memory).
         min_side_m: ... reaching at least this far on each side of the anchor.
         min_across_m: Anchors nearer the robot's across position than this are not
             used (the range hardly changes with the across position there).
@@ -73,6 +76,7 @@ class WallCheckConfig:
 
     window_m: float = 4.0
     min_samples: int = 20
+    max_samples: int = 1200
     min_side_m: float = 1.0
     min_across_m: float = 0.5
     max_rms_m: float = 0.07
@@ -254,12 +258,14 @@ class WallCheck:
             fit = self._close()
         if not inside or abs(anchor_across_m - across_m) < cfg.min_across_m:
             return fit
+        if len(self._s) >= cfg.max_samples:  # parked by the anchor: judge what is in
+            fit = self._close()
+        smooth = along_m if smooth_along_m is None else smooth_along_m
         if not self._s:
             self._anchor, self._geom = anchor, (anchor_along_m, anchor_across_m, dz_m)
-        if not self._s:
             # The smooth coordinate shares the pose's origin at the pass's first sample.
-            self._shift = along_m - (along_m if smooth_along_m is None else smooth_along_m)
-        self._s.append((along_m if smooth_along_m is None else smooth_along_m) + self._shift)
+            self._shift = along_m - smooth
+        self._s.append(smooth + self._shift)
         self._y.append(across_m)
         self._r.append(r)
         return fit
@@ -271,9 +277,14 @@ class WallCheck:
         if anchor is None:
             return None
         fit = fit_pass(anchor, s, y, a_along, a_across, dz, r, self.config)
-        if fit is None or not fit.decisive:
-            return fit
+        if fit is not None and fit.decisive:
+            self._decide(fit)
+        return fit
+
+    def _decide(self, fit: PassFit) -> None:
+        """Move the state on one decisive pass (module docstring)."""
         cfg = self.config
+        anchor = fit.anchor
         e, sigma = fit.offset_m, fit.sigma_m
         # Off on a confident excess (a wall far off makes the fit less sure, not less
         # telling); on only on a sure small offset, and after a turn of the walls that
@@ -289,10 +300,9 @@ class WallCheck:
             self._set("off", f"the walls turned, and at anchor {anchor} they are {e:+.2f} m "
                              f"across from the site's (more than {cfg.on_m:g} m)")
         else:
-            return fit  # unsure: nothing decided
+            return  # unsure: nothing decided
         self.passes += 1
         self.last = fit
-        return fit
 
     # ------------------------------------------------------------------ slopes
     def add_slope(self, travel_m: float, slope: float, yaw_rel: float) -> bool:

@@ -287,7 +287,14 @@ def run_warnings(mode: str, records: list[CycleRecord]) -> list[str]:
         w = r.status.site_warning
         if w and w not in seen:
             seen.append(w)
-    return out + seen
+    # A corridor option that stepped back (its self-check): said once per run, by kind.
+    stepped = {}
+    for r in records:
+        for part in r.status.option_warning.split("; "):
+            kind = part.split(":")[0] if part else ""
+            if kind and kind not in stepped:
+                stepped[kind] = f"t = {r.truth.t:.1f} s: {part}"
+    return out + seen + list(stepped.values())
 
 
 @dataclass

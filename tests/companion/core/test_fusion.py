@@ -431,9 +431,16 @@ def test_across_from_the_walls_replaces_the_pose_across_in_the_bearing() -> None
     from companion.core.fusion import landmark_observation
     from tests.companion.core.test_walls import _scan
 
-    def entry(across: str, scan: bool, scan_age_ms: int = 0) -> object:
+    def entry(across: str, scan: bool, scan_age_ms: int = 0, check_off: bool = False
+              ) -> object:
         s = site(across=across)
         fc = FusionCycle(s, "uwb")
+        if check_off:  # the wall check found the walls off the site's lines
+            from tests.companion.core.test_wallcheck import _drive
+
+            assert fc.walls is not None
+            _drive(fc.walls, 0.5, np.random.default_rng(2))
+            assert fc.walls.state == "off"
         fc.on_ranges(update(stamp(1) - 10_000_000, {"B": true_range(s, "B", 14.0, 1.27)}))
         fc.step(pose(0, 13.95, 1.77))  # the scan is turned with the latest pose's heading
         if scan:
@@ -449,6 +456,7 @@ def test_across_from_the_walls_replaces_the_pose_across_in_the_bearing() -> None
     walls = entry("walls", True)
     lm_pose = entry("pose", True)  # the paper's rule ignores the scan
     stale = entry("walls", True, scan_age_ms=900)  # older than range.max_age_s
+    checked_off = entry("walls", True, check_off=True)
     r_h = math.hypot(b.x - 14.0, b.y - 1.27)
     want = landmark_observation(b, Pose2D(stamp(1), 14.0, 1.27, 0.0), s.robot.tag_height_m,
                                 r_h, walls.translation_weight, 0.05)  # type: ignore[attr-defined]
@@ -456,6 +464,7 @@ def test_across_from_the_walls_replaces_the_pose_across_in_the_bearing() -> None
     assert walls.y == pytest.approx(want.y, abs=0.03)  # type: ignore[attr-defined]
     assert abs(lm_pose.y - walls.y) > 0.3  # type: ignore[attr-defined]
     assert stale.y == pytest.approx(lm_pose.y)  # type: ignore[attr-defined]
+    assert checked_off.y == pytest.approx(lm_pose.y)  # type: ignore[attr-defined]
 
 
 def test_a_scan_before_any_pose_or_with_across_pose_is_not_used() -> None:

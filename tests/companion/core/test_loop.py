@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 
+import numpy as np
 import pytest
 
 from companion.core.fusion import Pose2D
@@ -287,3 +288,34 @@ def test_a_non_finite_odometry_pose_is_a_companion_error_and_corrupts_nothing() 
     with pytest.raises(CompanionError, match="not finite"):
         loop.on_odometry(float("inf"), 0.0, 0.0)
     assert loop.on_odometry(0.2, 0.0, 0.0) == (0.2, 0.0, 0.0)
+
+
+def test_an_option_stepping_back_is_warned_once_and_carried_in_the_status() -> None:
+    from tests.companion.core.test_wallcheck import _drive
+
+    loop = fresh()  # the example site: both corridor options on
+    walls = loop.fusion.walls
+    assert walls is not None and loop.relay is not None
+    feed_range(loop, 0, 1)
+    out = cycle(loop, 0)
+    assert out is not None
+    st = out.status
+    assert (st.walls_check, st.scale_check, st.option_warning) == ("pending", "pending", "")
+    rng = np.random.default_rng(1)
+    _drive(walls, 0.5, rng)  # a pass at which the walls stand 0.5 m off the site's lines
+    outs = loop.on_pose(pose(1, 10.05), stamp(1))
+    warnings = [o for o in outs if isinstance(o, Notice) and o.level == "warning"]
+    assert len(warnings) == 1 and "across = walls stepped back" in warnings[0].text
+    out = first_published(outs)
+    assert out is not None and out.status.walls_check == "off"
+    assert out.status.walls_offset_m == pytest.approx(0.5, abs=0.05)
+    assert out.status.option_warning.startswith("across = walls: the walls are +0.")
+    assert "at anchor A" in out.status.option_warning
+    # Said once: the next cycles carry the reason without a new warning.
+    outs = loop.on_pose(pose(2, 10.1), stamp(2))
+    assert not [o for o in outs if isinstance(o, Notice)]
+    _drive(walls, 0.0, rng)
+    outs = loop.on_pose(pose(3, 10.15), stamp(3))
+    assert any(isinstance(o, Notice) and "back on" in o.text for o in outs)
+    out = first_published(outs)
+    assert out is not None and out.status.walls_check == "ok" and out.status.option_warning == ""

@@ -173,7 +173,7 @@ def test_the_check_says_pending_ok_and_off_with_the_reason() -> None:
     for k in (0.95, 1.25, 0.85, 1.2, 0.9, 1.3):
         travel = _segment(est, k, travel)
     assert est.check == "off" and est.scale == 1.0
-    assert "stepped back to 1" in est.reason and "0.950" in est.reason
+    assert "the relay applies 1" in est.reason and "0.950" in est.reason
     # Agreeing segments again: the latest window rules, the check clears.
     for _ in range(est.config.window):
         travel = _segment(est, 1.05, travel)

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from companion.core.wallcheck import WallCheck, fit_pass
+from companion.core.wallcheck import PassFit, WallCheck, fit_pass
 
 A_ALONG, A_ACROSS = 27.0, 2.4  # anchor A of the example site (its across coordinate)
 DZ = 1.7  # its height above the tag
@@ -138,3 +138,34 @@ def test_slope_noise_a_lean_standing_still_and_turning_suspend_nothing() -> None
     # Turning on the spot (heading 30 deg off the axis): not used.
     assert not any(_slopes(check, [5.0] * 100, start_m=41.0, yaw_rel=math.radians(30)))
     assert check.state == "pending"
+
+
+def test_after_a_turn_only_a_pass_within_on_m_resumes_the_walls() -> None:
+    rng = np.random.default_rng(12)
+    check = WallCheck()
+    _slopes(check, [0.0] * 100 + [2.5] * 40)
+    assert check.state == "suspended"
+    _drive(check, 0.2, rng)  # short of off_m, but the walls turned: not resumed
+    assert check.state == "off" and "turned" in check.reason
+    _drive(check, 0.02, rng)
+    assert check.state == "ok"
+
+
+def test_an_unsure_pass_far_off_turns_the_walls_off_but_never_on() -> None:
+    check = WallCheck()
+    fit = PassFit("A", 0.9, 0.2, 0.05, 80, True)  # 0.9 m, give or take 0.2 m
+    unsure_small = PassFit("A", 0.05, 0.2, 0.05, 80, True)
+    check._decide(unsure_small)
+    assert check.state == "pending"
+    check._decide(fit)
+    assert check.state == "off"
+    check._decide(unsure_small)
+    assert check.state == "off"
+
+
+def test_a_robot_parked_by_an_anchor_does_not_grow_the_pass() -> None:
+    check = WallCheck()
+    for _ in range(5000):
+        check.add_range("A", A_ALONG + 0.5, A_ALONG, A_ACROSS, DZ, 1.27, 2.05)
+    assert len(check._s) < check.config.max_samples
+    assert check.state == "pending"  # one place, one side: nothing to decide on
