@@ -37,6 +37,15 @@ silent for ``companion.odom_timeout_s`` after its first message makes every cycl
 publish an empty list with reason ``odom_stale`` (counted, ``odom_stale_cycles``) until it
 flows again: Cartographer, remapped to the relay, is getting no odometry either.
 
+Resuming after a restart (``companion.resume_timeout_s`` > 0): ``start`` first asks the
+robot's edge for the state the last companion left (``resume``; ``shared.keys.resume_state``,
+kept by the edge daemon) and hands it to ``CompanionLoop.restore``, so the odometry relay
+goes on from the last relayed pose with the scale estimate it had (the odometry
+Cartographer takes does not jump) and the fusion from its zone, side and range bias; with
+none (or one too old, or another robot's) it starts fresh and says so. The worker
+publishes the loop's ``ResumeState`` about once a second (``RESUME_PERIOD_NS``) and ``stop``
+once more at the end (``resume_published``; a state that does not decode: ``resume_bad``).
+
 Threading: Zenoh callbacks only enqueue (bytes, arrival time); one worker thread decodes,
 runs the loop and publishes, so the loop needs no lock. A queue half full sheds arriving
 poses (``/tf``, ``tracked_pose``; counted, ``pose_shed``), keeping the other half for
@@ -73,7 +82,14 @@ from companion.ros.scan import feed_scan
 from shared import keys
 from shared.config import SiteConfig
 from shared.errors import RecordError
-from shared.records import CompanionStatus, Reason, decode_health, decode_range_update
+from shared.records import (
+    CompanionStatus,
+    Reason,
+    ResumeState,
+    decode_health,
+    decode_range_update,
+    decode_resume_state,
+)
 from shared.records import encode as encode_record
 
 if TYPE_CHECKING:
@@ -85,6 +101,8 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 _STOP: Final = object()
+RESUME_PERIOD_NS: Final = 1_000_000_000
+"""Period of the ``ResumeState`` publication (companion clock)."""
 
 
 class AppConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -146,7 +164,11 @@ class CompanionApp:
         self._counters = {"queue_drops": 0, "cycle_errors": 0, "odom_relayed": 0,
                           "odom_errors": 0, "scans": 0, "scan_errors": 0, "scan_drops": 0,
                           "odom_out_of_order": 0, "scan_out_of_order": 0, "clock_steps": 0,
-                          "odom_stale_cycles": 0, "pose_shed": 0}
+                          "odom_stale_cycles": 0, "pose_shed": 0, "resume_bad": 0,
+                          "resume_published": 0}
+        self._resume_pub: Any = None
+        self._resume_at = 0  # companion clock of the last resume state published (worker)
+        self._resumed = False
         self._shed_at = max(1, site.companion.queue_size // 2)
         cc0 = site.companion
         self._odom_watch = StampWatch(round(cc0.odom_timeout_s * 1e9))
@@ -170,9 +192,13 @@ class CompanionApp:
 
     # ----------------------------------------------------------------- lifecycle
     def start(self) -> None:
-        """Declare the subscriptions, the bridge and the tokens; start the worker."""
+        """Resume (``resume``); declare the subscriptions, bridge and tokens; start the worker."""
         s = self._session
         robot = self.config.robot
+        # Before any subscription: no odometry is relayed before the relay knows where the
+        # last companion left it.
+        self.resume()
+        self._resume_pub = s.declare_publisher(keys.resume_state(robot))
         self._worker = threading.Thread(target=self._run, name="uwb-carto-worker", daemon=True)
         self._worker.start()
         self._status_pub = s.declare_publisher(keys.status(robot))
@@ -216,6 +242,75 @@ class CompanionApp:
             log.info("companion %s: across from the walls, scans on %r, lidar_pose %s", robot,
                      self._bridge.plan.scan_key, self.site.robot.lidar_pose)
 
+    def resume(self) -> ResumeState | None:
+        """Ask the robot's edge for the last companion's state and go on from it.
+
+        Queries ``shared.keys.resume_state`` (answered by the edge daemon,
+        ``edge.resume``) again every 0.1 s until a state arrives or
+        ``companion.resume_timeout_s`` passes (the edge's link may come a moment after this
+        session opens), then hands the newest valid one to ``CompanionLoop.restore``, which
+        takes it or says why not. No state, or none valid: the companion starts fresh and
+        says so. Called by ``start``; a state that does not decode is counted
+        (``resume_bad``) and logged, never fatal.
+
+        Returns:
+            The state taken, None when none was.
+        """
+        robot = self.config.robot
+        timeout = self.site.companion.resume_timeout_s
+        if timeout <= 0 or self._resumed:
+            return None
+        self._resumed = True
+        key = keys.resume_state(robot)
+        deadline = time.monotonic() + timeout
+        best: ResumeState | None = None
+        bad: list[str] = []
+        while best is None:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                break
+            try:
+                replies = list(self._session.get(key, timeout=max(0.05, left)))
+            except Exception as err:  # a closing session: start fresh
+                log.warning("companion %s: resume state query failed: %s", robot, err)
+                break
+            for reply in replies:
+                ok = reply.ok
+                if ok is None:
+                    continue
+                try:
+                    st = decode_resume_state(ok.payload.to_bytes())
+                except RecordError as err:
+                    self._count("resume_bad")
+                    bad.append(str(err))
+                    continue
+                if best is None or st.stamp_ns > best.stamp_ns:
+                    best = st
+            if best is None and not bad:
+                time.sleep(min(0.1, max(0.0, deadline - time.monotonic())))
+            elif best is None:
+                break
+        for why in bad[:3]:
+            log.warning("companion %s: resume state dropped: %s", robot, why)
+        if best is None:
+            log.info("companion %s: no resume state from the edge within %.1f s (%s): "
+                     "starting fresh", robot, timeout, key)
+            return None
+        notice = self.loop.restore(best, robot, self._clock())
+        self._emit([notice], self._clock())
+        return best if notice.level == "info" else None
+
+    def publish_resume_state(self) -> None:
+        """Publish the loop's ``ResumeState`` now (the worker, about 1 Hz; ``stop``, once)."""
+        pub = self._resume_pub
+        if pub is None:
+            return
+        try:
+            pub.put(encode_record(self.loop.resume_state(self.config.robot, self._clock())))
+            self._count("resume_published")
+        except Exception as err:
+            log.warning("resume state publication failed: %s", err)
+
     def stop(self, timeout_s: float = 2.0) -> None:
         """Undeclare everything and stop the worker (the session stays open)."""
         for h in self._handles:
@@ -234,6 +329,8 @@ class CompanionApp:
                     with contextlib.suppress(queue.Empty):
                         self._q.get_nowait()
             self._worker.join(timeout_s)
+            if not self._worker.is_alive():  # the loop is ours again: its last state
+                self.publish_resume_state()
             self._worker = None
         if self._bridge is not None:
             self._bridge.close()
@@ -245,6 +342,10 @@ class CompanionApp:
             with contextlib.suppress(Exception):
                 self._status_pub.undeclare()
             self._status_pub = None
+        if self._resume_pub is not None:
+            with contextlib.suppress(Exception):
+                self._resume_pub.undeclare()
+            self._resume_pub = None
 
     def counters(self) -> dict[str, int]:
         """The loop's counters, the shell's and the wall fixes (safe from any thread)."""
@@ -351,6 +452,9 @@ class CompanionApp:
             except Exception:  # the daemon must survive anything one message does
                 self._count("cycle_errors")
                 log.exception("companion: error handling a %s message", kind)
+            if now - self._resume_at >= RESUME_PERIOD_NS:
+                self._resume_at = now
+                self.publish_resume_state()
 
     def _handle(self, kind: str, payload: Any, now: int) -> list[Output]:
         loop, rec = self.loop, self.recorder

@@ -31,6 +31,11 @@ One asyncio ``TaskGroup`` runs:
   ``STOPPING=1``, stops reading (closes the source), drains the queue to
   Zenoh, then the session is closed, all within ``shutdown_timeout_s``.
 
+The companion's resume state (``keys.resume_state(robot)``): the Zenoh publisher also
+subscribes to it, keeps the latest valid one (``edge.resume.ResumeStore``) and answers
+queries on that key with it, so a companion started again resumes where the last one
+stopped (``companion.app``); a bad or foreign state is refused, counted and logged.
+
 The liveliness token ``keys.edge_alive(robot)`` is held from the session's
 opening to stop (also while the tag is unplugged: the edge is alive, its health
 says the source is down).
@@ -63,6 +68,7 @@ from collections.abc import Callable
 from typing import Any, Protocol
 
 from edge.errors import EdgeError, SourceError
+from edge.resume import ResumeStore
 from edge.sdnotify import Notifier, watchdog_period_s
 from edge.sources import DropOldestQueue, QueueClosed, Source, SourceExhausted, SourceFatal
 from shared import keys
@@ -159,6 +165,14 @@ class ZenohPublisher:
                 keys.health(robot), congestion_control=drop
             )
             self._token = self.session.liveliness().declare_token(keys.edge_alive(robot))
+            # The companion's resume state: kept here, answered to a companion started again.
+            self.resume = ResumeStore(robot)
+            self._resume_key = keys.resume_state(robot)
+            self._resume_log = Repeating(log, "companion resume state", 60.0)
+            self._resume_sub = self.session.declare_subscriber(
+                self._resume_key, self._on_resume_state)
+            self._resume_q = self.session.declare_queryable(
+                self._resume_key, self._on_resume_query)
         except Exception as err:
             self.session.close()  # type: ignore[no-untyped-call,unused-ignore]
             raise EdgeError(f"cannot declare Zenoh publishers: {err}") from err
@@ -166,6 +180,27 @@ class ZenohPublisher:
             BlockingSender(self._ranges.put, send_buffer, name="uwb-edge-ranges")
             if ranges_congestion == "block" else None
         )
+
+    def _on_resume_state(self, sample: Any) -> None:
+        # A Zenoh thread: never raise (bad bytes are the store's to refuse and count).
+        try:
+            why = self.resume.offer(sample.payload.to_bytes())
+        except Exception as err:
+            why = f"cannot read it: {err}"
+        if why is None:
+            if self.resume.accepted == 1:
+                log.info("companion resume state: the first kept (%s)", self._resume_key)
+            self._resume_log.cleared("states valid again")
+        else:
+            self._resume_log.failed(f"refused: {why}")
+
+    def _on_resume_query(self, query: Any) -> None:
+        try:
+            data = self.resume.answer()
+            if data is not None:
+                query.reply(self._resume_key, data)
+        except Exception as err:  # a query gone or a closing session: the next one retries
+            log.warning("companion resume state: reply failed: %s", err)
 
     @property
     def drops(self) -> int:
@@ -196,7 +231,7 @@ class ZenohPublisher:
         """Let the sender's buffer leave (bounded wait), undeclare, close the session."""
         if self.sender is not None and not self.sender.drain(CLOSE_DRAIN_S):
             log.warning("closing: %d range records not sent (link blocked)", len(self.sender))
-        for what in (self._token, self._ranges, self._health):
+        for what in (self._resume_q, self._resume_sub, self._token, self._ranges, self._health):
             with contextlib.suppress(Exception):
                 what.undeclare()  # type: ignore[no-untyped-call,unused-ignore]
         self.session.close()  # type: ignore[no-untyped-call,unused-ignore]

@@ -553,6 +553,12 @@ class CompanionConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         odom_out_topic: Where the relay publishes the rescaled odometry (Cartographer's
             ``odom`` is remapped to it); must differ from ``odom_in_topic``.
         scan_topic: The robot's 2D LiDAR the wall fit reads (``fusion.across = "walls"``).
+        resume_timeout_s: At start, how long to ask the robot's edge for the state the
+            last companion left (``shared.records.ResumeState``: the odometry relay, the
+            scale estimate, zone, side, range bias) before starting fresh; 0 = never ask.
+        resume_max_age_s: A saved state older (or newer) than this by the companion's
+            clock is not resumed from: the companion was down long enough for the robot's
+            zone, side and odometry to have moved on by more than the state can bridge.
     """
 
     mode: Literal["baseline", "uwb", "ai"] = "uwb"
@@ -572,6 +578,8 @@ class CompanionConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     odom_in_topic: _Topic = "odom"
     odom_out_topic: _Topic = "odom_scaled"
     scan_topic: _Topic = "scan"
+    resume_timeout_s: _NonNegative = 1.0
+    resume_max_age_s: _Positive = 30.0
 
 
 CartographerOptionValue = float | int | bool | str

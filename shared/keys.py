@@ -49,6 +49,15 @@ def companion_alive(robot: str) -> str:
     return f"{PREFIX}/{check_robot(robot)}/companion/alive"
 
 
+def resume_state(robot: str) -> str:
+    """Key of the companion's ``ResumeState`` (about 1 Hz).
+
+    The companion publishes on it; the robot's edge daemon subscribes, keeps the latest and
+    answers queries on the same key, which a companion started again asks at start.
+    """
+    return f"{PREFIX}/{check_robot(robot)}/companion/state"
+
+
 def sim_truth(robot: str) -> str:
     """Key of the simulator's true pose (``geometry_msgs/PoseStamped`` CDR, site frame).
 

@@ -15,8 +15,9 @@ from __future__ import annotations
 
 import enum
 import math
+import re
 from enum import StrEnum
-from typing import Final, TypeVar
+from typing import Annotated, Final, TypeVar
 
 import msgspec
 
@@ -353,16 +354,216 @@ class CompanionStatus(msgspec.Struct, array_like=True, frozen=True, tag="s", tag
     odometry_segments: int = 0
 
 
-Record = RangeUpdate | EdgeHealth | CompanionStatus
+RESUME_FORMAT: Final = 1
+"""Format version of ``ResumeState``'s content: a state of another format is refused (the
+meaning of its parts changed), whatever the schema version says."""
+
+_MAX_SEGMENTS: Final = 2048
+_MAX_SAMPLES: Final = 4096
+_MAX_ANCHORS: Final = 64
+_MAX_FITS: Final = 1024
+_Pose = tuple[float, float, float]
+
+
+class SegmentState(msgspec.Struct, array_like=True, frozen=True):
+    """One kept segment of the odometry-scale estimator (``companion.core.odomscale.Segment``).
+
+    Attributes:
+        anchor: The anchor ranged to.
+        k: Fitted scale (true / reported distance).
+        span_m: Raw odometry travel it spans (m).
+        samples: Samples kept after outlier rejection.
+        rms_m: RMS residual of the fit (m).
+    """
+
+    anchor: str
+    k: float
+    span_m: float
+    samples: int
+    rms_m: float
+
+
+class OpenSegmentState(msgspec.Struct, array_like=True, frozen=True):
+    """The segment the scale estimator is still collecting.
+
+    Attributes:
+        anchor: The anchor ranged to.
+        yaw0: Raw heading at the segment's start (rad).
+        slope_sign: Sign of the along offset's slope once known, 0 before.
+        travel_m: Raw travel of each sample (m).
+        along_m: Along offset of each sample (m), as many as ``travel_m``.
+    """
+
+    anchor: str
+    yaw0: float
+    slope_sign: int
+    travel_m: Annotated[tuple[float, ...], msgspec.Meta(max_length=_MAX_SAMPLES)]
+    along_m: Annotated[tuple[float, ...], msgspec.Meta(max_length=_MAX_SAMPLES)]
+
+
+class ScaleState(msgspec.Struct, array_like=True, frozen=True):
+    """What ``companion.core.odomscale.ScaleEstimator`` needs to go on: its segments, not a scale.
+
+    Attributes:
+        segments: The kept segments (the newest ``_MAX_SEGMENTS``), oldest first.
+        rejected: Segments fitted and rejected so far.
+        open: The segment being collected, None when none is open.
+    """
+
+    segments: Annotated[tuple[SegmentState, ...], msgspec.Meta(max_length=_MAX_SEGMENTS)]
+    rejected: int
+    open: OpenSegmentState | None = None
+
+
+class RelayOdometryState(msgspec.Struct, array_like=True, frozen=True):
+    """The odometry relay's continuity (``companion.core.odomscale.OdometryRelay``).
+
+    Attributes:
+        raw: The last raw odometry pose (x, y, yaw; odom frame).
+        out: The last relayed pose; a resumed relay goes on from it.
+        travel_m: Cumulative raw forward travel (m).
+        scale: The scale estimator's state.
+    """
+
+    raw: _Pose
+    out: _Pose
+    travel_m: float
+    scale: ScaleState
+
+
+class ZoneResume(msgspec.Struct, array_like=True, frozen=True):
+    """The zone selector's state (``companion.core.zones``).
+
+    Attributes:
+        zone: The active zone's name.
+        since: Cycles since the last switch (the landmark ramp and the cooldown).
+        switches: Anchor switches so far.
+        glitches: Pose glitches rejected so far.
+    """
+
+    zone: str
+    since: int
+    switches: int
+    glitches: int
+
+
+class SideResume(msgspec.Struct, array_like=True, frozen=True):
+    """The side tracker's state (``companion.core.drift.SideTracker``).
+
+    Attributes:
+        offset_m: Along offset fix − pose of the last fix (m).
+        uncertainty_m: Its uncertainty now (m).
+        last_along_m: The last pose's along coordinate (m), None before one.
+    """
+
+    offset_m: float
+    uncertainty_m: float
+    last_along_m: float | None
+
+
+class RangeSideAnchor(msgspec.Struct, array_like=True, frozen=True):
+    """One anchor of the range-slope side estimate (``companion.core.rangeside``).
+
+    Attributes:
+        anchor: Anchor id.
+        side: +1, -1 or 0 (unknown).
+        slope: Last fitted slope (NaN when none).
+        fixed_at_m: Jump-free along coordinate of the last confident fit (NaN when none).
+        offset_then_m: The along offset then (m).
+        samples: (jump-free along, horizontal range) samples, oldest first.
+    """
+
+    anchor: str
+    side: int
+    slope: float
+    fixed_at_m: float
+    offset_then_m: float
+    samples: Annotated[tuple[tuple[float, float], ...], msgspec.Meta(max_length=_MAX_SAMPLES)]
+
+
+class RangeSideState(msgspec.Struct, array_like=True, frozen=True):
+    """The range-slope side estimate's state.
+
+    Attributes:
+        along_m: The jump-free along coordinate (m).
+        last_along_m: The last pose's along coordinate, None before one.
+        anchors: Per anchor.
+    """
+
+    along_m: float
+    last_along_m: float | None
+    anchors: Annotated[tuple[RangeSideAnchor, ...], msgspec.Meta(max_length=_MAX_ANCHORS)]
+
+
+class BiasAnchor(msgspec.Struct, array_like=True, frozen=True):
+    """One anchor's accepted range-bias passes (``companion.core.rangebias``).
+
+    Attributes:
+        anchor: Anchor id.
+        fits: The offset each accepted pass implied (m), oldest first.
+        rejected: Passes dropped.
+    """
+
+    anchor: str
+    fits: Annotated[tuple[float, ...], msgspec.Meta(max_length=_MAX_FITS)]
+    rejected: int
+
+
+class FusionResume(msgspec.Struct, array_like=True, frozen=True):
+    """The parts of the fusion cycle that shape the landmarks published next.
+
+    Attributes:
+        zone: The zone selector's state, None before the first pose.
+        side: The side tracker's state.
+        range_side: The range-slope side estimate's state.
+        bias: Per-anchor range-bias passes (``fusion.range_bias = "estimate"``; else empty).
+    """
+
+    zone: ZoneResume | None
+    side: SideResume
+    range_side: RangeSideState
+    bias: Annotated[tuple[BiasAnchor, ...], msgspec.Meta(max_length=_MAX_ANCHORS)] = ()
+
+
+class ResumeState(msgspec.Struct, array_like=True, frozen=True, tag="c", tag_field="k"):
+    """What a restarted companion needs to go on without a jump (``companion.core.loop``).
+
+    The companion publishes it about once a second (and when it stops) on
+    ``shared.keys.resume_state``; the robot's edge daemon keeps the latest and answers a
+    query for it, so a companion started again (a crash, a new laptop) finds it in the
+    stream, not in a file. ``decode_resume_state`` checks its content.
+
+    Attributes:
+        v: Schema major version.
+        format: ``RESUME_FORMAT`` of the companion that made it.
+        robot: Robot id; a state of another robot is refused.
+        stamp_ns: The companion's clock when it was made (ns): its age decides whether
+            it is still worth resuming from.
+        seq: Sequence number of the states of one companion run.
+        relay: The odometry relay's state, None when the relay is off or saw no pose.
+        fusion: The fusion cycle's state.
+    """
+
+    v: int
+    format: int
+    robot: str
+    stamp_ns: int
+    seq: int
+    relay: RelayOdometryState | None
+    fusion: FusionResume | None
+
+
+Record = RangeUpdate | EdgeHealth | CompanionStatus | ResumeState
 """Any record that travels on the wire."""
 
-_T = TypeVar("_T", RangeUpdate, EdgeHealth, CompanionStatus)
+_T = TypeVar("_T", RangeUpdate, EdgeHealth, CompanionStatus, ResumeState)
 
 _ENCODER: Final = msgspec.msgpack.Encoder()
 _DECODER: Final = msgspec.msgpack.Decoder(Record)
 _RANGE_DECODER: Final = msgspec.msgpack.Decoder(RangeUpdate)
 _HEALTH_DECODER: Final = msgspec.msgpack.Decoder(EdgeHealth)
 _STATUS_DECODER: Final = msgspec.msgpack.Decoder(CompanionStatus)
+_RESUME_DECODER: Final = msgspec.msgpack.Decoder(ResumeState)
 
 
 def encode(record: Record) -> bytes:
@@ -416,3 +617,109 @@ def decode_health(data: bytes | memoryview) -> EdgeHealth:
 def decode_status(data: bytes | memoryview) -> CompanionStatus:
     """Decode a ``CompanionStatus``; any other record is an error (``RecordError``)."""
     return _decode_as(_STATUS_DECODER, data)
+
+
+def _field_path(tp: object, path: str) -> str:
+    """``$[5][0][2]`` of an array-like record turned into its field names (``relay.raw[2]``)."""
+    import msgspec.inspect
+
+    info: object = msgspec.inspect.type_info(tp)  # type: ignore[arg-type]
+    out: list[str] = []
+    for idx in (int(i) for i in re.findall(r"\[(\d+)\]", path)):
+        while isinstance(info, msgspec.inspect.UnionType):  # X | None: the struct
+            info = next((t for t in info.types if not isinstance(t, msgspec.inspect.NoneType)),
+                        info.types[0])
+        if isinstance(info, msgspec.inspect.StructType):
+            fields = info.fields
+            k = idx - (1 if info.tag is not None else 0)  # the tag takes the first place
+            if not 0 <= k < len(fields):
+                out.append(f"[{idx}]")
+                break
+            out.append(("." if out else "") + fields[k].name)
+            info = fields[k].type
+        elif isinstance(info, msgspec.inspect.VarTupleType | msgspec.inspect.ListType):
+            out.append(f"[{idx}]")
+            info = info.item_type
+        elif isinstance(info, msgspec.inspect.TupleType) and idx < len(info.item_types):
+            out.append(f"[{idx}]")
+            info = info.item_types[idx]
+        else:
+            out.append(f"[{idx}]")
+            break
+    return "".join(out) or "the record"
+
+
+def _finite(name: str, *values: float) -> None:
+    if not all(math.isfinite(x) for x in values):
+        raise RecordError(f"ResumeState: {name} is not finite ({values})")
+
+
+def check_resume_state(state: ResumeState) -> ResumeState:
+    """Check what the types cannot: finite poses and travel, consistent sample lists.
+
+    Raises:
+        RecordError: naming the field (and the format version of another build).
+    """
+    if state.format != RESUME_FORMAT:
+        raise RecordError(f"ResumeState: format {state.format}, this build resumes from format "
+                          f"{RESUME_FORMAT}")
+    r = state.relay
+    if r is not None:
+        _finite("relay.raw", *r.raw)
+        _finite("relay.out", *r.out)
+        _finite("relay.travel_m", r.travel_m)
+        for i, sg in enumerate(r.scale.segments):
+            _finite(f"relay.scale.segments[{i}]", sg.k, sg.span_m, sg.rms_m)
+            if not (sg.k > 0.0 and sg.span_m > 0.0 and sg.samples > 0 and sg.rms_m >= 0.0):
+                raise RecordError(f"ResumeState: relay.scale.segments[{i}] is not a fitted "
+                                  f"segment (k {sg.k}, span {sg.span_m} m, {sg.samples} samples)")
+        o = r.scale.open
+        if o is not None:
+            if len(o.travel_m) != len(o.along_m):
+                raise RecordError(
+                    f"ResumeState: relay.scale.open has {len(o.travel_m)} travel_m and "
+                    f"{len(o.along_m)} along_m samples")
+            _finite("relay.scale.open.yaw0", o.yaw0)
+            _finite("relay.scale.open.travel_m", *o.travel_m)
+            _finite("relay.scale.open.along_m", *o.along_m)
+            if o.slope_sign not in (-1, 0, 1):
+                raise RecordError(f"ResumeState: relay.scale.open.slope_sign {o.slope_sign}")
+    f = state.fusion
+    if f is not None:
+        _finite("fusion.side", f.side.offset_m, f.side.uncertainty_m)
+        if f.side.last_along_m is not None:
+            _finite("fusion.side.last_along_m", f.side.last_along_m)
+        rs = f.range_side
+        _finite("fusion.range_side.along_m", rs.along_m)
+        for a in rs.anchors:
+            if a.side not in (-1, 0, 1):
+                raise RecordError(f"ResumeState: fusion.range_side anchor {a.anchor!r} side "
+                                  f"{a.side}")
+            for s_m, r_m in a.samples:
+                _finite(f"fusion.range_side anchor {a.anchor!r} samples", s_m, r_m)
+        for b in f.bias:
+            _finite(f"fusion.bias anchor {b.anchor!r} fits", *b.fits)
+        if f.zone is not None and f.zone.since < 0:
+            raise RecordError(f"ResumeState: fusion.zone.since {f.zone.since} < 0")
+    return state
+
+
+def decode_resume_state(data: bytes | memoryview) -> ResumeState:
+    """Decode and check a ``ResumeState`` (``check_resume_state``).
+
+    Raises:
+        RecordError: another record, malformed, another schema or format version, or a
+            content check failed; the message names the field.
+    """
+    try:
+        record = _RESUME_DECODER.decode(data)
+    except msgspec.ValidationError as err:
+        text = str(err)
+        where = text.rsplit(" - at ", 1)
+        if len(where) == 2:
+            text = f"{where[0]} (field {_field_path(ResumeState, where[1])})"
+        raise RecordError(f"undecodable ResumeState ({len(data)} bytes): {text}") from err
+    except msgspec.DecodeError as err:
+        raise RecordError(f"undecodable ResumeState ({len(data)} bytes): {err}") from err
+    _check_version(record)
+    return check_resume_state(record)

@@ -26,6 +26,8 @@ import math
 from collections import deque
 from dataclasses import dataclass
 
+from shared.records import SideResume
+
 
 def horizontal_range(slant_m: float, dz_m: float) -> tuple[float, bool]:
     """Reduce a slant range to the horizontal plane.
@@ -231,3 +233,11 @@ class SideTracker:
     def offset_m(self) -> float:
         """The current offset ``fix − pose`` (m)."""
         return self._offset
+
+    def state(self) -> SideResume:
+        """The tracker's state to resume from (``restore``)."""
+        return SideResume(self._offset, self._u, self._last)
+
+    def restore(self, state: SideResume) -> None:
+        """Go on from a saved state: the next pose's travel since it adds uncertainty."""
+        self._offset, self._u, self._last = state.offset_m, state.uncertainty_m, state.last_along_m

@@ -141,13 +141,21 @@ from companion.core.rangeside import RangeSide
 from companion.core.stepguard import StepGuard
 from companion.core.walls import WallFix, WallsConfig, across_from_scan
 from companion.core.weights import compute_weight, geometry_factor
-from companion.core.zones import ZoneMap, ZoneSelector, ZoneState, make_zone_selector
+from companion.core.zones import (
+    NearestAnchorSelector,
+    ZoneMap,
+    ZoneSelector,
+    ZoneState,
+    ZoneTracker,
+    make_zone_selector,
+)
 from shared.config import AnchorConfig, SiteConfig
 from shared.errors import ConfigError
 from shared.records import (
     SCHEMA_VERSION,
     AnchorRange,
     CompanionStatus,
+    FusionResume,
     RangeFlag,
     RangeUpdate,
     Reason,
@@ -681,6 +689,44 @@ class FusionCycle:
         z = self._zones.current
         src = "off" if self.mode != "ai" else "fallback:" + reason
         return FusionOutput((), self._status(pose, z.name if z else "", None, reason, src), None)
+
+    # ----------------------------------------------------------------- resuming
+    def resume_state(self) -> FusionResume:
+        """The state that shapes the next landmarks: zone, side tracker, range side, bias.
+
+        ``restore`` in a new cycle (a restarted companion) makes its next cycles judge the
+        zone, the anchor's side and the range offsets as this one would have.
+        """
+        zones = self._zones
+        zone = zones.state() if isinstance(zones, ZoneTracker | NearestAnchorSelector) else None
+        return FusionResume(zone, self._side.state(), self._rside.state(),
+                            self._bias.state() if self._bias is not None else ())
+
+    def restore(self, state: FusionResume) -> list[str]:
+        """Take a saved state (``resume_state``) before the first pose; what was left out.
+
+        Returns:
+            One line per part not taken (a zone this site does not have, a custom zone
+            selector, anchors this site does not have); empty when all was.
+        """
+        left: list[str] = []
+        zones = self._zones
+        if state.zone is not None:
+            if not isinstance(zones, ZoneTracker | NearestAnchorSelector):
+                left.append("the zone (a custom zone selector)")
+            elif not zones.restore(state.zone):
+                left.append(f"the zone: this site has no zone {state.zone.zone!r}")
+        self._side.restore(state.side)
+        rs = state.range_side
+        unknown = sorted(({a.anchor for a in rs.anchors} | {b.anchor for b in state.bias})
+                         - set(self._anchors))
+        if unknown:
+            left.append(f"the side and bias of anchors {unknown}: not anchors of this site")
+        self._rside.restore(msgspec.structs.replace(
+            rs, anchors=tuple(a for a in rs.anchors if a.anchor in self._anchors)))
+        if self._bias is not None:
+            self._bias.restore(tuple(b for b in state.bias if b.anchor in self._anchors))
+        return left
 
     def step(
         self,

@@ -51,6 +51,14 @@ record while it lasts, within ``UNKNOWN_IDS_AFTER_S`` of its start:
 ``summary_warnings`` says at the end of a run what went wrong for all of it (a landmark
 mode that published no landmark at all, each site warning raised).
 
+Resuming (``resume_state`` / ``restore``). The loop's ``shared.records.ResumeState`` carries
+what a companion started after this one needs so that what Cartographer gets does not jump:
+the odometry relay (last raw and relayed poses, travel, the scale estimator's segments) and
+the fusion's zone, side tracker, range-slope sides and range bias. ``restore`` takes one
+before the first odometry pose and cycle, for the same robot and within
+``companion.resume_max_age_s``; otherwise it changes nothing and says why (counted,
+``resume_refused``; ``resumed`` when taken).
+
 Status. Every status record is built by ``companion.core.fusion.make_status``; the fusion
 cycle fills the cycle's fields and this loop adds its own once, in ``_publish``
 (``seq``, the edge and clock health, the rates, the bridge). The fields are documented
@@ -69,7 +77,15 @@ from companion.core.fusion import FusionCycle, LandmarkObservation, Mode, Pose2D
 from companion.core.odomscale import OdometryRelay
 from companion.errors import CompanionError
 from shared.config import SiteConfig
-from shared.records import CompanionStatus, EdgeHealth, RangeUpdate, Reason
+from shared.records import (
+    RESUME_FORMAT,
+    SCHEMA_VERSION,
+    CompanionStatus,
+    EdgeHealth,
+    RangeUpdate,
+    Reason,
+    ResumeState,
+)
 
 if TYPE_CHECKING:
     import numpy as np
@@ -79,7 +95,7 @@ if TYPE_CHECKING:
 
 COUNTERS: Final = (
     "ranges", "decode_errors", "out_of_order", "seq_gaps", "edge_restarts", "tf_errors",
-    "pose_errors", "cycles", "landmark_lists", "nonempty_lists",
+    "pose_errors", "cycles", "landmark_lists", "nonempty_lists", "resumed", "resume_refused",
 )
 """The loop's counters (``CompanionLoop.counters``)."""
 UNKNOWN_IDS_AFTER_S: Final = 3.0
@@ -248,6 +264,7 @@ class CompanionLoop:
         shells subscribe to the robot's scans, and a replay feeds the recorded ones, only
         then."""
         self._anchor_y = {a.id: a.y for a in site.anchors}
+        self._resume_seq = 0
 
     @property
     def odometry_scale(self) -> float:
@@ -288,6 +305,65 @@ class CompanionLoop:
     def counters(self) -> dict[str, int]:
         """A copy of the counters (``COUNTERS``)."""
         return dict(self._counters)
+
+    # ----------------------------------------------------------------- resuming
+    def resume_state(self, robot: str, now_ns: int) -> ResumeState:
+        """What a companion started after this one needs to go on (``restore``).
+
+        Args:
+            robot: The robot id the state is for (a restarted companion checks it).
+            now_ns: The companion clock: the state's stamp, which its age is judged by.
+        """
+        self._resume_seq += 1
+        relay = self.relay.state() if self.relay is not None else None
+        return ResumeState(SCHEMA_VERSION, RESUME_FORMAT, robot, now_ns, self._resume_seq,
+                           relay, self.fusion.resume_state())
+
+    def restore(self, state: ResumeState, robot: str, now_ns: int) -> Notice:
+        """Go on from the state a previous companion left, or say why not.
+
+        Taken only before this loop has relayed odometry or run a cycle, for the same
+        robot, and when not older (nor newer) than ``companion.resume_max_age_s``. Then
+        the odometry relay goes on from the saved relayed pose with the saved scale
+        estimate, so the odometry Cartographer takes does not jump, and the fusion cycle
+        from the saved zone, side and range bias (``FusionCycle.restore``). A refused
+        state is counted (``resume_refused``) and changes nothing.
+
+        Returns:
+            An ``info`` notice saying what was taken, or a ``warning`` saying why nothing was.
+        """
+        why = None
+        age_s = (now_ns - state.stamp_ns) / 1e9
+        limit = self.config.resume_max_age_s
+        if state.robot != robot:
+            why = f"it is robot {state.robot!r}'s, this companion is robot {robot!r}'s"
+        elif not -limit <= age_s <= limit:
+            why = (f"it is {age_s:.1f} s old (companion.resume_max_age_s {limit:g} s)"
+                   if age_s > 0 else f"it is stamped {-age_s:.1f} s ahead of this clock")
+        elif self._counters["cycles"] or (self.relay is not None and self.relay.started):
+            why = "this companion has run already"
+        if why is not None:
+            self._counters["resume_refused"] += 1
+            return Notice("warning", f"resume state refused: {why}; starting fresh")
+        said = [f"resuming from the state of {age_s:.1f} s ago"]
+        relay = self.relay
+        if relay is not None and state.relay is not None:
+            try:
+                relay.restore(state.relay)
+            except ValueError as err:  # checked on decode; a state made in-process too
+                self._counters["resume_refused"] += 1
+                return Notice("warning", f"resume state refused: {err}; starting fresh")
+            said.append(f"odometry relay at scale {relay.estimator.scale:.4f} from "
+                        f"{len(relay.estimator.segments)} segments")
+        elif relay is not None:
+            said.append("no odometry relay state in it: the relay starts fresh")
+        if state.fusion is not None:
+            left = self.fusion.restore(state.fusion)
+            z = state.fusion.zone
+            said.append(f"zone {z.zone}" if z is not None else "no zone yet")
+            said += [f"not taken: {x}" for x in left]
+        self._counters["resumed"] += 1
+        return Notice("info", "; ".join(said))
 
     # ----------------------------------------------------------------- edge inputs
     def on_decode_error(self, what: str) -> list[Output]:

@@ -26,6 +26,13 @@ would otherwise rescale the odometry wrongly for tens of metres.
 The relay. ``OdometryRelay`` re-integrates the raw odometry with the translation of each
 increment multiplied by the current scale (rotation untouched), so the odometry
 Cartographer receives is continuous when the scale changes: only later motion is rescaled.
+
+Resuming. ``OdometryRelay.state`` / ``restore`` (and ``ScaleEstimator``'s) carry the relay
+across a companion restart as a ``shared.records.RelayOdometryState``: the last raw and
+relayed poses, the travel, and the estimator's segments (kept and open, not just the scale,
+so it goes on estimating as it would have). A restored relay treats its first pose as the
+next increment from the saved raw pose, so the relayed odometry goes on from the saved
+relayed pose instead of jumping to the raw one.
 """
 
 from __future__ import annotations
@@ -34,6 +41,13 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+
+from shared.records import (
+    OpenSegmentState,
+    RelayOdometryState,
+    ScaleState,
+    SegmentState,
+)
 
 __all__ = ["OdometryRelay", "ScaleConfig", "ScaleEstimator", "Segment", "scale_increment"]
 
@@ -156,6 +170,35 @@ class ScaleEstimator:
     def finish(self) -> None:
         """Fit the open segment (at the end of a run)."""
         self._close()
+
+    def state(self, max_segments: int = 2048, max_samples: int = 4096) -> ScaleState:
+        """Everything the estimator needs to go on (``restore``): segments and open samples.
+
+        Args:
+            max_segments: Only the newest this many kept segments (the record's bound).
+            max_samples: Only the newest this many samples of the open segment.
+        """
+        segs = tuple(SegmentState(g.anchor, g.k, g.span_m, g.samples, g.rms_m)
+                     for g in self.segments[-max_segments:])
+        open_ = None
+        if self._anchor is not None and self._d:
+            open_ = OpenSegmentState(self._anchor, self._yaw0, self._slope_sign,
+                                     tuple(self._d[-max_samples:]),
+                                     tuple(self._u[-max_samples:]))
+        return ScaleState(segs, self.rejected, open_)
+
+    def restore(self, state: ScaleState) -> None:
+        """Replace this estimator's segments and open samples with ``state``'s."""
+        self.segments = [Segment(g.anchor, g.k, g.span_m, g.samples, g.rms_m)
+                         for g in state.segments]
+        self.rejected = state.rejected
+        o = state.open
+        if o is None or not o.travel_m:
+            self._anchor, self._d, self._u, self._yaw0, self._slope_sign = None, [], [], 0.0, 0
+        else:
+            self._anchor, self._yaw0, self._slope_sign = o.anchor, o.yaw0, o.slope_sign
+            self._d, self._u = list(o.travel_m), list(o.along_m)
+        self._cache = None
 
     def _close(self) -> None:
         cfg = self.config
@@ -291,3 +334,32 @@ class OdometryRelay:
     def yaw(self) -> float:
         """The latest raw heading (0 before the first pose)."""
         return self._raw[2] if self._raw is not None else 0.0
+
+    @property
+    def started(self) -> bool:
+        """Whether the relay has a pose (relayed one, or restored one)."""
+        return self._raw is not None
+
+    def state(self) -> RelayOdometryState | None:
+        """The relay's state to resume from (``restore``); None before the first pose."""
+        if self._raw is None:
+            return None
+        return RelayOdometryState(self._raw, self._out, self.travel_m, self.estimator.state())
+
+    def restore(self, state: RelayOdometryState) -> None:
+        """Go on from a saved state: the next pose is an increment from ``state.raw``.
+
+        The relayed pose after it is ``state.out`` plus that increment with its translation
+        scaled, so the relayed trajectory continues the saved one.
+
+        Raises:
+            ValueError: this relay has relayed a pose already (its own trajectory would
+                be cut), or the state's poses are not finite.
+        """
+        if self._raw is not None:
+            raise ValueError("the relay has relayed odometry already: restore only a fresh one")
+        if not all(math.isfinite(v) for v in (*state.raw, *state.out, state.travel_m)):
+            raise ValueError("the saved relay state is not finite")
+        self.estimator.restore(state.scale)
+        self._raw, self._out = state.raw, state.out
+        self.travel_m = state.travel_m

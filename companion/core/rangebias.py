@@ -31,6 +31,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from shared.records import BiasAnchor
+
 _MIN_SAMPLES = 12
 _GN_ITERATIONS = 12
 
@@ -116,6 +118,19 @@ class RangeBias:
         """Accepted and dropped passes of ``anchor``."""
         st = self._anchors.get(anchor)
         return (0, 0) if st is None else (len(st.fits), st.rejected)
+
+    def state(self, max_fits: int = 1024) -> tuple[BiasAnchor, ...]:
+        """Each anchor's accepted passes (the newest ``max_fits``) and dropped count.
+
+        The pass being collected is not kept: a resumed estimator starts a new one.
+        """
+        return tuple(BiasAnchor(a, tuple(st.fits[-max_fits:]), st.rejected)
+                     for a, st in self._anchors.items())
+
+    def restore(self, state: tuple[BiasAnchor, ...]) -> None:
+        """Replace the accepted passes with ``state``'s (``bias`` then says what it said)."""
+        self._anchors = {b.anchor: _AnchorState(fits=list(b.fits), rejected=b.rejected)
+                         for b in state}
 
     def add(self, anchor: str, along_m: float, range_m: float, closest_m: float) -> PassFit | None:
         """One new slant range of ``anchor``.

@@ -33,6 +33,8 @@ import math
 from collections import deque
 from dataclasses import dataclass, field
 
+from shared.records import RangeSideAnchor, RangeSideState
+
 _MIN_SAMPLES = 5
 
 
@@ -107,6 +109,22 @@ class RangeSide:
             if abs(step) <= max_step_m:
                 self._s += step
         self._last_along = along_m
+
+    def state(self) -> RangeSideState:
+        """The estimator's state to resume from (``restore``)."""
+        return RangeSideState(self._s, self._last_along, tuple(
+            RangeSideAnchor(a, st.side, st.slope, st.fixed_at, st.offset_then,
+                            tuple(st.samples)) for a, st in self._anchors.items()))
+
+    def restore(self, state: RangeSideState) -> None:
+        """Go on from a saved state (the next pose's step from ``last_along_m`` is travel)."""
+        self._s, self._last_along = state.along_m, state.last_along_m
+        self._anchors = {}
+        for a in state.anchors:
+            st = _AnchorState(side=a.side, slope=a.slope, fixed_at=a.fixed_at_m,
+                              offset_then=a.offset_then_m)
+            st.samples.extend(a.samples)  # its maxlen keeps the newest
+            self._anchors[a.anchor] = st
 
     def add(self, anchor: str, horizontal_range_m: float) -> None:
         """A new horizontal range of ``anchor`` at the current pose."""

@@ -36,6 +36,7 @@ from dataclasses import dataclass
 from typing import Protocol
 
 from shared.config import SiteConfig
+from shared.records import ZoneResume
 
 _log = logging.getLogger(__name__)
 
@@ -154,6 +155,23 @@ class ZoneTracker:
     def current(self) -> Zone | None:
         """The active zone, None before the first update."""
         return self._current
+
+    def state(self) -> ZoneResume | None:
+        """The tracker's state to resume from (``restore``); None before the first update."""
+        cur = self._current
+        if cur is None:
+            return None
+        return ZoneResume(cur.name, self._since, self._switches, self._glitches)
+
+    def restore(self, state: ZoneResume) -> bool:
+        """Take the active zone and counts of ``state``; False (unchanged) for an unknown zone."""
+        zone = next((z for z in self.map.zones if z.name == state.zone), None)
+        if zone is None:
+            return False
+        self._current, self._since = zone, state.since
+        self._switches, self._glitches = state.switches, state.glitches
+        self._jump_zone, self._jump_cycles = None, 0
+        return True
 
     def _past_boundary(self, cur: Zone, target: Zone, along: float) -> bool:
         if target.index > cur.index:
@@ -276,6 +294,19 @@ class NearestAnchorSelector:
     def current(self) -> Zone | None:
         """The active zone, None before the first update."""
         return self._current
+
+    def state(self) -> ZoneResume | None:
+        """The selector's state to resume from (``restore``); None before the first update."""
+        cur = self._current
+        return None if cur is None else ZoneResume(cur.name, self._since, self._switches, 0)
+
+    def restore(self, state: ZoneResume) -> bool:
+        """Take the active zone and counts of ``state``; False (unchanged) for an unknown zone."""
+        zone = next((z for z in self.zones if z.name == state.zone), None)
+        if zone is None:
+            return False
+        self._current, self._since, self._switches = zone, state.since, state.switches
+        return True
 
     def distances(self, x: float, y: float) -> tuple[float, ...]:
         """Horizontal distance from ``(x, y)`` to each zone's anchor, in zone order."""

@@ -11,6 +11,7 @@ def test_keys_pinned() -> None:
     assert keys.health("bot1") == "uwbcarto/bot1/edge/health"
     assert keys.status("bot1") == "uwbcarto/bot1/companion/status"
     assert keys.edge_alive("bot1") == "uwbcarto/bot1/edge/alive"
+    assert keys.resume_state("bot1") == "uwbcarto/bot1/companion/state"
 
 
 @pytest.mark.parametrize("bad", ["", "a/b", "a*", "x$y", "q?", "#"])
