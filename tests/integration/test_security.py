@@ -482,6 +482,54 @@ def test_legitimate_edge_and_companion_work(site: Site, router: int, sessions: l
     assert alive_in.wait_for(lambda items: any(kind == "SampleKind.DELETE" for _, kind, _ in items))
 
 
+def test_resume_state_goes_to_the_edge_and_back_to_the_companion_only(
+    site: Site, router: int, sessions: list[Any]
+) -> None:
+    # The companion's resume state passes the ACL to the edge (which keeps it,
+    # edge/resume.py) and the edge's answer to the companion's query comes back; the
+    # ros certificate, which has no rule for it, gets no answer to the same query.
+    from edge.resume import ResumeStore
+
+    key = keys.resume_state(ROBOT)
+    store = ResumeStore(ROBOT)
+    edge = _open(sessions, _conf(site.configs["edge"], router))
+    kept = Inbox()
+
+    def on_state(sample: Any) -> None:
+        store.offer(sample.payload.to_bytes())
+        kept(sample)
+
+    def on_query(query: Any) -> None:
+        data = store.answer()
+        if data is not None:
+            query.reply(key, data)
+
+    edge.declare_subscriber(key, on_state)
+    edge.declare_queryable(key, on_query)
+    companion = _open(sessions, _conf(site.configs["companion"], router))
+    state = records.ResumeState(
+        records.SCHEMA_VERSION, records.RESUME_FORMAT, ROBOT, 1_700_000_000_000_000_000, 3,
+        records.RelayOdometryState((1.0, 2.0, 0.5), (1.1, 2.2, 0.5), 2.3,
+                                   records.ScaleState((), 0, None)),
+        None)
+    wire = records.encode(state)
+    _put_until_received(lambda: companion.put(key, wire), kept, wire)
+    assert store.accepted >= 1 and store.refused == 0
+
+    def answers(session: Any) -> list[bytes]:
+        return [bytes(r.ok.payload.to_bytes()) for r in session.get(key, timeout=1.0)
+                if r.ok is not None]
+
+    got: list[bytes] = []
+    end = time.monotonic() + 8.0
+    while not got and time.monotonic() < end:  # the queryable takes a moment to route
+        got = answers(companion)
+    assert got and records.decode_resume_state(got[0]) == state
+    ros = _open(sessions, _conf(site.configs["edge"], router, tls=_as(site, "ros")))
+    assert answers(ros) == [] and answers(ros) == []
+    assert answers(companion)  # the positive control, after the negative one
+
+
 @pytest.mark.parametrize(
     ("kind", "namespace"),
     [("ros2dds", ""), ("ros2dds", "bot1"), ("rmw_zenoh", ""), ("rmw_zenoh", "bot1")],
