@@ -246,11 +246,13 @@ class CompanionApp:
         """Ask the robot's edge for the last companion's state and go on from it.
 
         Queries ``shared.keys.resume_state`` (answered by the edge daemon,
-        ``edge.resume``) again every 0.1 s until a state arrives or
+        ``edge.resume``) again every 0.1 s until the edge answers or
         ``companion.resume_timeout_s`` passes (the edge's link may come a moment after this
-        session opens), then hands the newest valid one to ``CompanionLoop.restore``, which
-        takes it or says why not. No state, or none valid: the companion starts fresh and
-        says so. Called by ``start``; a state that does not decode is counted
+        session opens: with peers, the edge reconnecting to this companion's endpoint;
+        landmarks wait for that link anyway), then hands the newest valid state to
+        ``CompanionLoop.restore``, which takes it or says why not. No state (the edge's
+        error reply says it has none), none valid, or no answer: the companion starts
+        fresh and says so. Called by ``start``; a state that does not decode is counted
         (``resume_bad``) and logged, never fatal.
 
         Returns:
@@ -265,7 +267,8 @@ class CompanionApp:
         deadline = time.monotonic() + timeout
         best: ResumeState | None = None
         bad: list[str] = []
-        while best is None:
+        empty = False
+        while best is None and not empty:
             left = deadline - time.monotonic()
             if left <= 0:
                 break
@@ -276,7 +279,8 @@ class CompanionApp:
                 break
             for reply in replies:
                 ok = reply.ok
-                if ok is None:
+                if ok is None:  # the edge answered that it has none
+                    empty = True
                     continue
                 try:
                     st = decode_resume_state(ok.payload.to_bytes())
@@ -286,15 +290,19 @@ class CompanionApp:
                     continue
                 if best is None or st.stamp_ns > best.stamp_ns:
                     best = st
-            if best is None and not bad:
+            if best is None and not bad and not empty:
                 time.sleep(min(0.1, max(0.0, deadline - time.monotonic())))
             elif best is None:
                 break
         for why in bad[:3]:
             log.warning("companion %s: resume state dropped: %s", robot, why)
         if best is None:
-            log.info("companion %s: no resume state from the edge within %.1f s (%s): "
-                     "starting fresh", robot, timeout, key)
+            if empty:
+                log.info("companion %s: the edge has no resume state (%s): starting fresh",
+                         robot, key)
+            else:
+                log.info("companion %s: no resume state from the edge within %.1f s (%s): "
+                         "starting fresh", robot, timeout, key)
             return None
         notice = self.loop.restore(best, robot, self._clock())
         self._emit([notice], self._clock())

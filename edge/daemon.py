@@ -33,8 +33,9 @@ One asyncio ``TaskGroup`` runs:
 
 The companion's resume state (``keys.resume_state(robot)``): the Zenoh publisher also
 subscribes to it, keeps the latest valid one (``edge.resume.ResumeStore``) and answers
-queries on that key with it, so a companion started again resumes where the last one
-stopped (``companion.app``); a bad or foreign state is refused, counted and logged.
+queries on that key with it (an error reply "no resume state yet" before one), so a
+companion started again resumes where the last one stopped (``companion.app``); a bad or
+foreign state is refused, counted and logged.
 
 The liveliness token ``keys.edge_alive(robot)`` is held from the session's
 opening to stop (also while the tag is unplugged: the edge is alive, its health
@@ -199,6 +200,8 @@ class ZenohPublisher:
             data = self.resume.answer()
             if data is not None:
                 query.reply(self._resume_key, data)
+            else:  # the companion stops waiting: the edge is there, with nothing to give
+                query.reply_err(b"no resume state yet")
         except Exception as err:  # a query gone or a closing session: the next one retries
             log.warning("companion resume state: reply failed: %s", err)
 

@@ -556,6 +556,8 @@ class CompanionConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         resume_timeout_s: At start, how long to ask the robot's edge for the state the
             last companion left (``shared.records.ResumeState``: the odometry relay, the
             scale estimate, zone, side, range bias) before starting fresh; 0 = never ask.
+            Through a router the edge answers at once; with peers, where the edge must
+            reconnect to a restarted companion's endpoint first, allow a few seconds.
         resume_max_age_s: A saved state older (or newer) than this by the companion's
             clock is not resumed from: the companion was down long enough for the robot's
             zone, side and odometry to have moved on by more than the state can bridge.
@@ -578,7 +580,7 @@ class CompanionConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     odom_in_topic: _Topic = "odom"
     odom_out_topic: _Topic = "odom_scaled"
     scan_topic: _Topic = "scan"
-    resume_timeout_s: _NonNegative = 1.0
+    resume_timeout_s: _NonNegative = 0.5
     resume_max_age_s: _Positive = 30.0
 
 

@@ -40,6 +40,9 @@ class World:
         self.comp = open_session(listen_opts(port))
         self.edge = open_session(connect_opts(port))
         self.carto = open_session(connect_opts(port))
+        # An edge with no resume state answers so (edge.daemon): the app starts at once.
+        self._resume_q = self.edge.declare_queryable(
+            keys.resume_state(ROBOT), lambda q: q.reply_err(b"no resume state yet"))
         time.sleep(0.3)
         self.lists: list[tuple[float, LandmarkList, bytes | None]] = []
         self.statuses: list[CompanionStatus] = []

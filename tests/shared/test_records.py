@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import re
 
 import msgspec
 import pytest
@@ -103,3 +104,67 @@ def test_flags_rejecting() -> None:
 def test_garbage_never_escapes_as_other_errors(data: bytes) -> None:
     with contextlib.suppress(RecordError):
         r.decode(data)
+
+
+# ------------------------------------------------------------------ the resume state
+RESUME = r.ResumeState(
+    r.SCHEMA_VERSION, r.RESUME_FORMAT, "robot1", 1_700_000_000_000_000_000, 7,
+    r.RelayOdometryState(
+        (1.0, 2.0, 0.5), (1.1, 2.2, 0.5), 12.5,
+        r.ScaleState((r.SegmentState("A", 1.08, 6.0, 80, 0.03),), 1,
+                     r.OpenSegmentState("B", 0.1, 1, (12.0, 12.05), (3.0, 3.05)))),
+    r.FusionResume(
+        r.ZoneResume("B", 40, 2, 0), r.SideResume(0.3, 0.6, 14.2),
+        r.RangeSideState(14.0, 14.2, (r.RangeSideAnchor("B", -1, -0.9, 13.0, 2.5,
+                                                        ((13.9, 3.1), (14.0, 3.0))),)),
+        (r.BiasAnchor("B", (0.12, 0.15), 0),)),
+)
+
+
+def test_resume_state_round_trips_and_is_the_only_kind_accepted() -> None:
+    data = r.encode(RESUME)
+    assert r.decode_resume_state(data) == RESUME
+    assert r.decode(data) == RESUME
+    with pytest.raises(RecordError):
+        r.decode_resume_state(r.encode(UPDATE))
+    with pytest.raises(RecordError):
+        r.decode_status(data)
+
+
+def _mangled(path: tuple[int, ...], value: object) -> bytes:
+    raw = msgspec.msgpack.decode(r.encode(RESUME))
+    at = raw
+    for i in path[:-1]:
+        at = at[i]
+    at[path[-1]] = value
+    return msgspec.msgpack.encode(raw)
+
+
+@pytest.mark.parametrize(("path", "value", "says"), [
+    ((6, 0, 2), "x", "field relay.raw[2]"),                      # a pose that is no number
+    ((6, 3, 0, 0, 1), "k", "field relay.scale.segments[0].k"),
+    ((7, 0, 1), "long", "field fusion.zone.since"),
+    ((6, 0, 0), float("nan"), "relay.raw is not finite"),
+    ((6, 1, 1), float("inf"), "relay.out is not finite"),
+    ((6, 3, 0, 0, 1), -1.0, "not a fitted segment"),
+    ((6, 3, 2, 3), [1.0], "1 travel_m and 2 along_m"),
+    ((2,), 2, "format 2"),                                      # another format version
+    ((1,), r.SCHEMA_VERSION + 1, "schema version"),
+    ((7, 2, 2, 0, 1), 5, "side 5"),
+])
+def test_a_bad_resume_state_is_refused_naming_the_field(
+        path: tuple[int, ...], value: object, says: str) -> None:
+    with pytest.raises(RecordError, match=re.escape(says)):
+        r.decode_resume_state(_mangled(path, value))
+
+
+def test_a_resume_state_is_bounded() -> None:
+    big = msgspec.structs.replace(RESUME.relay.scale, segments=(  # type: ignore[union-attr]
+        r.SegmentState("A", 1.0, 5.0, 30, 0.01),) * 3000)
+    rec = msgspec.structs.replace(
+        RESUME, relay=msgspec.structs.replace(RESUME.relay, scale=big))  # type: ignore[type-var]
+    with pytest.raises(RecordError, match="length"):
+        r.decode_resume_state(r.encode(rec))
+    for n in range(0, len(r.encode(RESUME)), 7):
+        with pytest.raises(RecordError):
+            r.decode_resume_state(r.encode(RESUME)[:n])
