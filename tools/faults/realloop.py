@@ -15,7 +15,14 @@ statuses' arrival.
 runs ``FAULTS`` in one run and a run without them (same seed), and prints each fault's
 figures (``fault_figures``: time to detect and recover, counts, error added) and, last,
 one JSON object with units in the keys; ``--restart-companion T`` runs a companion crash
-at sim time ``T`` instead of ``FAULTS``.
+at sim time ``T`` instead of ``FAULTS`` (``--sim-s`` long enough for the relay's scale to
+be ready first), ``--no-resume`` with the new companion starting fresh instead of resuming
+from the state the edge kept (``companion.resume_timeout_s = 0``, the behaviour before
+resuming existed).
+
+The observer also listens, and the stand-in connects to it too, so it sees the raw
+odometry next to the companion's relayed one (``OdometryProbe``): the jump of the relayed
+odometry at a restart is measured against the raw increment across the outage.
 """
 
 from __future__ import annotations
@@ -23,6 +30,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import math
 import sys
 import threading
 import time
@@ -47,7 +55,13 @@ OPTIONS = 'odometry_scale = "estimate"\nacross = "walls"\n'
 """The site's [fusion] options: the stand-in publishes odometry and scans."""
 
 
-def make_site(path: Path, scale: float = SCALE) -> Path:
+RESUME_TIMEOUT_S = 6.0
+"""``companion.resume_timeout_s`` of the loop's site: the edge and the stand-in reach a
+restarted companion by reconnecting to its endpoint (peers), which takes a moment."""
+
+
+def make_site(path: Path, scale: float = SCALE, resume_timeout_s: float = RESUME_TIMEOUT_S
+              ) -> Path:
     """Write the example site with both options on, top speed scaled (the rate check)."""
     text = (REPO / "deploy" / "site.example.toml").read_text()
     if "max_speed_mps = 1.5" not in text or "\n[fusion]\n" not in text:
@@ -61,7 +75,11 @@ def make_site(path: Path, scale: float = SCALE) -> Path:
             continue
         lines.append(ln)
     text = "\n".join(lines) + "\n"
-    path.write_text(text.replace("\n[fusion]\n", f"\n[fusion]\n{OPTIONS}", 1))
+    if "\n[companion]\n" not in text:
+        raise RuntimeError("deploy/site.example.toml changed: no [companion] table")
+    text = text.replace("\n[fusion]\n", f"\n[fusion]\n{OPTIONS}", 1)
+    path.write_text(text.replace(
+        "\n[companion]\n", f"\n[companion]\nresume_timeout_s = {resume_timeout_s}\n", 1))
     return path
 
 
@@ -76,6 +94,9 @@ class LoopRun:
     counters: dict[str, int]
     companion_log: str = ""
     faults: list[list[Any]] = field(default_factory=list)
+    odometry: list[tuple[int, tuple[float, float], tuple[float, float]]] = field(
+        default_factory=list)
+    """(arrival wall ns, raw xy, relayed xy) of the relayed odometry (``OdometryProbe``)."""
 
     def sim_wall_ns(self, t_sim: float) -> int:
         """The wall clock (ns) at which the stand-in reached sim time ``t_sim``."""
@@ -101,6 +122,41 @@ class LoopRun:
         d = np.asarray(self.trace["est_xy"]) - np.asarray(self.trace["true_xy"])
         m = (t >= t0) & (t < t1)
         return float(np.hypot(d[m, 0], d[m, 1]).mean()) if m.any() else float("nan")
+
+
+class OdometryProbe:
+    """The raw odometry (from the stand-in) and the relayed one (from the companion), by stamp."""
+
+    def __init__(self, session: Any) -> None:
+        from companion.ros.bridge import BridgeConfig, plan
+        from companion.ros.messages import get_codec
+
+        self.codec = get_codec("jazzy")
+        p = plan(BridgeConfig(kind="ros2dds"), self.codec)
+        self.lock = threading.Lock()
+        self.raw: dict[int, tuple[float, float]] = {}
+        self.relayed: list[tuple[int, int, float, float]] = []
+        """(arrival wall ns, stamp, x, y)."""
+        self.subs = [session.declare_subscriber(p.odom_in_key, self._on_raw),
+                     session.declare_subscriber(p.odom_out_key, self._on_relayed)]
+
+    def _on_raw(self, sample: Any) -> None:
+        with contextlib.suppress(Exception):
+            o = self.codec.decode_odometry(sample.payload.to_bytes())
+            with self.lock:
+                self.raw[o.stamp_ns] = (o.x, o.y)
+
+    def _on_relayed(self, sample: Any) -> None:
+        t = time.time_ns()
+        with contextlib.suppress(Exception):
+            o = self.codec.decode_odometry(sample.payload.to_bytes())
+            with self.lock:
+                self.relayed.append((t, o.stamp_ns, o.x, o.y))
+
+    def pairs(self) -> list[tuple[int, tuple[float, float], tuple[float, float]]]:
+        """(arrival wall ns, raw xy, relayed xy) of every relayed message matched to its raw one."""
+        with self.lock:
+            return [(t, self.raw[st], (x, y)) for t, st, x, y in self.relayed if st in self.raw]
 
 
 class StatusProbe:
@@ -132,12 +188,15 @@ def run_loop(
     sim_args: tuple[str, ...] = (),
     timeout_s: float | None = None,
     restart_companion_at: float | None = None,
+    resume: bool = True,
 ) -> LoopRun:
     """Companion, stand-in (real library) and edge on loopback for ``sim_s`` sim seconds.
 
     ``restart_companion_at``: once the stand-in reports that sim time, the companion is
     killed (SIGKILL: a crash) and started again on the same port; the fault is listed as
-    ``companion killed`` / ``companion started`` with wall clock times.
+    ``companion killed`` / ``companion started`` with wall clock times. ``resume``: the
+    companion asks the edge for the last state at start (``RESUME_TIMEOUT_S``); False:
+    ``companion.resume_timeout_s = 0``, it starts fresh.
 
     Raises:
         RuntimeError: a process failed (its log in the message).
@@ -145,9 +204,10 @@ def run_loop(
     from shared.zenoh_session import ZenohOptions, open_session
 
     work.mkdir(parents=True, exist_ok=True)
-    site = make_site(work / "site.toml", scale)
+    site = make_site(work / "site.toml", scale, RESUME_TIMEOUT_S if resume else 0.0)
     port = free_port()
     ep = f"tcp/127.0.0.1:{port}"
+    obs_ep = f"tcp/127.0.0.1:{free_port()}"
     link = work / "uwb0"
     procs: list[Proc] = []
     obs = None
@@ -159,11 +219,14 @@ def run_loop(
         procs.append(comp)
         if not wait_port(port, 30.0):
             raise RuntimeError("companion did not listen:\n" + comp.output())
-        obs = open_session(ZenohOptions(mode="peer", connect=(ep,), scouting=False))
+        obs = open_session(ZenohOptions(mode="peer", connect=(ep,), listen=(obs_ep,),
+                                        scouting=False))
         probe = StatusProbe(obs, ROBOT)
+        odo = OdometryProbe(obs)
         sim = Proc("sim", [
             sys.executable, "-m", "tools.sim.zenoh_cartographer", "--scenario", "paper-corridor",
-            "--site", str(site), "--seed", str(seed), "--connect", ep, "--tag", str(link),
+            "--site", str(site), "--seed", str(seed), "--connect", ep, "--connect", obs_ep,
+            "--tag", str(link),
             "--time-scale", str(scale), "--duration", str(sim_s), "--cartographer", "real",
             *sim_args,
         ], work, json_lines=True)  # fmt: skip
@@ -213,7 +276,7 @@ def run_loop(
         if restart_companion_at is not None:
             out = old_log + "\n--- restarted\n" + out
         faults = sorted(list(final.get("faults", [])) + extra, key=lambda f: int(f[1]))
-        return LoopRun(final, trace, statuses, final_counters(out), out, faults)
+        return LoopRun(final, trace, statuses, final_counters(out), out, faults, odo.pairs())
     finally:
         for p in procs:
             p.kill()
@@ -281,10 +344,26 @@ def fault_figures(run: LoopRun, base: LoopRun | None = None, window_s: float = 6
         before = [st for t, st in run.statuses if t < killed and st.landmarks > 0]
         land = run.first_status(started, lambda s: s.landmarks > 0)
         after = [st for t, st in run.statuses if t >= started and st.landmarks > 0]
+        k = before[-1].odometry_scale if before else 1.0
+        od_before = [o for o in run.odometry if o[0] < killed]
+        od_after = [o for o in run.odometry if o[0] >= started]
+        jump = offset = odo_again = None
+        if od_before and od_after:
+            (_, ra, oa), (tb, rb, ob) = od_before[-1], od_after[0]
+            # The relayed pose the old relay would have published for the raw pose rb: the
+            # scale in force times the raw increment across the outage (headings equal).
+            jump = round(math.dist(ob, (oa[0] + k * (rb[0] - ra[0]),
+                                        oa[1] + k * (rb[1] - ra[1]))), 4)
+            offset = round(math.dist(oa, ra), 3)
+            odo_again = _s(tb, started)
+        c_new = final_counters(run.companion_log.rsplit("--- restarted", 1)[-1])
         out["companion_restart"] = {
             "landmark_again_s": _s(land, started), "outage_s": _s(land, killed),
+            "odometry_again_s": odo_again,
             "odometry_scale_before": round(before[-1].odometry_scale, 4) if before else None,
             "odometry_scale_after": round(after[0].odometry_scale, 4) if after else None,
+            "resumed": c_new.get("resumed", -1),
+            "relayed_jump_m": jump, "relayed_minus_raw_before_m": offset,
             "relayed_odometry_refused_by_cartographer": run.final["odometry_relayed_bad"],
             "error_added_m": added(run.fault_t("companion killed"))}
     out["run"] = {
@@ -307,23 +386,31 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--no-baseline", action="store_true", help="skip the run without faults")
     p.add_argument("--restart-companion", type=float, default=None, metavar="T",
                    help="instead of FAULTS: kill the companion at sim time T, start it again")
+    p.add_argument("--sim-s", type=float, default=FAULT_SIM_S, metavar="S",
+                   help="sim seconds of each run")
+    p.add_argument("--no-resume", action="store_true",
+                   help="the restarted companion starts fresh (companion.resume_timeout_s = 0)")
     p.add_argument("--logs", type=Path, default=None, help="keep the processes' logs here")
     args = p.parse_args(argv)
     if args.scale <= 0:
         p.error("--scale must be > 0")
+    if args.sim_s <= 0:
+        p.error("--sim-s must be > 0")
     with tempfile.TemporaryDirectory(prefix="uwb-realloop-") as td:
         work = args.logs or Path(td)
         base = None if args.no_baseline else run_loop(
-            work / "base", FAULT_SIM_S, args.seed, args.scale)
+            work / "base", args.sim_s, args.seed, args.scale)
         if args.restart_companion is not None:
-            run = run_loop(work / "faults", FAULT_SIM_S, args.seed, args.scale,
-                           restart_companion_at=args.restart_companion)
+            run = run_loop(work / "faults", args.sim_s, args.seed, args.scale,
+                           restart_companion_at=args.restart_companion,
+                           resume=not args.no_resume)
         else:
-            run = run_loop(work / "faults", FAULT_SIM_S, args.seed, args.scale, FAULTS)
+            run = run_loop(work / "faults", args.sim_s, args.seed, args.scale, FAULTS)
     fig = fault_figures(run, base)
     for name, f in fig.items():
         print(f"{name}: {f}")
-    print(json.dumps({"seed": args.seed, "time_scale": args.scale, **fig}, sort_keys=True))
+    print(json.dumps({"seed": args.seed, "time_scale": args.scale, "sim_s": args.sim_s,
+                      "resume": not args.no_resume, **fig}, sort_keys=True))
     return 0
 
 
