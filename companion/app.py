@@ -260,9 +260,13 @@ class CompanionApp:
         """
         robot = self.config.robot
         timeout = self.site.companion.resume_timeout_s
-        if timeout <= 0 or self._resumed:
+        if self._resumed:
             return None
         self._resumed = True
+        if timeout <= 0:
+            log.info("companion %s: companion.resume_timeout_s = 0: not asking for a resume "
+                     "state, starting fresh", robot)
+            return None
         key = keys.resume_state(robot)
         deadline = time.monotonic() + timeout
         best: ResumeState | None = None
