@@ -470,7 +470,10 @@ class RangeSideAnchor(msgspec.Struct, array_like=True, frozen=True):
         slope: Last fitted slope (NaN when none).
         fixed_at_m: Jump-free along coordinate of the last confident fit (NaN when none).
         offset_then_m: The along offset then (m).
-        samples: (jump-free along, horizontal range) samples, oldest first.
+
+    Its range samples are not carried: the slope is fitted over the last ``window_m`` of
+    travel, which the robot has left behind by the time a restarted companion runs, and
+    they would make the state larger than Zenoh sends without its shared-memory pool.
     """
 
     anchor: str
@@ -478,7 +481,6 @@ class RangeSideAnchor(msgspec.Struct, array_like=True, frozen=True):
     slope: float
     fixed_at_m: float
     offset_then_m: float
-    samples: Annotated[tuple[tuple[float, float], ...], msgspec.Meta(max_length=_MAX_SAMPLES)]
 
 
 class RangeSideState(msgspec.Struct, array_like=True, frozen=True):
@@ -695,8 +697,6 @@ def check_resume_state(state: ResumeState) -> ResumeState:
             if a.side not in (-1, 0, 1):
                 raise RecordError(f"ResumeState: fusion.range_side anchor {a.anchor!r} side "
                                   f"{a.side}")
-            for s_m, r_m in a.samples:
-                _finite(f"fusion.range_side anchor {a.anchor!r} samples", s_m, r_m)
         for b in f.bias:
             _finite(f"fusion.bias anchor {b.anchor!r} fits", *b.fits)
         if f.zone is not None and f.zone.since < 0:

@@ -111,20 +111,23 @@ class RangeSide:
         self._last_along = along_m
 
     def state(self) -> RangeSideState:
-        """The estimator's state to resume from (``restore``)."""
+        """The estimator's state to resume from (``restore``): each anchor's side as held.
+
+        Not the range samples (``shared.records.RangeSideAnchor`` says why): a resumed
+        estimator keeps a known side while the robot is still within the hold distance,
+        and fits a new slope from the ranges it gets.
+        """
         return RangeSideState(self._s, self._last_along, tuple(
-            RangeSideAnchor(a, st.side, st.slope, st.fixed_at, st.offset_then,
-                            tuple(st.samples)) for a, st in self._anchors.items()))
+            RangeSideAnchor(a, st.side, st.slope, st.fixed_at, st.offset_then)
+            for a, st in self._anchors.items()))
 
     def restore(self, state: RangeSideState) -> None:
         """Go on from a saved state (the next pose's step from ``last_along_m`` is travel)."""
         self._s, self._last_along = state.along_m, state.last_along_m
-        self._anchors = {}
-        for a in state.anchors:
-            st = _AnchorState(side=a.side, slope=a.slope, fixed_at=a.fixed_at_m,
-                              offset_then=a.offset_then_m)
-            st.samples.extend(a.samples)  # its maxlen keeps the newest
-            self._anchors[a.anchor] = st
+        self._anchors = {a.anchor: _AnchorState(side=a.side, slope=a.slope,
+                                                fixed_at=a.fixed_at_m,
+                                                offset_then=a.offset_then_m)
+                         for a in state.anchors}
 
     def add(self, anchor: str, horizontal_range_m: float) -> None:
         """A new horizontal range of ``anchor`` at the current pose."""

@@ -160,7 +160,7 @@ def test_every_companion_knob_is_settable_from_the_file() -> None:
              "clock_window": 10,
              "discover_timeout_s": 2.0, "queue_size": 100, "markers_hz": 1.0,
              "odom_in_topic": "wheel/odom", "odom_out_topic": "/odom_fixed",
-             "scan_topic": "front/scan"}
+             "scan_topic": "front/scan", "resume_timeout_s": 2.0, "resume_max_age_s": 10.0}
     assert set(knobs) == set(CompanionConfig.__struct_fields__)
     site = parse_site(_with("companion", **knobs), "site.toml")
     assert msgspec.structs.asdict(site.companion) == knobs

@@ -115,8 +115,7 @@ RESUME = r.ResumeState(
                      r.OpenSegmentState("B", 0.1, 1, (12.0, 12.05), (3.0, 3.05)))),
     r.FusionResume(
         r.ZoneResume("B", 40, 2, 0), r.SideResume(0.3, 0.6, 14.2),
-        r.RangeSideState(14.0, 14.2, (r.RangeSideAnchor("B", -1, -0.9, 13.0, 2.5,
-                                                        ((13.9, 3.1), (14.0, 3.0))),)),
+        r.RangeSideState(14.0, 14.2, (r.RangeSideAnchor("B", -1, -0.9, 13.0, 2.5),)),
         (r.BiasAnchor("B", (0.12, 0.15), 0),)),
 )
 

@@ -139,10 +139,14 @@ def test_side_rangeside_bias_and_zone_round_trip() -> None:
     for i in range(30):
         rs.advance(i * 0.05)
         rs.add("A", 4.0 - i * 0.05)
+    fitted = rs.estimate("A", 3.0)
+    assert fitted.side == -1 and not fitted.held
     rs2 = RangeSide()
     rs2.restore(rs.state())
     assert rs2.along_m == rs.along_m
-    assert rs2.estimate("A", 3.0) == rs.estimate("A", 3.0)
+    # No samples carried: the side is held (the robot is within the hold distance).
+    held = rs2.estimate("A", 3.0)
+    assert (held.side, held.slope, held.held) == (-1, fitted.slope, True)
     bias = RangeBias()
     bias.restore((r.BiasAnchor("A", (0.2, 0.3), 1),))
     assert bias.bias("A") == pytest.approx(0.5 / 3) and bias.passes("A") == (2, 1)
