@@ -53,7 +53,8 @@ the range records, the odometry and the rest; a full queue drops the newest
 item and counts it (``queue_drops``); an exception while handling one message is logged
 and counted (``cycle_errors``), never fatal.
 
-Public API: ``AppConfig``, ``CompanionApp`` (``start()``, ``stop()``, ``counters()``,
+Public API: ``AppConfig``, ``CompanionApp`` (``start()``, ``stop()``, ``resume()``,
+``publish_resume_state()``, ``counters()``,
 ``last_status``), ``run_companion``, ``watch_status``, ``status_table``.
 """
 
