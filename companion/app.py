@@ -37,6 +37,15 @@ silent for ``companion.odom_timeout_s`` after its first message makes every cycl
 publish an empty list with reason ``odom_stale`` (counted, ``odom_stale_cycles``) until it
 flows again: Cartographer, remapped to the relay, is getting no odometry either.
 
+Resuming after a restart (``companion.resume_timeout_s`` > 0): ``start`` first asks the
+robot's edge for the state the last companion left (``resume``; ``shared.keys.resume_state``,
+kept by the edge daemon) and hands it to ``CompanionLoop.restore``, so the odometry relay
+goes on from the last relayed pose with the scale estimate it had (the odometry
+Cartographer takes does not jump) and the fusion from its zone, side and range bias; with
+none (or one too old, or another robot's) it starts fresh and says so. The worker
+publishes the loop's ``ResumeState`` about once a second (``RESUME_PERIOD_NS``) and ``stop``
+once more at the end (``resume_published``; a state that does not decode: ``resume_bad``).
+
 Threading: Zenoh callbacks only enqueue (bytes, arrival time); one worker thread decodes,
 runs the loop and publishes, so the loop needs no lock. A queue half full sheds arriving
 poses (``/tf``, ``tracked_pose``; counted, ``pose_shed``), keeping the other half for
@@ -44,7 +53,8 @@ the range records, the odometry and the rest; a full queue drops the newest
 item and counts it (``queue_drops``); an exception while handling one message is logged
 and counted (``cycle_errors``), never fatal.
 
-Public API: ``AppConfig``, ``CompanionApp`` (``start()``, ``stop()``, ``counters()``,
+Public API: ``AppConfig``, ``CompanionApp`` (``start()``, ``stop()``, ``resume()``,
+``publish_resume_state()``, ``counters()``,
 ``last_status``), ``run_companion``, ``watch_status``, ``status_table``.
 """
 
@@ -73,7 +83,14 @@ from companion.ros.scan import feed_scan
 from shared import keys
 from shared.config import SiteConfig
 from shared.errors import RecordError
-from shared.records import CompanionStatus, Reason, decode_health, decode_range_update
+from shared.records import (
+    CompanionStatus,
+    Reason,
+    ResumeState,
+    decode_health,
+    decode_range_update,
+    decode_resume_state,
+)
 from shared.records import encode as encode_record
 
 if TYPE_CHECKING:
@@ -85,6 +102,8 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 _STOP: Final = object()
+RESUME_PERIOD_NS: Final = 1_000_000_000
+"""Period of the ``ResumeState`` publication (companion clock)."""
 
 
 class AppConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -146,7 +165,11 @@ class CompanionApp:
         self._counters = {"queue_drops": 0, "cycle_errors": 0, "odom_relayed": 0,
                           "odom_errors": 0, "scans": 0, "scan_errors": 0, "scan_drops": 0,
                           "odom_out_of_order": 0, "scan_out_of_order": 0, "clock_steps": 0,
-                          "odom_stale_cycles": 0, "pose_shed": 0}
+                          "odom_stale_cycles": 0, "pose_shed": 0, "resume_bad": 0,
+                          "resume_published": 0}
+        self._resume_pub: Any = None
+        self._resume_at = 0  # companion clock of the last resume state published (worker)
+        self._resumed = False
         self._shed_at = max(1, site.companion.queue_size // 2)
         cc0 = site.companion
         self._odom_watch = StampWatch(round(cc0.odom_timeout_s * 1e9))
@@ -170,9 +193,13 @@ class CompanionApp:
 
     # ----------------------------------------------------------------- lifecycle
     def start(self) -> None:
-        """Declare the subscriptions, the bridge and the tokens; start the worker."""
+        """Resume (``resume``); declare the subscriptions, bridge and tokens; start the worker."""
         s = self._session
         robot = self.config.robot
+        # Before any subscription: no odometry is relayed before the relay knows where the
+        # last companion left it.
+        self.resume()
+        self._resume_pub = s.declare_publisher(keys.resume_state(robot))
         self._worker = threading.Thread(target=self._run, name="uwb-carto-worker", daemon=True)
         self._worker.start()
         self._status_pub = s.declare_publisher(keys.status(robot))
@@ -216,6 +243,87 @@ class CompanionApp:
             log.info("companion %s: across from the walls, scans on %r, lidar_pose %s", robot,
                      self._bridge.plan.scan_key, self.site.robot.lidar_pose)
 
+    def resume(self) -> ResumeState | None:
+        """Ask the robot's edge for the last companion's state and go on from it.
+
+        Queries ``shared.keys.resume_state`` (answered by the edge daemon,
+        ``edge.resume``) again every 0.1 s until the edge answers or
+        ``companion.resume_timeout_s`` passes (the edge's link may come a moment after this
+        session opens: with peers, the edge reconnecting to this companion's endpoint;
+        landmarks wait for that link anyway), then hands the newest valid state to
+        ``CompanionLoop.restore``, which takes it or says why not. No state (the edge's
+        error reply says it has none), none valid, or no answer: the companion starts
+        fresh and says so. Called by ``start``; a state that does not decode is counted
+        (``resume_bad``) and logged, never fatal.
+
+        Returns:
+            The state taken, None when none was.
+        """
+        robot = self.config.robot
+        timeout = self.site.companion.resume_timeout_s
+        if self._resumed:
+            return None
+        self._resumed = True
+        if timeout <= 0:
+            log.info("companion %s: companion.resume_timeout_s = 0: not asking for a resume "
+                     "state, starting fresh", robot)
+            return None
+        key = keys.resume_state(robot)
+        deadline = time.monotonic() + timeout
+        best: ResumeState | None = None
+        bad: list[str] = []
+        empty = False
+        while best is None and not empty:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                break
+            try:
+                replies = list(self._session.get(key, timeout=max(0.05, left)))
+            except Exception as err:  # a closing session: start fresh
+                log.warning("companion %s: resume state query failed: %s", robot, err)
+                break
+            for reply in replies:
+                ok = reply.ok
+                if ok is None:  # the edge answered that it has none
+                    empty = True
+                    continue
+                try:
+                    st = decode_resume_state(ok.payload.to_bytes())
+                except RecordError as err:
+                    self._count("resume_bad")
+                    bad.append(str(err))
+                    continue
+                if best is None or st.stamp_ns > best.stamp_ns:
+                    best = st
+            if best is None and not bad and not empty:
+                time.sleep(min(0.1, max(0.0, deadline - time.monotonic())))
+            elif best is None:
+                break
+        for why in bad[:3]:
+            log.warning("companion %s: resume state dropped: %s", robot, why)
+        if best is None:
+            if empty:
+                log.info("companion %s: the edge has no resume state (%s): starting fresh",
+                         robot, key)
+            else:
+                log.info("companion %s: no resume state from the edge within %.1f s (%s): "
+                         "starting fresh", robot, timeout, key)
+            return None
+        notice = self.loop.restore(best, robot, self._clock())
+        self._emit([notice], self._clock())
+        return best if notice.level == "info" else None
+
+    def publish_resume_state(self) -> None:
+        """Publish the loop's ``ResumeState`` now (the worker, about 1 Hz; ``stop``, once)."""
+        pub = self._resume_pub
+        if pub is None:
+            return
+        try:
+            pub.put(encode_record(self.loop.resume_state(self.config.robot, self._clock())))
+            self._count("resume_published")
+        except Exception as err:
+            log.warning("resume state publication failed: %s", err)
+
     def stop(self, timeout_s: float = 2.0) -> None:
         """Undeclare everything and stop the worker (the session stays open)."""
         for h in self._handles:
@@ -234,6 +342,8 @@ class CompanionApp:
                     with contextlib.suppress(queue.Empty):
                         self._q.get_nowait()
             self._worker.join(timeout_s)
+            if not self._worker.is_alive():  # the loop is ours again: its last state
+                self.publish_resume_state()
             self._worker = None
         if self._bridge is not None:
             self._bridge.close()
@@ -245,6 +355,10 @@ class CompanionApp:
             with contextlib.suppress(Exception):
                 self._status_pub.undeclare()
             self._status_pub = None
+        if self._resume_pub is not None:
+            with contextlib.suppress(Exception):
+                self._resume_pub.undeclare()
+            self._resume_pub = None
 
     def counters(self) -> dict[str, int]:
         """The loop's counters, the shell's and the wall fixes (safe from any thread)."""
@@ -351,6 +465,9 @@ class CompanionApp:
             except Exception:  # the daemon must survive anything one message does
                 self._count("cycle_errors")
                 log.exception("companion: error handling a %s message", kind)
+            if now - self._resume_at >= RESUME_PERIOD_NS:
+                self._resume_at = now
+                self.publish_resume_state()
 
     def _handle(self, kind: str, payload: Any, now: int) -> list[Output]:
         loop, rec = self.loop, self.recorder
