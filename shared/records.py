@@ -312,13 +312,15 @@ class CompanionStatus(msgspec.Struct, array_like=True, frozen=True, tag="s", tag
             (``fusion.odometry_scale = "estimate"``; 1 while it is not ready or off).
         odometry_segments: Range segments the scale estimate rests on (0 when off).
         walls_check: The wall fit's self-check (``companion.core.wallcheck``): ``pending``,
-            ``ok``, ``suspended`` or ``off`` (the walls are not where the site says: the
-            across position comes from the pose), "" when ``across`` is not ``walls``.
+            ``ok`` or ``corrected`` (the walls are not where the site says: the fix is moved
+            by ``walls_offset_m``), "" when ``across`` is not ``walls``.
         walls_offset_m: The last decisive anchor pass's wall offset (m), NaN before one.
         scale_check: The odometry scale's self-check (``ScaleEstimator.check``):
-            ``pending``, ``ok`` or ``off`` (its segments disagree: one scale does not fit,
-            the relay applies 1), "" when ``odometry_scale`` is off.
-        option_warning: Why a corridor option stepped back ("" while none has).
+            ``pending``, ``ok``, ``hold`` (its latest segments disagree: the last agreed
+            scale is held) or ``off`` (they never agreed: 1), "" when ``odometry_scale`` is
+            off.
+        option_warning: What a corridor option's self-check did and why ("" while
+            nothing).
     """
 
     v: int
@@ -420,11 +422,14 @@ class ScaleState(msgspec.Struct, array_like=True, frozen=True):
         segments: The kept segments (the newest ``_MAX_SEGMENTS``), oldest first.
         rejected: Segments fitted and rejected so far.
         open: The segment being collected, None when none is open.
+        held: The last agreed scale, held while the latest segments disagree (None
+            before one was agreed).
     """
 
     segments: Annotated[tuple[SegmentState, ...], msgspec.Meta(max_length=_MAX_SEGMENTS)]
     rejected: int
     open: OpenSegmentState | None = None
+    held: float | None = None
 
 
 class RelayOdometryState(msgspec.Struct, array_like=True, frozen=True):
@@ -687,6 +692,9 @@ def check_resume_state(state: ResumeState) -> ResumeState:
             if not (sg.k > 0.0 and sg.span_m > 0.0 and sg.samples > 0 and sg.rms_m >= 0.0):
                 raise RecordError(f"ResumeState: relay.scale.segments[{i}] is not a fitted "
                                   f"segment (k {sg.k}, span {sg.span_m} m, {sg.samples} samples)")
+        held = r.scale.held
+        if held is not None and not (math.isfinite(held) and 0.0 < held < 10.0):
+            raise RecordError(f"ResumeState: relay.scale.held {held} is not a scale")
         o = r.scale.open
         if o is not None:
             if len(o.travel_m) != len(o.along_m):

@@ -506,7 +506,6 @@ class FusionCycle:
         self.walls: WallCheck | None = (
             WallCheck() if self.wants_scans and not self._open else None)
         """The wall fit's self-check (``companion.core.wallcheck``), None without walls."""
-        self._travel_m = 0.0  # the pose's path length (site frame), for the turn check
         self._glitches = 0
         self._switches = 0
         self._since = -1
@@ -538,16 +537,18 @@ class FusionCycle:
         if across is not None:
             self._wall_fix = (stamp_ns, across)
             self.wall_fixes += 1
-            if fix is not None and self.walls is not None:
-                yaw_rel = pose.yaw if c.axis == "x" else pose.yaw - math.pi / 2
-                self.walls.add_slope(self._travel_m, fix.slope, yaw_rel)
         return fix
 
     def _bearing_pose(self, pose: Pose2D) -> Pose2D:
         """The pose the landmark bearings start from: the walls' across position if fresh."""
         fix = self._fresh_wall_fix(pose)
-        if fix is None or (self.walls is not None and not self.walls.use):
+        if fix is None:
             return pose
+        walls = self.walls
+        if walls is not None and walls.correction_m:
+            # The walls do not stand where the site says: move the fix by how far off
+            # they were found at the last anchor pass (companion.core.wallcheck).
+            fix = (fix[0], fix[1] - walls.correction_m)
         if self.site.corridor.axis == "x":
             return Pose2D(pose.stamp_ns, pose.x, fix[1], pose.yaw)
         return Pose2D(pose.stamp_ns, fix[1], pose.y, pose.yaw)
@@ -814,7 +815,6 @@ class FusionCycle:
         if prev is not None:
             dt = (pose.stamp_ns - prev.stamp_ns) * 1e-9
             speed = math.hypot(pose.x - prev.x, pose.y - prev.y) / dt
-            self._travel_m += speed * dt
             max_step = self.site.robot.max_speed_mps * dt * _STEP_SLACK
         along = math.nan
         pred: SidePrediction | None = None

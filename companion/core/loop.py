@@ -678,10 +678,10 @@ class CompanionLoop:
                 relay.estimator.reason if relay is not None else "")
 
     def _option_notices(self, out: list[Output]) -> None:
-        """A warning when a corridor option steps back, a notice when it resumes.
+        """A warning when a corridor option's self-check steps in, a notice when it ends.
 
         Rate-limited by the checks themselves: the wall check changes only at an anchor
-        pass or a turn of the walls, the scale check only when a segment closes.
+        pass, the scale check only when a segment closes.
         """
         said = self._option_said
         now = self._option_reasons()
@@ -689,9 +689,9 @@ class CompanionLoop:
             return
         for name, was, reason in zip(_OPTIONS, said, now, strict=True):
             if reason and reason != was:
-                out.append(Notice("warning", f"{name} stepped back: {reason}"))
+                out.append(Notice("warning", f"{name}, self-check: {reason}"))
             elif was and not reason:
-                out.append(Notice("info", f"{name} back on: its check agrees again"))
+                out.append(Notice("info", f"{name}, self-check: the site's model fits again"))
         self._option_said = now
 
     def _publish(

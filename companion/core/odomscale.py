@@ -25,10 +25,12 @@ would otherwise rescale the odometry wrongly for tens of metres.
 
 The self-check. Only the latest ``window`` segments count, so a scale that drifts along
 the run (load, tyre wear) is followed; when they disagree (the spread test above) the
-model of one scale does not fit the odometry and the relay steps back to 1, with the
-reason in ``ScaleEstimator.reason`` (the status stream's ``scale_check`` and
-``option_warning``) until the latest segments agree again. Early segments that disagree
-before the estimate was ever applied are ``pending``, not ``off``.
+model of one scale does not fit the latest odometry, and the relay steps back from
+following it: it holds the last agreed scale (``hold``; back to 1 would bring the whole
+scale error back at once), with the reason in ``ScaleEstimator.reason`` (the status
+stream's ``scale_check`` and ``option_warning``), until the latest segments agree again.
+Early segments that disagree before the estimate was ever applied are ``pending`` (1 is
+applied); a full window of segments that never agreed is ``off`` (1).
 
 The relay. ``OdometryRelay`` re-integrates the raw odometry with the translation of each
 increment multiplied by the current scale (rotation untouched), so the odometry
@@ -140,7 +142,7 @@ class ScaleEstimator:
     _yaw0: float = 0.0
     _slope_sign: int = 0
     _cache: tuple[object, float, bool, str] | None = None
-    _was_ready: bool = False
+    _held: float | None = None
 
     def add(self, travel_m: float, yaw: float, anchor: str | None, along_m: float | None) -> None:
         """One cycle.
@@ -194,13 +196,15 @@ class ScaleEstimator:
             open_ = OpenSegmentState(self._anchor, self._yaw0, self._slope_sign,
                                      tuple(self._d[-max_samples:]),
                                      tuple(self._u[-max_samples:]))
-        return ScaleState(segs, self.rejected, open_)
+        self._cached()  # _held is brought up to date with the segments
+        return ScaleState(segs, self.rejected, open_, self._held)
 
     def restore(self, state: ScaleState) -> None:
         """Replace this estimator's segments and open samples with ``state``'s."""
         self.segments = [Segment(g.anchor, g.k, g.span_m, g.samples, g.rms_m)
                          for g in state.segments]
         self.rejected = state.rejected
+        self._held = state.held
         o = state.open
         if o is None or not o.travel_m:
             self._anchor, self._d, self._u, self._yaw0, self._slope_sign = None, [], [], 0.0, 0
@@ -269,47 +273,56 @@ class ScaleEstimator:
 
     @property
     def check(self) -> str:
-        """``pending`` (too few segments), ``ok`` (applied) or ``off`` (they disagree).
+        """The self-check: ``pending``, ``ok``, ``hold`` or ``off``.
 
-        Off once the estimate was applied and its latest segments stopped agreeing, or
-        when they still disagree with ``window`` segments in: before that, disagreeing
-        segments are the estimate not being ready, not the model failing.
+        ``pending``: too few segments yet (1 is applied); ``ok``: the estimate is applied;
+        ``hold``: the latest segments disagree, the last agreed estimate is held; ``off``:
+        a full window of segments that never agreed (1 is applied).
         """
         return self._cached()[3]
 
     @property
     def reason(self) -> str:
-        """Why the estimate is not applied although there are segments ("" otherwise)."""
-        if self.check != "off":
+        """Why the current estimate is not followed ("" while it is, or while pending)."""
+        check = self.check
+        if check not in ("hold", "off"):
             return ""
         ks = ", ".join(f"{s.k:.3f}" for s in self.segments[-self.config.window:])
+        what = (f"the relay holds the last agreed scale {self._held:.4f}"
+                if check == "hold" and self._held is not None else "the relay applies 1")
         return (f"the latest segments disagree (median absolute deviation "
-                f"{self.spread:.3f} > {self.config.max_spread:g}; k = {ks}): the relay "
-                "applies 1")
+                f"{self.spread:.3f} > {self.config.max_spread:g}; k = {ks}): {what}")
 
     @property
     def scale(self) -> float:
-        """What the relay applies: ``estimate`` once ``ready``, else 1.
+        """What the relay applies (see ``check``).
 
-        Cached until a segment is added (it is read for every odometry pose).
+        ``estimate`` while ``ready``; the last agreed estimate while the latest segments
+        disagree after one (``hold``); else 1. Cached until a segment is added (it is
+        read for every odometry pose).
         """
-        _, estimate, ready, _ = self._cached()
-        return estimate if ready else 1.0
+        return self._cached()[1]
 
     def _cached(self) -> tuple[object, float, bool, str]:
-        # (segment count, last segment) -> (estimate, ready, check): read every pose.
+        # (segment count, last segment) -> (applied scale, ready, check): read every pose.
         segs = self.segments
         key = (len(segs), segs[-1] if segs else None)
         c = self._cache
         if c is None or c[0] != key:
             ready = self.ready
-            # Early segments that disagree are the estimate not being ready yet (NLOS
-            # episodes, the first slips); it is off when its segments stop agreeing after
-            # it was applied, or still disagree with the window full.
-            self._was_ready = self._was_ready or ready
-            full = len(segs) >= self.config.window
-            check = "ok" if ready else "off" if self._was_ready or full else "pending"
-            c = (key, self.estimate, ready, check)
+            if ready:
+                self._held = self.estimate
+                c = (key, self._held, True, "ok")
+            elif self._held is not None:
+                # Segments that stop agreeing after an estimate was applied do not undo
+                # it: back to 1 would re-create the whole scale error at once (13 % on
+                # the paper's robot), so the last agreed scale is held, not followed.
+                c = (key, self._held, False, "hold")
+            else:
+                # Early segments that disagree are the estimate not being ready yet (NLOS
+                # episodes, the first slips); with the window full they never agreed.
+                full = len(segs) >= self.config.window
+                c = (key, 1.0, False, "off" if full else "pending")
             self._cache = c
         return c
 

@@ -4,34 +4,32 @@ Why. ``fusion.across = "walls"`` (``companion.core.walls``) takes the robot's ac
 from the side walls *at the site's across coordinates*. In a building whose corridor is
 rotated against the surveyed axis, bent, or shifted, that position is off by however far
 the real wall is from the site's line there, and the landmark bearings built on it pull the
-pose the wrong way: worse than taking the across position from the pose. Nothing the LiDAR
-and the pose see alone tells a rotated corridor from a start heading that is off (both make
-the walls lean by the same angle in the map frame), so the reference is the radio.
+pose the wrong way. Nothing the LiDAR and the pose see alone tells a rotated corridor from
+a start heading that is off (both make the walls lean by the same angle in the map frame),
+so the reference is the radio.
 
 The pass check. At an anchor's closest approach the range measures the robot's across
 distance to the anchor, whatever the pose's along error: with the robot's across position
 ``y_i − e`` (``y_i`` the walls' across position at each sample, ``e`` how far the walls are
-from the site's lines there), ``r_i = sqrt((a − y_i + e)² + (s_i − s0)² + dz²)`` (``a`` the
-anchor's across coordinate, ``s_i`` the pose's along coordinate, ``s0`` where the pose puts
-the closest approach, ``dz`` the anchor's height above the tag; the along offset is taken
-times a scale ``k`` fitted with them, because before the odometry scale is known the pose's
-along increments are off by it). The slant range is fitted, not the horizontal one: its
-noise is the radio's whatever the geometry, so one RMS limit fits every anchor. The along
-coordinate is the pose's own increments without its jumps (an optimization that moves the
-pose mid-pass would bend the pass's shape). One pass (samples within ``window_m`` of the
-anchor, on both sides of it) is fitted for ``(e, s0, k)`` by Gauss-Newton with one round of outlier
-rejection (NLOS, spikes); a poor fit (``max_rms_m``) decides nothing. ``|e|`` beyond
-``off_m`` by two standard errors turns the walls off (``off``); ``|e| <= on_m``, sure to
-``max_sigma_m``, turns them on again (``ok``), and so does any sure pass short of off while
-they are on: the hysteresis keeps one noisy pass from toggling them. After a turn of the
-walls (below) only a pass within ``on_m`` resumes them.
+from the site's lines there), ``r_i = sqrt((a − y_i + e)² + (k·(s_i − s0))² + dz²)`` (``a``
+the anchor's across coordinate, ``s_i`` the along coordinate, ``s0`` the closest approach,
+``k`` the along scale, which is off before the odometry scale is known, ``dz`` the anchor's
+height above the tag). The slant range is fitted, not the horizontal one: its noise is the
+radio's whatever the geometry, so one RMS limit fits every anchor. The along coordinate is
+the pose's own increments without its jumps (an optimization that moves the pose mid-pass
+would bend the pass's shape). One pass (samples within ``window_m`` of the anchor, on both
+sides of it) is fitted for ``(e, s0, k)`` by Gauss-Newton with one round of outlier
+rejection (NLOS, spikes); a poor fit (``max_rms_m``) decides nothing.
 
-The turn check. A bend shows before the next anchor: the walls' fitted slope in the pose's
-frame (``WallFix.slope``) steps by the bend's angle at the knee, while a rotated corridor or
-a start heading that is off leans them by a constant. When the median slope over the last
-``turn_window_m`` of travel differs from the median over the ``ref_window_m`` before it by
-more than ``turn_rad``, the walls are ``suspended`` until the next pass decides (a pose
-that jumped in heading looks the same, and the pass clears it).
+What it does with ``e``. An offset beyond ``off_m`` by two standard errors makes the check
+``corrected``: the walls are taken to stand ``e`` from the site's lines and the fix is moved
+by it (``correction_m``), updated at every later decisive pass, until a pass within
+``on_m`` (sure to ``max_sigma_m``) puts it back to ``ok`` with no correction; the
+hysteresis keeps one noisy pass from toggling it. The walls are corrected rather than
+dropped because the pose's own across position, which dropping them would fall back to,
+was measured to be worse than walls half a metre off on the real library; between two
+anchors a bend or a rotation still leaves the correction up to (angle × anchor spacing)
+behind.
 
 Pure and deterministic: no clocks, no I/O.
 """
@@ -39,7 +37,6 @@ Pure and deterministic: no clocks, no I/O.
 from __future__ import annotations
 
 import math
-from collections import deque
 from dataclasses import dataclass
 from typing import Literal
 
@@ -47,7 +44,7 @@ import numpy as np
 
 __all__ = ["PassFit", "WallCheck", "WallCheckConfig", "WallState", "fit_pass"]
 
-WallState = Literal["pending", "ok", "suspended", "off"]
+WallState = Literal["pending", "ok", "corrected"]
 
 
 @dataclass(frozen=True)
@@ -63,15 +60,10 @@ class WallCheckConfig:
         min_across_m: Anchors nearer the robot's across position than this are not
             used (the range hardly changes with the across position there).
         max_rms_m: A pass whose fit leaves more RMS residual decides nothing.
-        max_sigma_m: A pass less sure of ``e`` than this (1 sigma) can only turn the
-            walls off (by a margin of two sigma), never on.
-        off_m: A pass with ``|e|`` above this turns the walls off.
-        on_m: A pass with ``|e|`` at most this turns them on again.
-        turn_rad: A step of the walls' slope larger than this suspends them.
-        turn_window_m: Travel over which the current slope is taken.
-        ref_window_m: Travel before that over which the reference slope is taken.
-        straight_rad: Scans taken more than this off the corridor's axis are not used
-            by the turn check (turning on the spot).
+        max_sigma_m: A pass less sure of ``e`` than this (1 sigma) can only start or
+            update a correction (beyond ``off_m`` by two sigma), never end one.
+        off_m: A pass with ``|e|`` beyond this (by two sigma) corrects the walls by ``e``.
+        on_m: A pass with ``|e|`` at most this ends the correction.
     """
 
     window_m: float = 4.0
@@ -83,10 +75,6 @@ class WallCheckConfig:
     max_sigma_m: float = 0.08
     off_m: float = 0.25
     on_m: float = 0.12
-    turn_rad: float = math.radians(1.3)
-    turn_window_m: float = 2.0
-    ref_window_m: float = 6.0
-    straight_rad: float = math.radians(10.0)
 
 
 @dataclass(frozen=True)
@@ -187,24 +175,26 @@ def fit_pass(anchor: str, s: np.ndarray, across: np.ndarray, anchor_along_m: flo
 
 
 class WallCheck:
-    """The wall fit's self-check: ``use`` says whether the wall fix may steer the bearings.
+    """The wall fit's self-check: ``correction_m`` says how far to move the wall fix.
 
     Args:
         config: The knobs.
 
     Attributes:
-        state: ``pending`` (no pass decided yet; the walls are used), ``ok``,
-            ``suspended`` (the walls turned; not used until a pass decides) or ``off``.
-        reason: Why the walls are not used ("" while they are).
-        last: The last decisive pass, None before one.
-        passes: Decisive passes so far.
-        changes: Times ``use`` changed.
+        state: ``pending`` (no pass decided yet), ``ok`` (the walls stand where the site
+            says) or ``corrected`` (they do not: the fix is moved by ``correction_m``).
+        reason: Why the walls are corrected ("" while they are not).
+        correction_m: How far across the walls are taken to stand from the site's lines.
+        last: The last pass that decided, None before one.
+        passes: Passes that decided so far.
+        changes: Times the state went between ``ok`` and ``corrected``.
     """
 
     def __init__(self, config: WallCheckConfig | None = None) -> None:
         self.config = config or WallCheckConfig()
         self.state: WallState = "pending"
         self.reason = ""
+        self.correction_m = 0.0
         self.last: PassFit | None = None
         self.passes = 0
         self.changes = 0
@@ -213,21 +203,12 @@ class WallCheck:
         self._s: list[float] = []
         self._y: list[float] = []
         self._r: list[float] = []
-        self._slopes: deque[tuple[float, float]] = deque()
         self._shift = 0.0
 
-    @property
-    def use(self) -> bool:
-        """Whether the wall fix may replace the pose's across position."""
-        return self.state in ("pending", "ok")
-
-    def _set(self, state: WallState, reason: str) -> bool:
-        was = self.use
-        self.state, self.reason = state, reason
-        if self.use != was:
+    def _set(self, state: WallState, reason: str) -> None:
+        if (state == "corrected") != (self.state == "corrected"):
             self.changes += 1
-            return True
-        return False
+        self.state, self.reason = state, reason
 
     # ------------------------------------------------------------------ ranges
     def add_range(self, anchor: str, along_m: float, anchor_along_m: float,
@@ -284,58 +265,19 @@ class WallCheck:
     def _decide(self, fit: PassFit) -> None:
         """Move the state on one decisive pass (module docstring)."""
         cfg = self.config
-        anchor = fit.anchor
         e, sigma = fit.offset_m, fit.sigma_m
-        # Off on a confident excess (a wall far off makes the fit less sure, not less
-        # telling); on only on a sure small offset, and after a turn of the walls that
-        # is what it takes to resume.
-        off = abs(e) - 2.0 * sigma > cfg.off_m
+        # Corrected on a confident excess (a wall far off makes the fit less sure, not
+        # less telling); back to ok only on a sure small offset.
+        beyond = abs(e) - 2.0 * sigma > cfg.off_m
         fine = abs(e) <= cfg.on_m and sigma <= cfg.max_sigma_m
-        if off:
-            self._set("off", f"the walls are {e:+.2f} m across from the site's at anchor "
-                             f"{anchor} (more than {cfg.off_m:g} m)")
-        elif fine or (self.state in ("pending", "ok") and sigma <= cfg.max_sigma_m):
+        if fine or (not beyond and sigma <= cfg.max_sigma_m and self.state != "corrected"):
+            self.correction_m = 0.0
             self._set("ok", "")
-        elif self.state == "suspended" and sigma <= cfg.max_sigma_m:
-            self._set("off", f"the walls turned, and at anchor {anchor} they are {e:+.2f} m "
-                             f"across from the site's (more than {cfg.on_m:g} m)")
+        elif beyond or sigma <= cfg.max_sigma_m:  # a sure pass while corrected follows
+            self.correction_m = e
+            self._set("corrected", f"the walls are {e:+.2f} m across from the site's at "
+                                   f"anchor {fit.anchor}: the wall fix is moved by that")
         else:
             return  # unsure: nothing decided
         self.passes += 1
         self.last = fit
-
-    # ------------------------------------------------------------------ slopes
-    def add_slope(self, travel_m: float, slope: float, yaw_rel: float) -> bool:
-        """One scan's fitted wall slope (rad) at the pose's cumulative travel.
-
-        Args:
-            travel_m: Distance the pose has travelled (m, never decreasing).
-            slope: The fix's mean wall slope (``WallFix.slope``).
-            yaw_rel: The pose's heading against the corridor axis (rad).
-
-        Returns:
-            True when this scan suspended the walls.
-        """
-        cfg = self.config
-        if abs(math.remainder(yaw_rel, math.pi)) > cfg.straight_rad or not math.isfinite(slope):
-            return False
-        q = self._slopes
-        if q and travel_m - q[-1][0] < 0.05:
-            return False  # standing still: one place must not outweigh the window
-        q.append((travel_m, slope))
-        span = cfg.turn_window_m + cfg.ref_window_m
-        while q and travel_m - q[0][0] > span:
-            q.popleft()
-        if q[0][0] > travel_m - span + 0.5 or not self.use:
-            return False  # not enough travel behind for a reference yet
-        recent = [b for t, b in q if t > travel_m - cfg.turn_window_m]
-        ref = [b for t, b in q if t <= travel_m - cfg.turn_window_m]
-        if len(recent) < 5 or len(ref) < 10:
-            return False
-        step = float(np.median(recent) - np.median(ref))
-        if abs(step) <= cfg.turn_rad:
-            return False
-        q.clear()  # a new reference forms after the turn
-        return self._set("suspended", f"the walls turned by {math.degrees(step):+.1f} deg "
-                                      f"within {cfg.turn_window_m:g} m of travel (a bend the "
-                                      "site does not have?); off until the next anchor pass")

@@ -435,12 +435,12 @@ def test_across_from_the_walls_replaces_the_pose_across_in_the_bearing() -> None
               ) -> object:
         s = site(across=across)
         fc = FusionCycle(s, "uwb")
-        if check_off:  # the wall check found the walls off the site's lines
+        if check_off:  # the wall check found the walls 0.5 m off the site's lines
             from tests.companion.core.test_wallcheck import _drive
 
             assert fc.walls is not None
             _drive(fc.walls, 0.5, np.random.default_rng(2))
-            assert fc.walls.state == "off"
+            assert fc.walls.state == "corrected"
         fc.on_ranges(update(stamp(1) - 10_000_000, {"B": true_range(s, "B", 14.0, 1.27)}))
         fc.step(pose(0, 13.95, 1.77))  # the scan is turned with the latest pose's heading
         if scan:
@@ -464,7 +464,13 @@ def test_across_from_the_walls_replaces_the_pose_across_in_the_bearing() -> None
     assert walls.y == pytest.approx(want.y, abs=0.03)  # type: ignore[attr-defined]
     assert abs(lm_pose.y - walls.y) > 0.3  # type: ignore[attr-defined]
     assert stale.y == pytest.approx(lm_pose.y)  # type: ignore[attr-defined]
-    assert checked_off.y == pytest.approx(lm_pose.y)  # type: ignore[attr-defined]
+    # Corrected: the bearing starts where the walls, moved by the offset found, say.
+    fixed = landmark_observation(b, Pose2D(stamp(1), 14.0, 1.27 - 0.5, 0.0),
+                                 s.robot.tag_height_m, r_h,
+                                 walls.translation_weight, 0.05)  # type: ignore[attr-defined]
+    assert fixed is not None
+    assert checked_off.y == pytest.approx(fixed.y, abs=0.06)  # type: ignore[attr-defined]
+    assert abs(checked_off.y - walls.y) > 0.2  # type: ignore[attr-defined]
 
 
 def test_a_scan_before_any_pose_or_with_across_pose_is_not_used() -> None:

@@ -290,7 +290,7 @@ def test_a_non_finite_odometry_pose_is_a_companion_error_and_corrupts_nothing() 
     assert loop.on_odometry(0.2, 0.0, 0.0) == (0.2, 0.0, 0.0)
 
 
-def test_an_option_stepping_back_is_warned_once_and_carried_in_the_status() -> None:
+def test_a_self_check_stepping_in_is_warned_once_and_carried_in_the_status() -> None:
     from tests.companion.core.test_wallcheck import _drive
 
     loop = fresh()  # the example site: both corridor options on
@@ -305,9 +305,9 @@ def test_an_option_stepping_back_is_warned_once_and_carried_in_the_status() -> N
     _drive(walls, 0.5, rng)  # a pass at which the walls stand 0.5 m off the site's lines
     outs = loop.on_pose(pose(1, 10.05), stamp(1))
     warnings = [o for o in outs if isinstance(o, Notice) and o.level == "warning"]
-    assert len(warnings) == 1 and "across = walls stepped back" in warnings[0].text
+    assert len(warnings) == 1 and "across = walls, self-check: the walls" in warnings[0].text
     out = first_published(outs)
-    assert out is not None and out.status.walls_check == "off"
+    assert out is not None and out.status.walls_check == "corrected"
     assert out.status.walls_offset_m == pytest.approx(0.5, abs=0.05)
     assert out.status.option_warning.startswith("across = walls: the walls are +0.")
     assert "at anchor A" in out.status.option_warning
@@ -316,6 +316,6 @@ def test_an_option_stepping_back_is_warned_once_and_carried_in_the_status() -> N
     assert not [o for o in outs if isinstance(o, Notice)]
     _drive(walls, 0.0, rng)
     outs = loop.on_pose(pose(3, 10.15), stamp(3))
-    assert any(isinstance(o, Notice) and "back on" in o.text for o in outs)
+    assert any(isinstance(o, Notice) and "fits again" in o.text for o in outs)
     out = first_published(outs)
     assert out is not None and out.status.walls_check == "ok" and out.status.option_warning == ""

@@ -162,23 +162,33 @@ def _segment(est: ScaleEstimator, k: float, travel: float) -> float:
     return travel
 
 
-def test_the_check_says_pending_ok_and_off_with_the_reason() -> None:
+def test_the_check_says_pending_ok_hold_and_off_with_the_reason() -> None:
     est = ScaleEstimator()
     assert est.check == "pending" and est.reason == ""
     travel = 0.0
     for _ in range(3):
         travel = _segment(est, 1.1, travel)
     assert est.check == "ok" and est.reason == "" and est.scale == pytest.approx(1.1, abs=0.01)
+    held = est.scale
     # The odometry stops fitting one scale: segments now disagree (slips, a changing load).
     for k in (0.95, 1.25, 0.85, 1.2, 0.9, 1.3):
         travel = _segment(est, k, travel)
-    assert est.check == "off" and est.scale == 1.0
-    assert "the relay applies 1" in est.reason and "0.950" in est.reason
+    assert est.check == "hold" and est.scale == held  # neither followed nor dropped to 1
+    assert f"holds the last agreed scale {held:.4f}" in est.reason and "0.950" in est.reason
     # Agreeing segments again: the latest window rules, the check clears.
     for _ in range(est.config.window):
         travel = _segment(est, 1.05, travel)
     assert est.check == "ok" and est.reason == ""
     assert est.scale == pytest.approx(1.05, abs=0.01)
+
+
+def test_segments_that_never_agree_leave_the_scale_at_one() -> None:
+    est = ScaleEstimator()
+    travel = 0.0
+    for k in (0.95, 1.25, 0.85, 1.2, 0.9, 1.3, 1.0, 1.15):
+        travel = _segment(est, k, travel)
+    assert est.check == "off" and est.scale == 1.0
+    assert "the relay applies 1" in est.reason
 
 
 def test_a_drifting_scale_is_followed_by_the_latest_segments() -> None:

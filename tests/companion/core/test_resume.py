@@ -213,3 +213,17 @@ def test_the_loop_refuses_a_state_once_it_has_run() -> None:
     running.on_odometry(0.0, 0.0, 0.0)
     notice = running.restore(state, "bot", 10)
     assert notice.level == "warning" and "run already" in notice.text
+
+
+def test_a_held_scale_is_resumed_held() -> None:
+    relay = ready_relay()
+    held = relay.estimator.scale
+    # Segments that disagree after the estimate was applied: the scale is held.
+    relay.estimator.segments.extend([Segment("D", 0.95, 10.0, 100, 0.01),
+                                     Segment("A", 1.3, 10.0, 100, 0.01),
+                                     Segment("B", 0.9, 10.0, 100, 0.01)])
+    assert relay.estimator.check == "hold" and relay.estimator.scale == held
+    relay.relay(0.0, 0.0, 0.0)
+    new = OdometryRelay()
+    new.restore(through_the_wire(relay.state()))  # type: ignore[arg-type]
+    assert new.estimator.check == "hold" and new.estimator.scale == held

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import pytest
 
@@ -83,20 +81,22 @@ def _drive(check: WallCheck, e_true: float, rng: np.random.Generator,
     check.add_range(anchor, A_ALONG + 6.0, A_ALONG, A_ACROSS, DZ, 1.27, 6.0)
 
 
-def test_walls_off_the_site_turn_the_fix_off_and_back_on_with_hysteresis() -> None:
+def test_walls_off_the_site_are_corrected_and_the_correction_ends_with_hysteresis() -> None:
     rng = np.random.default_rng(7)
     check = WallCheck()
-    assert check.state == "pending" and check.use
+    assert check.state == "pending" and check.correction_m == 0.0
     _drive(check, 0.02, rng)
-    assert check.state == "ok" and check.use and check.passes == 1
+    assert check.state == "ok" and check.correction_m == 0.0 and check.passes == 1
+    _drive(check, 0.2, rng)  # between on_m and off_m, not corrected: stays ok
+    assert check.state == "ok" and check.correction_m == 0.0
     _drive(check, 0.45, rng)
-    assert check.state == "off" and not check.use
+    assert check.state == "corrected"
+    assert check.correction_m == pytest.approx(0.45, abs=0.04)
     assert "anchor A" in check.reason and "+0.4" in check.reason
-    assert check.last is not None and check.last.offset_m == pytest.approx(0.45, abs=0.04)
-    _drive(check, 0.2, rng)  # between on_m and off_m: stays off
-    assert check.state == "off"
+    _drive(check, 0.2, rng)  # still off the site's lines: the correction follows
+    assert check.state == "corrected" and check.correction_m == pytest.approx(0.2, abs=0.04)
     _drive(check, 0.03, rng)
-    assert check.state == "ok" and check.use and check.reason == ""
+    assert check.state == "ok" and check.correction_m == 0.0 and check.reason == ""
     assert check.changes == 2
 
 
@@ -110,57 +110,16 @@ def test_an_anchor_on_the_robots_line_is_not_used() -> None:
     assert check.passes == 0 and check.state == "pending"
 
 
-def _slopes(check: WallCheck, slopes_deg: list[float], start_m: float = 0.0,
-            yaw_rel: float = 0.0) -> list[bool]:
-    return [check.add_slope(start_m + 0.1 * k, math.radians(b), yaw_rel)
-            for k, b in enumerate(slopes_deg)]
-
-
-def test_a_bend_suspends_the_walls_until_a_pass_decides() -> None:
-    rng = np.random.default_rng(9)
+def test_an_unsure_pass_far_off_starts_a_correction_but_never_ends_one() -> None:
     check = WallCheck()
-    noise = list(0.3 * rng.standard_normal(200))
-    said = _slopes(check, noise[:100] + [2.0 + n for n in noise[100:]])
-    assert any(said) and check.state == "suspended" and not check.use
-    assert "turned by +1." in check.reason  # said as soon as the step shows
-    _drive(check, 0.05, rng)  # the pass says the walls are where the site says
-    assert check.state == "ok" and check.use
-
-
-def test_slope_noise_a_lean_standing_still_and_turning_suspend_nothing() -> None:
-    rng = np.random.default_rng(10)
-    check = WallCheck()
-    # A constant lean (a start heading off, a rotated corridor) with noise: no step.
-    assert not any(_slopes(check, list(1.5 + 0.3 * rng.standard_normal(400))))
-    # Standing still: one place's scans count once.
-    for _ in range(200):
-        assert not check.add_slope(40.0, math.radians(5.0), 0.0)
-    # Turning on the spot (heading 30 deg off the axis): not used.
-    assert not any(_slopes(check, [5.0] * 100, start_m=41.0, yaw_rel=math.radians(30)))
-    assert check.state == "pending"
-
-
-def test_after_a_turn_only_a_pass_within_on_m_resumes_the_walls() -> None:
-    rng = np.random.default_rng(12)
-    check = WallCheck()
-    _slopes(check, [0.0] * 100 + [2.5] * 40)
-    assert check.state == "suspended"
-    _drive(check, 0.2, rng)  # short of off_m, but the walls turned: not resumed
-    assert check.state == "off" and "turned" in check.reason
-    _drive(check, 0.02, rng)
-    assert check.state == "ok"
-
-
-def test_an_unsure_pass_far_off_turns_the_walls_off_but_never_on() -> None:
-    check = WallCheck()
-    fit = PassFit("A", 0.9, 0.2, 0.05, 80, True)  # 0.9 m, give or take 0.2 m
+    far = PassFit("A", 0.9, 0.2, 0.05, 80, True)  # 0.9 m, give or take 0.2 m
     unsure_small = PassFit("A", 0.05, 0.2, 0.05, 80, True)
     check._decide(unsure_small)
     assert check.state == "pending"
-    check._decide(fit)
-    assert check.state == "off"
+    check._decide(far)
+    assert check.state == "corrected" and check.correction_m == 0.9
     check._decide(unsure_small)
-    assert check.state == "off"
+    assert check.state == "corrected" and check.correction_m == 0.9
 
 
 def test_a_robot_parked_by_an_anchor_does_not_grow_the_pass() -> None:
