@@ -519,7 +519,9 @@ class FusionCycle:
         mode) on a corridor site, and only after a pose: the scan is turned into the
         corridor's frame with the latest pose's heading (``companion.core.walls``). The fix
         replaces the pose's across coordinate in the bearing of the landmark entries while
-        it is within ``range.max_age_s`` of the pose.
+        it is within ``range.max_age_s`` of the pose, moved by the walls' offset from the
+        site's lines when the wall check found one (``walls``,
+        ``companion.core.wallcheck``, fed by the zone anchor's ranges in ``step``).
         """
         pose = self._prev_pose
         if not self.wants_scans or self._open or pose is None:
