@@ -54,9 +54,9 @@ class WallCheckConfig:
     Attributes:
         window_m: A pass takes the samples within this along distance of the anchor.
         min_samples: Samples a pass needs (after outlier rejection).
+        min_side_m: ... reaching at least this far on each side of the anchor.
         max_samples: A pass is judged at this many samples (a robot parked by an
             anchor must not grow memory).
-        min_side_m: ... reaching at least this far on each side of the anchor.
         min_across_m: Anchors nearer the robot's across position than this are not
             used (the range hardly changes with the across position there).
         max_rms_m: A pass whose fit leaves more RMS residual decides nothing.
@@ -68,8 +68,8 @@ class WallCheckConfig:
 
     window_m: float = 4.0
     min_samples: int = 20
-    max_samples: int = 1200
     min_side_m: float = 1.0
+    max_samples: int = 1200
     min_across_m: float = 0.5
     max_rms_m: float = 0.07
     max_sigma_m: float = 0.08
