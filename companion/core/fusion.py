@@ -561,13 +561,18 @@ class FusionCycle:
             return None
         return fix
 
-    def _check_walls(self, pose: Pose2D, anchor: AnchorConfig, slant_m: float) -> None:
-        """Feed the wall check one usable range of the zone anchor (``WallCheck.add_range``)."""
+    def _check_walls(self, pose: Pose2D, tag: tuple[float, float], anchor: AnchorConfig,
+                     slant_m: float) -> None:
+        """Feed the wall check one usable range of the zone anchor (``WallCheck.add_range``).
+
+        ``tag`` is the tag's position at ``pose`` (``tag_position``), ``slant_m`` the
+        range as the cycle uses it (``_debiased``).
+        """
         fix = self._fresh_wall_fix(pose)
         if self.walls is None or fix is None or not math.isfinite(slant_m):
             return
         zmap = self._zmap
-        tx, ty = tag_position(self._robot, pose.x, pose.y, pose.yaw)
+        tx, ty = tag
         if zmap.axis == "x":
             across, a_across = fix[1] + (ty - pose.y), anchor.y
         else:
@@ -852,16 +857,15 @@ class FusionCycle:
         step = False  # the NLOS step guard refuses this range (fusion.step_guard.m)
         r_h = math.nan
         if sel.range is not None and sel.reason in (None, Reason.LOW_CONFIDENCE):
-            r_h, _clamped = horizontal_range(
-                self._debiased(anchor.id, sel.range.filtered_m), anchor.z - self._tag_h
-            )
+            slant = self._debiased(anchor.id, sel.range.filtered_m)
+            r_h, _clamped = horizontal_range(slant, anchor.z - self._tag_h)
             tx, ty = tag_position(self._robot, pose.x, pose.y, pose.yaw)
             d = compute_drift(anchor.x, anchor.y, tx, ty, r_h)
             self._drift_vel.add(pose.stamp_ns, d.drift_m)
             confidence = sel.range.confidence
             drift_m = d.drift_m
             if sel.reason is None:
-                self._check_walls(pose, anchor, self._debiased(anchor.id, sel.range.filtered_m))
+                self._check_walls(pose, (tx, ty), anchor, slant)
             drift_v = self._drift_vel.value
             if self._step is not None and sel.reason is None:
                 # Signed: an NLOS bias makes the range longer than the pose's distance.

@@ -269,6 +269,7 @@ class CompanionLoop:
         self._anchor_y = {a.id: a.y for a in site.anchors}
         self._resume_seq = 0
         self._option_said = ("", "")  # the (walls, scale) reasons last announced
+        self._option_warning = ""  # the status's option_warning, built from them
 
     @property
     def odometry_scale(self) -> float:
@@ -661,14 +662,12 @@ class CompanionLoop:
         """The status fields of the options' self-checks (``CompanionStatus``)."""
         walls = self.fusion.walls
         relay = self.relay
-        said = self._option_said
         return {
             "walls_check": walls.state if walls is not None else "",
             "walls_offset_m": (walls.last.offset_m if walls is not None and walls.last
                                else math.nan),
             "scale_check": relay.estimator.check if relay is not None else "",
-            "option_warning": "; ".join(f"{name}: {r}" for name, r in zip(_OPTIONS, said,
-                                                                           strict=True) if r),
+            "option_warning": self._option_warning,
         }
 
     def _option_reasons(self) -> tuple[str, str]:
@@ -693,6 +692,8 @@ class CompanionLoop:
             elif was and not reason:
                 out.append(Notice("info", f"{name}, self-check: the site's model fits again"))
         self._option_said = now
+        self._option_warning = "; ".join(
+            f"{name}: {r}" for name, r in zip(_OPTIONS, now, strict=True) if r)
 
     def _publish(
         self,

@@ -141,7 +141,7 @@ class ScaleEstimator:
     _u: list[float] = field(default_factory=list)
     _yaw0: float = 0.0
     _slope_sign: int = 0
-    _cache: tuple[object, float, bool, str] | None = None
+    _cache: tuple[object, float, bool, str, str] | None = None
     _held: float | None = None
 
     def add(self, travel_m: float, yaw: float, anchor: str | None, along_m: float | None) -> None:
@@ -284,14 +284,7 @@ class ScaleEstimator:
     @property
     def reason(self) -> str:
         """Why the current estimate is not followed ("" while it is, or while pending)."""
-        check = self.check
-        if check not in ("hold", "off"):
-            return ""
-        ks = ", ".join(f"{s.k:.3f}" for s in self.segments[-self.config.window:])
-        what = (f"the relay holds the last agreed scale {self._held:.4f}"
-                if check == "hold" and self._held is not None else "the relay applies 1")
-        return (f"the latest segments disagree (median absolute deviation "
-                f"{self.spread:.3f} > {self.config.max_spread:g}; k = {ks}): {what}")
+        return self._cached()[4]
 
     @property
     def scale(self) -> float:
@@ -303,27 +296,36 @@ class ScaleEstimator:
         """
         return self._cached()[1]
 
-    def _cached(self) -> tuple[object, float, bool, str]:
-        # (segment count, last segment) -> (applied scale, ready, check): read every pose.
+    def _cached(self) -> tuple[object, float, bool, str, str]:
+        # (segment count, last segment) -> (applied scale, ready, check, reason): read
+        # every pose and every cycle, so computed once per new segment.
         segs = self.segments
         key = (len(segs), segs[-1] if segs else None)
         c = self._cache
-        if c is None or c[0] != key:
-            ready = self.ready
-            if ready:
-                self._held = self.estimate
-                c = (key, self._held, True, "ok")
-            elif self._held is not None:
-                # Segments that stop agreeing after an estimate was applied do not undo
-                # it: back to 1 would re-create the whole scale error at once (13 % on
-                # the paper's robot), so the last agreed scale is held, not followed.
-                c = (key, self._held, False, "hold")
-            else:
-                # Early segments that disagree are the estimate not being ready yet (NLOS
-                # episodes, the first slips); with the window full they never agreed.
-                full = len(segs) >= self.config.window
-                c = (key, 1.0, False, "off" if full else "pending")
-            self._cache = c
+        if c is not None and c[0] == key:
+            return c
+        if self.ready:
+            self._held = self.estimate
+            scale, ready, check = self._held, True, "ok"
+        elif self._held is not None:
+            # Segments that stop agreeing after an estimate was applied do not undo it:
+            # back to 1 would re-create the whole scale error at once (13 % on the
+            # paper's robot), so the last agreed scale is held, not followed.
+            scale, ready, check = self._held, False, "hold"
+        else:
+            # Early segments that disagree are the estimate not being ready yet (NLOS
+            # episodes, the first slips); with the window full they never agreed.
+            full = len(segs) >= self.config.window
+            scale, ready, check = 1.0, False, "off" if full else "pending"
+        reason = ""
+        if check in ("hold", "off"):
+            ks = ", ".join(f"{s.k:.3f}" for s in segs[-self.config.window:])
+            what = (f"the relay holds the last agreed scale {scale:.4f}" if check == "hold"
+                    else "the relay applies 1")
+            reason = (f"the latest segments disagree (median absolute deviation "
+                      f"{self.spread:.3f} > {self.config.max_spread:g}; k = {ks}): {what}")
+        c = (key, scale, ready, check, reason)
+        self._cache = c
         return c
 
 

@@ -106,20 +106,22 @@ def _solve(s: np.ndarray, d: np.ndarray, sign: np.ndarray, r: np.ndarray, dz2: f
     e, k = 0.0, 1.0
     jac = np.zeros((s.size, 3))
 
-    def model() -> tuple[np.ndarray, np.ndarray]:
+    def model() -> np.ndarray:
+        """The residuals at (e, s0, k); fills ``jac`` there."""
         c = d + sign * e  # the across distance to the anchor with the walls off by e
         u = s - s0
         rho = np.maximum(np.sqrt(c * c + (k * u) ** 2 + dz2), 1e-6)
         jac[:, 0] = c * sign / rho
         jac[:, 1] = -k * k * u / rho
         jac[:, 2] = k * u * u / rho
-        return r - rho, u
+        out: np.ndarray = r - rho
+        return out
 
-    res, _ = model()
+    res = model()
     for _ in range(10):
         step, *_ = np.linalg.lstsq(jac, res, rcond=None)
         e, s0, k = e + float(step[0]), s0 + float(step[1]), k + float(step[2])
-        res, _ = model()
+        res = model()
         if float(np.max(np.abs(step))) < 1e-5:
             break
     return e, s0, k, res, jac
